@@ -1,0 +1,3 @@
+from econav.cli import main
+
+raise SystemExit(main())

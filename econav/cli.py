@@ -1,0 +1,73 @@
+"""The ``econav`` command line: one subcommand per job, each with its own ``--help``.
+
+Subcommand modules in :mod:`econav.commands` import only the standard library at module level,
+so ``econav --help`` works on the base install; a command whose extra is not installed says
+which one to install.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from econav import __version__
+
+COMMANDS: dict[str, str] = {
+    "energy": "econav.commands.energy",
+    "terrain": "econav.commands.terrain",
+    "oracle": "econav.commands.oracle",
+}
+"""Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
+
+EXTRA_OF_MODULE: dict[str, str] = {
+    "pybullet": "sim",
+    "pybullet_utils": "sim",
+    "scipy": "sim",
+    "matplotlib": "sim",
+    "gymnasium": "train",
+}
+"""Third-party module -> the econav extra that installs it."""
+
+
+class CommandError(Exception):
+    """A command refuses its input; the message says why. Exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="econav", description="Energy-aware navigation for a Pioneer 3-AT class rover."
+    )
+    parser.add_argument("--version", action="version", version=f"econav {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1 a check failed, 2 bad input or usage)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._module.run(args))
+    except CommandError as e:
+        print(f"econav {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:
+        top = (e.name or "").split(".")[0]
+        if top in EXTRA_OF_MODULE:
+            extra = EXTRA_OF_MODULE[top]
+            print(
+                f"econav {args.command}: error: needs the [{extra}] extra (module {top!r} is missing): "
+                f"pip install 'econav[{extra}]'",
+                file=sys.stderr,
+            )
+            return 2
+        raise
+    except KeyboardInterrupt:
+        print(f"econav {args.command}: interrupted", file=sys.stderr)
+        return 130

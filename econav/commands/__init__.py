@@ -1,0 +1,1 @@
+"""One module per ``econav`` subcommand (see :data:`econav.cli.COMMANDS`)."""

@@ -1,0 +1,59 @@
+"""``econav terrain``: describe a world and draw its height map."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "describe a world (slopes, obstacles) and draw its height map with start and goal"
+
+
+def add_world_arguments(p: argparse.ArgumentParser) -> None:
+    """--world and --seed, shared by the commands that build a world."""
+    p.add_argument("--world", required=True, choices=("desert", "forest", "rocky"), help="world kind")
+    p.add_argument("--seed", type=int, default=None, help="world seed (default: the kind's default world)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_world_arguments(p)
+    p.add_argument("--png", metavar="FILE", help="write the height map with obstacles, start and goal here")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+
+
+def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim.world.World
+    from econav.cli import CommandError
+    from firmware_sim.worldgen import make_world
+
+    try:
+        return make_world(args.world, args.seed)
+    except ValueError as e:
+        raise CommandError(str(e)) from e
+
+
+def run(args: argparse.Namespace) -> int:
+    from firmware_sim.plot import draw_world
+    from firmware_sim.rover import PIONEER_3AT
+
+    world = load_world(args)
+    stats = world.stats(PIONEER_3AT.max_grade)
+    report = {"world": world.kind, "seed": world.seed, "start": world.start, "goal": world.goal, **stats}
+    if args.png:
+        report["png"] = str(draw_world(world, args.png))
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"world {world.kind} seed {world.seed}: {world.size[0]:.0f} m x {world.size[1]:.0f} m")
+    print(f"  start {world.start}  goal {world.goal}  ({stats['start_goal_m']:.2f} m apart)")
+    print(f"  height range {stats['height_range_m']:.2f} m")
+    print(
+        f"  grade mean {stats['grade_mean']:.3f}  p95 {stats['grade_p95']:.3f}  "
+        f"max {stats['grade_max']:.3f}  "
+        f"over {PIONEER_3AT.max_grade:.0%}: {stats['frac_over_max_grade']:.1%} of the ground"
+    )
+    print(
+        f"  obstacles {int(stats['obstacles'])} ({stats['obstacles_per_100m2']:.1f} per 100 m2, "
+        f"{stats['obstacle_cover']:.1%} of the ground)"
+    )
+    if args.png:
+        print(f"  wrote {report['png']}")
+    return 0

@@ -1,0 +1,1 @@
+"""ONNX export and validation of trained policies (the export issue builds it)."""

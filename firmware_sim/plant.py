@@ -1,0 +1,227 @@
+"""The Pioneer 3-AT plant: PyBullet (DIRECT mode) physics of the rover on a world.
+
+The wheels are velocity-controlled joints with a torque limit, so the rover climbs, stalls and
+slips by physics, never by teleporting. The plant knows nothing of noise or rates: sensor
+models in :mod:`firmware_sim.sensors` read its ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from controller.state import RANGE_MAX, RANGE_MIN
+from firmware_sim.rover import PIONEER_3AT, RoverParams
+from firmware_sim.urdf import WHEEL_LINKS, pioneer_urdf
+from firmware_sim.world import World
+from protocol.timing import PHYSICS_DT
+
+SOLVER_ITERATIONS = 10
+"""Constraint solver iterations per physics step (PyBullet's default is 50; 10 keeps contact
+on a heightfield stable and is 2-3x faster)."""
+TERRAIN_FRICTION = 0.8
+"""Lateral friction coefficient of the ground [-]."""
+SPAWN_DROP = 0.01
+"""Gap between the wheels and the terrain when the rover is placed [m]."""
+SINK = 0.15
+"""Depth cylinder obstacles are sunk into the terrain so slopes leave no gap [m]."""
+
+RANGE_SENSOR_POSES: tuple[tuple[float, float, float, float], ...] = (
+    (0.26, 0.12, 0.0, math.radians(15.0)),
+    (0.26, -0.12, 0.0, math.radians(-15.0)),
+)
+"""(x, y, z, yaw) of the left and right distance sensors in the chassis frame [m, rad]."""
+
+
+@dataclass(frozen=True)
+class RoverTruth:
+    """Ground-truth state of the rover."""
+
+    position: NDArray[np.float64]
+    """Chassis centre (x, y, z) [m]."""
+    yaw: float
+    """Heading of the body x axis projected on the ground plane [rad]."""
+    roll: float
+    """Roll [rad]."""
+    pitch: float
+    """Pitch [rad], positive nose down (right-hand rule about body y)."""
+    velocity: NDArray[np.float64]
+    """Chassis linear velocity (vx, vy, vz) [m/s]."""
+    yaw_rate: float
+    """Angular velocity about world z [rad/s]."""
+    wheel_speeds: NDArray[np.float64]
+    """Measured wheel angular speeds (FL, FR, RL, RR) [rad/s]."""
+    up_z: float
+    """z component of the body up axis (1 = level, < 0 = upside down)."""
+
+
+class RoverPlant:
+    """One PyBullet world with one rover. Owns its own physics client; call :meth:`close`."""
+
+    def __init__(self, world: World, rover: RoverParams = PIONEER_3AT, dt: float = PHYSICS_DT) -> None:
+        self.world = world
+        self.rover = rover
+        self.dt = dt
+        self.steps = 0
+        self._bc = BulletClient(connection_mode=pybullet.DIRECT)
+        bc = self._bc
+        bc.setGravity(0, 0, -9.81)
+        bc.setPhysicsEngineParameter(fixedTimeStep=dt, numSolverIterations=SOLVER_ITERATIONS, numSubSteps=0)
+        self.terrain_id = self._load_terrain()
+        self.obstacle_ids = frozenset(self._load_obstacles())
+        fd, self._urdf_path = tempfile.mkstemp(prefix="pioneer3at_", suffix=".urdf")
+        with os.fdopen(fd, "w") as f:
+            f.write(pioneer_urdf(rover))
+        self.robot_id = -1
+        self._wheel_joints: list[int] = []
+        self._command = np.zeros(4)
+        self.reset(*world.start, world.start_yaw)
+
+    # ---- world -----------------------------------------------------------------------------
+    def _load_terrain(self) -> int:
+        bc, w = self._bc, self.world
+        ny, nx = w.heights.shape
+        shape = bc.createCollisionShape(
+            pybullet.GEOM_HEIGHTFIELD,
+            meshScale=[w.resolution, w.resolution, 1.0],
+            heightfieldData=w.heights.ravel().tolist(),  # row j (y) major, column i (x) minor
+            numHeightfieldRows=nx,
+            numHeightfieldColumns=ny,
+        )
+        x0, x1, y0, y1 = w.bounds
+        # Bullet centres a heightfield on its bounding box: shift it back to world coordinates.
+        z_mid = (float(w.heights.max()) + float(w.heights.min())) / 2
+        body = bc.createMultiBody(0, shape, basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, z_mid])
+        bc.changeDynamics(body, -1, lateralFriction=TERRAIN_FRICTION)
+        return body
+
+    def _load_obstacles(self) -> list[int]:
+        bc, ids = self._bc, []
+        for ob in self.world.obstacles:
+            ground = float(self.world.height_at(ob.x, ob.y))
+            if ob.shape == "sphere":
+                shape = bc.createCollisionShape(pybullet.GEOM_SPHERE, radius=ob.radius)
+                z = ground + 0.4 * ob.radius
+            else:
+                length = ob.height + SINK
+                shape = bc.createCollisionShape(pybullet.GEOM_CYLINDER, radius=ob.radius, height=length)
+                z = ground - SINK + length / 2
+            ids.append(bc.createMultiBody(0, shape, basePosition=[ob.x, ob.y, z]))
+        return ids
+
+    # ---- rover -----------------------------------------------------------------------------
+    def reset(self, x: float, y: float, yaw: float) -> None:
+        """Place a fresh rover at rest at (x, y) facing ``yaw``, wheels just above the ground.
+
+        The rover body is reloaded rather than moved, so no contact state survives from a
+        previous episode and equal command sequences give equal trajectories.
+        """
+        bc, p = self._bc, self.rover
+        if self.robot_id >= 0:
+            bc.removeBody(self.robot_id)
+        z = float(self.world.height_at(x, y)) + p.wheel_radius + p.axle_to_chassis_centre + SPAWN_DROP
+        # Lift by the height change under the wheelbase so no wheel starts inside a slope.
+        corners = self.world.height_at(
+            x + np.array([1, 1, -1, -1]) * p.body_length / 2, y + np.array([1, -1, 1, -1]) * p.body_width / 2
+        )
+        z += max(0.0, float(corners.max()) - float(self.world.height_at(x, y)))
+        self.robot_id = bc.loadURDF(
+            self._urdf_path, [x, y, z], bc.getQuaternionFromEuler([0, 0, yaw]), useFixedBase=False
+        )
+        names = {
+            bc.getJointInfo(self.robot_id, j)[12].decode(): j for j in range(bc.getNumJoints(self.robot_id))
+        }
+        self._wheel_joints = [names[n] for n in WHEEL_LINKS]
+        for link in [-1, *self._wheel_joints]:
+            bc.changeDynamics(self.robot_id, link, lateralFriction=p.wheel_friction)
+        self.command(np.zeros(4))
+        self.steps = 0
+
+    def command(self, wheel_speeds: NDArray[np.float64] | list[float]) -> NDArray[np.float64]:
+        """Set wheel speed targets (FL, FR, RL, RR) [rad/s]; clamped to the speed limit. Returns them."""
+        w = np.clip(
+            np.asarray(wheel_speeds, dtype=np.float64),
+            -self.rover.wheel_speed_limit,
+            self.rover.wheel_speed_limit,
+        )
+        if w.shape != (4,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"wheel speeds must be 4 finite numbers, got {wheel_speeds!r}")
+        self._command = w
+        self._bc.setJointMotorControlArray(
+            self.robot_id,
+            self._wheel_joints,
+            pybullet.VELOCITY_CONTROL,
+            targetVelocities=w.tolist(),
+            forces=[self.rover.wheel_torque_limit] * 4,
+        )
+        return w
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` steps of ``dt``."""
+        for _ in range(n):
+            self._bc.stepSimulation()
+        self.steps += n
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the last reset [s]."""
+        return self.steps * self.dt
+
+    # ---- ground truth ----------------------------------------------------------------------
+    def truth(self) -> RoverTruth:
+        """Ground-truth pose, velocity and wheel speeds."""
+        bc = self._bc
+        pos, quat = bc.getBasePositionAndOrientation(self.robot_id)
+        lin, ang = bc.getBaseVelocity(self.robot_id)
+        r = bc.getMatrixFromQuaternion(quat)  # row-major 3x3: columns are the body axes
+        roll, pitch, _ = bc.getEulerFromQuaternion(quat)
+        wheels = [s[1] for s in bc.getJointStates(self.robot_id, self._wheel_joints)]
+        return RoverTruth(
+            position=np.array(pos),
+            yaw=math.atan2(r[3], r[0]),
+            roll=roll,
+            pitch=pitch,
+            velocity=np.array(lin),
+            yaw_rate=ang[2],
+            wheel_speeds=np.array(wheels),
+            up_z=r[8],
+        )
+
+    def ranges(self) -> NDArray[np.float64]:
+        """True distances [m] seen by the left and right range sensors (max range if nothing)."""
+        bc = self._bc
+        pos, quat = bc.getBasePositionAndOrientation(self.robot_id)
+        r = np.array(bc.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        starts, ends = [], []
+        for sx, sy, sz, syaw in RANGE_SENSOR_POSES:
+            origin = np.array(pos) + r @ np.array([sx, sy, sz])
+            direction = r @ np.array([math.cos(syaw), math.sin(syaw), 0.0])
+            starts.append(origin.tolist())
+            ends.append((origin + RANGE_MAX * direction).tolist())
+        hits = bc.rayTestBatch(starts, ends)
+        out = np.array([RANGE_MAX if h[0] < 0 else h[2] * RANGE_MAX for h in hits])
+        return np.clip(out, RANGE_MIN, RANGE_MAX)
+
+    def obstacle_contact(self) -> bool:
+        """Whether any part of the rover touches an obstacle (the bumper/touch sensor's truth)."""
+        return any(c[2] in self.obstacle_ids for c in self._bc.getContactPoints(bodyA=self.robot_id))
+
+    def close(self) -> None:
+        """Disconnect the physics client and delete the URDF file."""
+        if self._bc is not None:
+            self._bc.disconnect()
+            self._bc = None  # type: ignore[assignment]
+            os.unlink(self._urdf_path)
+
+    def __enter__(self) -> RoverPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,67 @@
+"""Pioneer 3-AT parameters, declared once (plant, URDF, planner and sensors read them)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RoverParams:
+    """Physical parameters of a Pioneer 3-AT class skid-steer rover."""
+
+    body_length: float = 0.508
+    """Overall length [m] (datasheet 50.8 cm)."""
+    body_width: float = 0.497
+    """Overall width over the wheels [m] (datasheet 49.7 cm)."""
+    chassis_length: float = 0.42
+    """Chassis box length [m]."""
+    chassis_width: float = 0.28
+    """Chassis box width between the wheels [m]."""
+    chassis_height: float = 0.18
+    """Chassis box height [m]."""
+    ground_clearance: float = 0.08
+    """Chassis underside above flat ground [m]."""
+    mass: float = 12.0
+    """Total mass [kg] (chassis plus four wheels)."""
+    wheel_mass: float = 0.5
+    """Mass of one wheel [kg]."""
+    wheel_radius: float = 0.11
+    """Wheel radius [m]."""
+    wheel_width: float = 0.095
+    """Tyre width [m]."""
+    track: float = 0.394
+    """Distance between left and right wheel centres [m]."""
+    wheelbase: float = 0.268
+    """Distance between front and rear axles [m]."""
+    wheel_speed_limit: float = 6.4
+    """Largest wheel angular speed the motor driver allows [rad/s]."""
+    wheel_torque_limit: float = 2.0
+    """Largest torque one wheel motor delivers [N m]: climbs 45 % at full speed, slips near 60 %."""
+    wheel_friction: float = 0.9
+    """Tyre-ground Coulomb friction coefficient [-]."""
+    max_grade: float = 0.35
+    """Steepest grade the rover is rated to climb (rise over run) [-]."""
+
+    @property
+    def chassis_mass(self) -> float:
+        """Chassis mass [kg]."""
+        return self.mass - 4 * self.wheel_mass
+
+    @property
+    def axle_to_chassis_centre(self) -> float:
+        """Height of the chassis box centre above the wheel axles [m]."""
+        return self.ground_clearance + self.chassis_height / 2 - self.wheel_radius
+
+    @property
+    def radius(self) -> float:
+        """Circumscribed footprint radius [m]: obstacles are inflated by this for planning."""
+        return math.hypot(self.body_length / 2, self.body_width / 2)
+
+    @property
+    def max_slope(self) -> float:
+        """max_grade as an angle [rad]."""
+        return math.atan(self.max_grade)
+
+
+PIONEER_3AT = RoverParams()

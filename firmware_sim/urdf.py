@@ -1,0 +1,62 @@
+"""The Pioneer 3-AT URDF, written from :class:`RoverParams` (one source for every dimension)."""
+
+from __future__ import annotations
+
+from firmware_sim.rover import PIONEER_3AT, RoverParams
+
+WHEEL_LINKS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
+"""Wheel link names, in the action table's order (FL, FR, RL, RR)."""
+
+
+def _box_inertia(m: float, x: float, y: float, z: float) -> str:
+    return (
+        f'<inertia ixx="{m * (y * y + z * z) / 12:.6f}" iyy="{m * (x * x + z * z) / 12:.6f}" '
+        f'izz="{m * (x * x + y * y) / 12:.6f}" ixy="0" ixz="0" iyz="0"/>'
+    )
+
+
+def _wheel_inertia(m: float, r: float, w: float) -> str:
+    # cylinder about its own axis (here the link's y axis after the visual/collision rotation)
+    i_axis = m * r * r / 2
+    i_other = m * (3 * r * r + w * w) / 12
+    return f'<inertia ixx="{i_other:.6f}" iyy="{i_axis:.6f}" izz="{i_other:.6f}" ixy="0" ixz="0" iyz="0"/>'
+
+
+def pioneer_urdf(p: RoverParams = PIONEER_3AT) -> str:
+    """URDF text of a 4-wheel skid-steer Pioneer 3-AT: a chassis box and four driven wheels.
+
+    Wheels look like cylinders but collide as spheres of the wheel radius: a sphere touches the
+    heightfield's triangles at one point, which PyBullet resolves 3.3x faster than a cylinder
+    (19,000 vs 5,800 physics steps/s measured here) with the same speed, climbing and
+    skid-steer turning within a few per cent.
+    """
+    lx, ly, lz = p.chassis_length, p.chassis_width, p.chassis_height
+    box = f'<box size="{lx} {ly} {lz}"/>'
+    cyl = f'<cylinder radius="{p.wheel_radius}" length="{p.wheel_width}"/>'
+    parts = [
+        '<?xml version="1.0"?>',
+        '<robot name="pioneer3at">',
+        '  <link name="base_link">',
+        f'    <inertial><origin xyz="0 0 0"/><mass value="{p.chassis_mass}"/>'
+        f"{_box_inertia(p.chassis_mass, lx, ly, lz)}</inertial>",
+        f"    <visual><geometry>{box}</geometry></visual>",
+        f"    <collision><geometry>{box}</geometry></collision>",
+        "  </link>",
+    ]
+    z = -p.axle_to_chassis_centre
+    for name, sx, sy in zip(WHEEL_LINKS, (1, 1, -1, -1), (1, -1, 1, -1), strict=True):
+        x, y = sx * p.wheelbase / 2, sy * p.track / 2
+        parts += [
+            f'  <link name="{name}">',
+            f'    <inertial><origin xyz="0 0 0"/><mass value="{p.wheel_mass}"/>'
+            f"{_wheel_inertia(p.wheel_mass, p.wheel_radius, p.wheel_width)}</inertial>",
+            f'    <visual><origin rpy="1.5707963 0 0"/><geometry>{cyl}</geometry></visual>',
+            f'    <collision><geometry><sphere radius="{p.wheel_radius}"/></geometry></collision>',
+            "  </link>",
+            f'  <joint name="{name}_joint" type="continuous">',
+            f'    <parent link="base_link"/><child link="{name}"/>',
+            f'    <origin xyz="{x:.4f} {y:.4f} {z:.4f}"/><axis xyz="0 1 0"/>',
+            "  </joint>",
+        ]
+    parts.append("</robot>")
+    return "\n".join(parts) + "\n"

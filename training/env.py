@@ -1,0 +1,238 @@
+"""Gymnasium environment: the Pioneer 3-AT driving to a goal across an off-road world.
+
+## Description
+The rover starts at the world's default start, facing the goal, and must reach the goal with
+as little ECEM energy as possible (paper Sec. 3). One step is one policy decision: the chosen
+wheel speeds are held for DECISION_DT = 0.1 s, i.e. 24 PyBullet steps at 240 Hz.
+
+## Action space
+``Discrete(6)``, the action table of paper Eq 12 (:mod:`controller.actions`), wheel speeds
+(FL, FR, RL, RR) with v_max = 6.0 rad/s:
+
+| action | name         | wheels                    |
+|--------|--------------|---------------------------|
+| 0      | forward      | ( v,   v,   v,   v  )     |
+| 1      | half_forward | ( v/2, v/2, v/2, v/2)     |
+| 2      | left_spin    | (-v,   v,  -v,   v  )     |
+| 3      | slow_left    | ( v/4, v/2, v/4, v/2)     |
+| 4      | right_spin   | ( v,  -v,   v,  -v  )     |
+| 5      | slow_right   | ( v/2, v/4, v/2, v/4)     |
+
+## Observation space
+``Box(0, 1, (8,), float32)``, the state of paper Eq 11 built by
+:func:`controller.state.build_observation` from the *noisy* sensors (GPS at 5 Hz, held between
+fixes; compass, distance sensors at every step); see that module for the table of entries.
+
+## Rewards
+Paper Eqs 13-20, :mod:`training.reward`. ``info["reward_terms"]`` holds the seven terms.
+
+## Starting state
+Default start of the world, at rest, facing the goal; with ``start_jitter`` the position and
+heading are perturbed uniformly by up to (start_jitter_m, start_jitter_yaw) from the seeded
+``np_random``. The rover is let settle for SETTLE_STEPS physics steps before the first observation.
+
+## Episode end
+Terminated: the goal is reached (planar distance < goal_radius, outcome "goal"), the bumper
+touches an obstacle ("collision"), the rover tips over ("tipped") or leaves the world
+("out_of_bounds"). Truncated: t_max steps without termination ("timeout").
+
+## Info
+``energy`` (this step's ECEM energy over the true path) [u], ``energy_total`` [u],
+``path_length`` [m] (3-D, true path), ``goal_dist`` [m], ``outcome``, ``position`` (true x, y, z),
+``reward_terms``.
+
+## Arguments
+``world`` ("desert" | "forest" | "rocky"), ``world_seed`` (None = the default world),
+``config`` (:class:`EnvConfig`), ``reward`` (:class:`training.reward.RewardConfig`),
+``noise`` (:class:`firmware_sim.sensors.SensorNoise`).
+
+## Version history
+* v0: first release.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.actions import N_ACTIONS, is_abrupt_switch, wheel_speeds
+from controller.energy import segment_energy
+from controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
+from firmware_sim.plant import RoverPlant
+from firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
+from firmware_sim.world import World
+from firmware_sim.worldgen import make_world
+from protocol.timing import DECISION_HZ, GPS_HZ, PHYSICS_STEPS_PER_DECISION
+from training.reward import RewardConfig, reward_terms
+
+SETTLE_STEPS = 48
+"""Physics steps the rover rests on the ground after a reset (0.2 s)."""
+DECISIONS_PER_GPS_FIX = round(DECISION_HZ / GPS_HZ)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Episode settings."""
+
+    t_max: int = 600
+    """Step limit (60 s; the default routes need about 25 s at full speed)."""
+    goal_radius: float = 0.5
+    """Planar distance to the goal that counts as reached [m]."""
+    start_jitter_m: float = 0.0
+    """Largest start position perturbation per axis [m]."""
+    start_jitter_yaw: float = 0.0
+    """Largest start heading perturbation [rad]."""
+    tip_up_z: float = 0.5
+    """The rover has tipped over when its up axis' z component falls below this (60 deg)."""
+    edge_margin: float = 0.3
+    """Leaving the world: the chassis centre closer than this to the edge [m]."""
+
+
+class EconavEnv(gym.Env[NDArray[np.float32], int]):
+    """The paper's energy-aware navigation task on one world (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(
+        self,
+        world: str | World = "desert",
+        world_seed: int | None = None,
+        config: EnvConfig | None = None,
+        reward: RewardConfig | None = None,
+        noise: SensorNoise | None = None,
+    ) -> None:
+        self.world = world if isinstance(world, World) else make_world(world, world_seed)
+        self.config = config or EnvConfig()
+        self.reward_config = reward or RewardConfig()
+        self.noise = noise or SensorNoise()
+        x0, x1, y0, y1 = self.world.bounds
+        self.obs_spec = ObservationSpec(x_min=x0, y_min=y0, size_x=x1 - x0, size_y=y1 - y0)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.plant = RoverPlant(self.world)
+        self.goal = self.world.goal
+        g = self.world.goal
+        s = self.world.start
+        self.optimal_length = math.dist(
+            (s[0], s[1], float(self.world.height_at(*s))), (g[0], g[1], float(self.world.height_at(*g)))
+        )
+        self._slope = SlopeEstimator()
+        self._sensors: SensorSuite | None = None
+        self._fix = GpsFix(0.0, 0.0, 0.0)
+        self._steps = 0
+
+    # ---- gymnasium API ---------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        cfg, rng = self.config, self.np_random
+        x, y = self.world.start
+        yaw = self.world.start_yaw
+        if cfg.start_jitter_m > 0:
+            x += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
+            y += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
+        if cfg.start_jitter_yaw > 0:
+            yaw += float(rng.uniform(-cfg.start_jitter_yaw, cfg.start_jitter_yaw))
+        self.plant.reset(x, y, yaw)
+        self.plant.step(SETTLE_STEPS)
+        self._sensors = SensorSuite(self.plant, self.noise, rng)
+        self._slope.reset()
+        self._steps = 0
+        self._prev_action: int | None = None
+        self._energy_total = 0.0
+        self._path_length = 0.0
+        self._position = self.plant.truth().position
+        self._take_fix()
+        obs, _ = self._observe()
+        return obs, self._info(0.0, "running", {})
+
+    def step(self, action: int) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        if self._sensors is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.action_space.contains(action):
+            raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
+        a = int(action)
+        self.plant.command(wheel_speeds(a))
+        self.plant.step(PHYSICS_STEPS_PER_DECISION)
+        self._steps += 1
+        truth = self.plant.truth()
+        energy = segment_energy(self._position, truth.position)
+        self._path_length += float(np.linalg.norm(truth.position - self._position))
+        self._energy_total += energy
+        self._position = truth.position
+        if self._steps % DECISIONS_PER_GPS_FIX == 0:
+            self._take_fix()
+        obs, prox = self._observe()
+
+        cfg = self.config
+        goal_dist = math.hypot(self.goal[0] - truth.position[0], self.goal[1] - truth.position[1])
+        if goal_dist < cfg.goal_radius:
+            outcome = "goal"
+        elif self._sensors.bumper():
+            outcome = "collision"
+        elif truth.up_z < cfg.tip_up_z:
+            outcome = "tipped"
+        elif not self.world.contains(truth.position[0], truth.position[1], cfg.edge_margin):
+            outcome = "out_of_bounds"
+        elif self._steps >= cfg.t_max:
+            outcome = "timeout"
+        else:
+            outcome = "running"
+        terms = reward_terms(
+            self.reward_config,
+            energy=energy,
+            goal_dist=goal_dist,
+            path_length=self._path_length,
+            optimal_length=self.optimal_length,
+            abrupt=is_abrupt_switch(self._prev_action, a),
+            step=self._steps,
+            t_max=cfg.t_max,
+            max_proximity=prox,
+            reached=outcome == "goal",
+            failed=outcome in ("collision", "tipped", "out_of_bounds"),
+        )
+        self._prev_action = a
+        terminated = outcome not in ("running", "timeout")
+        truncated = outcome == "timeout"
+        return obs, float(sum(terms.values())), terminated, truncated, self._info(energy, outcome, terms)
+
+    def close(self) -> None:
+        self.plant.close()
+
+    # ---- internals -------------------------------------------------------------------------
+    def _take_fix(self) -> None:
+        assert self._sensors is not None
+        self._fix = self._sensors.gps()
+        self._slope.update(self._fix.x, self._fix.y, self._fix.z)
+
+    def _observe(self) -> tuple[NDArray[np.float32], float]:
+        assert self._sensors is not None
+        ranges = self._sensors.ranges()
+        obs = build_observation(
+            (self._fix.x, self._fix.y),
+            self.goal,
+            (float(ranges[0]), float(ranges[1])),
+            self._sensors.compass(),
+            self._slope.slope,
+            self.obs_spec,
+        )
+        return obs, float(proximity(ranges, self.obs_spec).max())
+
+    def _info(self, energy: float, outcome: str, terms: dict[str, float]) -> dict[str, Any]:
+        p = self._position
+        return {
+            "energy": energy,
+            "energy_total": self._energy_total,
+            "path_length": self._path_length,
+            "goal_dist": math.hypot(self.goal[0] - p[0], self.goal[1] - p[1]),
+            "outcome": outcome,
+            "position": (float(p[0]), float(p[1]), float(p[2])),
+            "steps": self._steps,
+            "reward_terms": terms,
+        }

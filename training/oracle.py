@@ -1,0 +1,192 @@
+"""The energy-optimal reference planner: Dijkstra on the world's grid with ECEM edge costs.
+
+The graph has a node per grid point the rover may occupy (outside every obstacle footprint
+grown by the rover's circumscribed radius) and a directed edge to each neighbour in a
+16-neighbourhood (the 8 king moves and the 8 knight moves, so routes are not bound to
+multiples of 45 degrees). An edge is dropped when its grade |dz| / planar exceeds the rover's
+rated climb (35 %), in either direction.
+
+* Minimum-energy route: edge cost = ECEM energy E (Eqs 6-10) + TIE_BREAK * D. Level ground
+  costs 0 in the literal model, so many routes tie; the tiny length term picks the shortest of
+  them and changes the energy optimum by at most TIE_BREAK * (route length), < 1e-4 u here.
+* Shortest route: edge cost = D, the 3-D length.
+
+Both routes are reported with their ECEM energy and 3-D length, recomputed along the route.
+Note that the true continuous optimum can only be lower than a grid route's energy, and that
+on a steady climb the optimum zig-zags: ECEM per metre of height, (beta / sin beta) * eta_us /
+(pi/4), falls as the slope flattens, so switchbacks save energy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from controller.energy import PAPER, EcemParams, energy_from_deltas, segment_energies
+from firmware_sim.rover import PIONEER_3AT, RoverParams
+from firmware_sim.world import World
+
+KING: Final[tuple[tuple[int, int], ...]] = (
+    (1, 0),
+    (0, 1),
+    (-1, 0),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+)
+KNIGHT: Final[tuple[tuple[int, int], ...]] = (
+    (2, 1),
+    (1, 2),
+    (-1, 2),
+    (-2, 1),
+    (-2, -1),
+    (-1, -2),
+    (1, -2),
+    (2, -1),
+)
+NEIGHBOURS_16: Final = KING + KNIGHT
+TIE_BREAK: Final[float] = 1e-6
+"""Length term of the minimum-energy edge cost [u/m]."""
+
+
+class NoRouteError(RuntimeError):
+    """Raised when no drivable route joins the start and the goal."""
+
+
+@dataclass(frozen=True)
+class Route:
+    """A planned route."""
+
+    points: NDArray[np.float64]
+    """(N, 3) grid points x, y, z [m] from start to goal."""
+    energy: float
+    """ECEM energy along the route [u]."""
+    length: float
+    """3-D length [m]."""
+
+    @property
+    def planar_length(self) -> float:
+        """Length projected on the ground plane [m]."""
+        return float(np.hypot(*np.diff(self.points[:, :2], axis=0).T).sum())
+
+
+@dataclass(frozen=True)
+class OracleResult:
+    """The two reference routes for one start and goal."""
+
+    min_energy: Route
+    shortest: Route
+
+
+@dataclass(frozen=True)
+class GridGraph:
+    """Directed edges of the drivable grid (node = j * nx + i)."""
+
+    src: NDArray[np.int64]
+    dst: NDArray[np.int64]
+    length: NDArray[np.float64]
+    """D per edge [m]."""
+    energy: NDArray[np.float64]
+    """ECEM E per edge [u]."""
+    n_nodes: int
+
+
+def build_graph(
+    world: World,
+    rover: RoverParams = PIONEER_3AT,
+    params: EcemParams = PAPER,
+    neighbours: tuple[tuple[int, int], ...] = NEIGHBOURS_16,
+) -> GridGraph:
+    """Every drivable edge of ``world``'s grid with its length and ECEM energy (vectorised)."""
+    h = world.heights
+    ny, nx = h.shape
+    free = ~world.obstacle_mask(inflate=rover.radius)
+    jj, ii = np.mgrid[0:ny, 0:nx]
+    srcs, dsts, lengths, energies = [], [], [], []
+    for di, dj in neighbours:
+        i2, j2 = ii + di, jj + dj
+        ok = (i2 >= 0) & (i2 < nx) & (j2 >= 0) & (j2 < ny)
+        i1, j1, i2, j2 = ii[ok], jj[ok], i2[ok], j2[ok]
+        keep = free[j1, i1] & free[j2, i2]
+        i1, j1, i2, j2 = i1[keep], j1[keep], i2[keep], j2[keep]
+        planar = np.full(i1.shape, math.hypot(di, dj) * world.resolution)
+        dz = h[j2, i2] - h[j1, i1]
+        drivable = np.abs(dz) <= rover.max_grade * planar
+        planar, dz = planar[drivable], dz[drivable]
+        length, _, energy = energy_from_deltas(planar, dz, params)
+        srcs.append((j1 * nx + i1)[drivable])
+        dsts.append((j2 * nx + i2)[drivable])
+        lengths.append(length)
+        energies.append(energy)
+    return GridGraph(
+        src=np.concatenate(srcs),
+        dst=np.concatenate(dsts),
+        length=np.concatenate(lengths),
+        energy=np.concatenate(energies),
+        n_nodes=nx * ny,
+    )
+
+
+def _node(world: World, xy: tuple[float, float]) -> int:
+    nx = world.heights.shape[1]
+    if not world.contains(*xy):
+        raise NoRouteError(f"point {xy} lies outside the world {world.bounds}")
+    i = round((xy[0] - world.x_min) / world.resolution)
+    j = round((xy[1] - world.y_min) / world.resolution)
+    return j * nx + i
+
+
+def _route(
+    world: World, graph: GridGraph, cost: NDArray[np.float64], start: int, goal: int, params: EcemParams
+) -> Route:
+    matrix = csr_matrix((cost, (graph.src, graph.dst)), shape=(graph.n_nodes, graph.n_nodes))
+    dist, pred = dijkstra(matrix, directed=True, indices=start, return_predecessors=True)
+    if not math.isfinite(dist[goal]):
+        raise NoRouteError("no drivable route joins the start and the goal")
+    nodes = [goal]
+    while nodes[-1] != start:
+        nodes.append(int(pred[nodes[-1]]))
+    nodes.reverse()
+    nx = world.heights.shape[1]
+    idx = np.array(nodes)
+    j, i = idx // nx, idx % nx
+    points = np.column_stack(
+        [world.x_min + i * world.resolution, world.y_min + j * world.resolution, world.heights[j, i]]
+    )
+    seg = segment_energies(points, params)
+    return Route(points=points, energy=seg.total_energy, length=seg.total_length)
+
+
+def plan(
+    world: World,
+    start: tuple[float, float] | None = None,
+    goal: tuple[float, float] | None = None,
+    rover: RoverParams = PIONEER_3AT,
+    params: EcemParams = PAPER,
+    neighbours: tuple[tuple[int, int], ...] = NEIGHBOURS_16,
+) -> OracleResult:
+    """Minimum-energy and shortest routes from ``start`` to ``goal`` (default: the world's).
+
+    Raises:
+        NoRouteError: the start or goal is not drivable, or no drivable route joins them.
+    """
+    graph = build_graph(world, rover, params, neighbours)
+    s = _node(world, start or world.start)
+    g = _node(world, goal or world.goal)
+    for name, node in (("start", s), ("goal", g)):
+        if not np.any(graph.src == node):
+            raise NoRouteError(
+                f"the {name} is not drivable (inside an inflated obstacle or on a too-steep cell)"
+            )
+    return OracleResult(
+        min_energy=_route(world, graph, graph.energy + TIE_BREAK * graph.length, s, g, params),
+        shortest=_route(world, graph, graph.length, s, g, params),
+    )

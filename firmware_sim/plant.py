@@ -34,10 +34,18 @@ SINK = 0.15
 """Depth cylinder obstacles are sunk into the terrain so slopes leave no gap [m]."""
 
 RANGE_SENSOR_POSES: tuple[tuple[float, float, float, float], ...] = (
-    (0.26, 0.12, 0.0, math.radians(15.0)),
-    (0.26, -0.12, 0.0, math.radians(-15.0)),
+    (0.21, 0.12, 0.0, 0.0),
+    (0.21, -0.12, 0.0, 0.0),
 )
-"""(x, y, z, yaw) of the left and right distance sensors in the chassis frame [m, rad]."""
+"""(x, y, z, yaw) of the left and right distance sensors in the chassis frame [m, rad].
+
+Both sit on the chassis front face and look straight ahead, 0.24 m apart: anything at least
+0.24 m wide dead ahead is seen by one of them; the bumper covers the rest of the body."""
+WORLD_GROUP = 0b01
+"""Collision group of terrain and obstacles."""
+ROVER_GROUP = 0b10
+"""Collision group of the rover's links: they collide with the world, and the rover's own
+range-sensor rays (mask WORLD_GROUP) pass through them."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +108,7 @@ class RoverPlant:
         z_mid = (float(w.heights.max()) + float(w.heights.min())) / 2
         body = bc.createMultiBody(0, shape, basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, z_mid])
         bc.changeDynamics(body, -1, lateralFriction=TERRAIN_FRICTION)
+        bc.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, WORLD_GROUP | ROVER_GROUP)
         return body
 
     def _load_obstacles(self) -> list[int]:
@@ -113,7 +122,9 @@ class RoverPlant:
                 length = ob.height + SINK
                 shape = bc.createCollisionShape(pybullet.GEOM_CYLINDER, radius=ob.radius, height=length)
                 z = ground - SINK + length / 2
-            ids.append(bc.createMultiBody(0, shape, basePosition=[ob.x, ob.y, z]))
+            body = bc.createMultiBody(0, shape, basePosition=[ob.x, ob.y, z])
+            bc.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, WORLD_GROUP | ROVER_GROUP)
+            ids.append(body)
         return ids
 
     # ---- rover -----------------------------------------------------------------------------
@@ -141,6 +152,7 @@ class RoverPlant:
         self._wheel_joints = [names[n] for n in WHEEL_LINKS]
         for link in [-1, *self._wheel_joints]:
             bc.changeDynamics(self.robot_id, link, lateralFriction=p.wheel_friction)
+            bc.setCollisionFilterGroupMask(self.robot_id, link, ROVER_GROUP, WORLD_GROUP)
         self.command(np.zeros(4))
         self.steps = 0
 
@@ -205,7 +217,7 @@ class RoverPlant:
             direction = r @ np.array([math.cos(syaw), math.sin(syaw), 0.0])
             starts.append(origin.tolist())
             ends.append((origin + RANGE_MAX * direction).tolist())
-        hits = bc.rayTestBatch(starts, ends)
+        hits = bc.rayTestBatch(starts, ends, collisionFilterMask=WORLD_GROUP)
         out = np.array([RANGE_MAX if h[0] < 0 else h[2] * RANGE_MAX for h in hits])
         return np.clip(out, RANGE_MIN, RANGE_MAX)
 

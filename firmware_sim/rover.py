@@ -37,7 +37,8 @@ class RoverParams:
     wheel_speed_limit: float = 6.4
     """Largest wheel angular speed the motor driver allows [rad/s]."""
     wheel_torque_limit: float = 2.0
-    """Largest torque one wheel motor delivers [N m]: climbs 45 % at full speed, slips near 60 %."""
+    """Largest torque one wheel motor delivers [N m]. From a standstill the rover climbs its rated
+    35 % grade at ~0.35 m/s with ~50 % wheel slip and slides back on 50 % (tests/test_plant.py)."""
     wheel_friction: float = 0.9
     """Tyre-ground Coulomb friction coefficient [-]."""
     max_grade: float = 0.35

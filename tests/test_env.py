@@ -1,0 +1,159 @@
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import training
+from firmware_sim.world import Obstacle, World
+from training.env import EconavEnv, EnvConfig
+
+
+def flat_world(obstacles=(), start=(-5.0, 0.0), goal=(5.0, 0.0)):
+    return World("flat", 0, np.zeros((201, 201)), 0.1, -10.0, -10.0, tuple(obstacles), start, goal)
+
+
+@pytest.mark.parametrize("env_id", list(training.ENV_IDS.values()))
+def test_registered_envs_pass_check_env(env_id):
+    env = gym.make(env_id)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+        assert env.observation_space.shape == (8,)
+        assert env.action_space.n == 6
+    finally:
+        env.close()
+
+
+def rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rewards = []
+    for a in actions:
+        obs, r, term, trunc, _ = env.step(a)
+        out.append(obs)
+        rewards.append(r)
+        if term or trunc:
+            break
+    return np.array(out), np.array(rewards)
+
+
+def test_one_seed_gives_identical_rollouts():
+    actions = [0] * 20 + [2] * 5 + [3] * 10 + [0] * 15
+    cfg = EnvConfig(start_jitter_m=0.2, start_jitter_yaw=0.3)
+    a, b = EconavEnv("rocky", config=cfg), EconavEnv("rocky", config=cfg)
+    try:
+        obs_a, rew_a = rollout(a, 11, actions)
+        obs_b, rew_b = rollout(b, 11, actions)
+        np.testing.assert_array_equal(obs_a, obs_b)
+        np.testing.assert_array_equal(rew_a, rew_b)
+        # the same env again, after other episodes, repeats itself too
+        rollout(a, 3, [4] * 30)
+        obs_c, rew_c = rollout(a, 11, actions)
+        np.testing.assert_array_equal(obs_a, obs_c)
+        np.testing.assert_array_equal(rew_a, rew_c)
+        obs_d, _ = rollout(b, 12, actions)
+        assert not np.array_equal(obs_a, obs_d)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_info_reports_energy_length_and_outcome():
+    env = EconavEnv("desert")
+    try:
+        env.reset(seed=0)
+        total = 0.0
+        for _ in range(30):
+            _, reward, term, trunc, info = env.step(0)
+            total += info["energy"]
+            assert reward == pytest.approx(sum(info["reward_terms"].values()))
+        assert info["energy_total"] == pytest.approx(total)
+        assert info["path_length"] == pytest.approx(30 * 0.1 * 0.66, rel=0.25)
+        assert info["outcome"] == "running" and not term and not trunc
+        assert set(info["reward_terms"]) == {"r_e", "r_g", "r_d", "r_p", "r_s", "r_t", "r_o"}
+    finally:
+        env.close()
+
+
+def test_reaching_the_goal_terminates_with_the_goal_reward():
+    env = EconavEnv(flat_world(start=(0.0, 0.0), goal=(1.2, 0.0)))
+    try:
+        env.reset(seed=0)
+        for _ in range(40):
+            _, reward, term, trunc, info = env.step(0)
+            if term:
+                break
+        assert term and not trunc and info["outcome"] == "goal"
+        assert info["reward_terms"]["r_g"] == 1000.0
+        assert info["reward_terms"]["r_t"] > 0.0
+    finally:
+        env.close()
+
+
+def test_collision_terminates_with_the_penalty():
+    env = EconavEnv(flat_world([Obstacle(1.0, 0.0, 0.25, 1.0)], start=(0.0, 0.0), goal=(5.0, 0.0)))
+    try:
+        env.reset(seed=0)
+        prox_seen = False
+        for _ in range(40):
+            obs, _, term, _, info = env.step(0)
+            prox_seen |= info["reward_terms"]["r_o"] < 0
+            if term:
+                break
+        assert term and info["outcome"] == "collision"
+        assert info["reward_terms"]["r_g"] == -500.0
+        assert prox_seen and obs[1] > 0.75  # the distance sensors saw it coming
+    finally:
+        env.close()
+
+
+def test_truncated_at_t_max():
+    env = EconavEnv(flat_world(), config=EnvConfig(t_max=5))
+    try:
+        env.reset(seed=0)
+        for i in range(5):
+            _, _, term, trunc, info = env.step(2)
+            assert not term
+            assert trunc == (i == 4)
+        assert info["outcome"] == "timeout"
+    finally:
+        env.close()
+
+
+def test_leaving_the_world_fails():
+    env = EconavEnv(flat_world(start=(9.0, 0.0), goal=(-5.0, 0.0)))
+    try:
+        env.reset(seed=0)
+        env.plant.reset(9.0, 0.0, 0.0)  # facing the edge
+        for _ in range(30):
+            _, _, term, _, info = env.step(0)
+            if term:
+                break
+        assert info["outcome"] == "out_of_bounds"
+    finally:
+        env.close()
+
+
+def test_bad_action_and_step_before_reset():
+    env = EconavEnv(flat_world())
+    try:
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step(0)
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="invalid action 7"):
+            env.step(7)
+    finally:
+        env.close()
+
+
+def test_observation_follows_the_sensors():
+    env = EconavEnv(flat_world(start=(-5.0, 0.0), goal=(5.0, 0.0)))
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs[0] == pytest.approx(10.0 / (20 * math.sqrt(2)), abs=0.01)
+        assert obs[3] == pytest.approx(0.25, abs=0.01) and obs[4] == pytest.approx(0.5, abs=0.01)
+        assert obs[5] == pytest.approx(1.0, abs=0.01)  # facing +x
+        assert obs[7] == pytest.approx(0.5)  # level
+    finally:
+        env.close()

@@ -1,0 +1,134 @@
+import math
+
+import numpy as np
+import pytest
+
+from controller.actions import wheel_speeds
+from firmware_sim.plant import RoverPlant
+from firmware_sim.sensors import NOISELESS, SensorNoise, SensorSuite
+from firmware_sim.world import Obstacle, World
+from protocol.timing import PHYSICS_HZ
+
+
+def ramp_world(grade, obstacles=()):
+    xs = np.linspace(-10, 10, 201)
+    h = np.tile(np.maximum(xs + 8.0, 0.0) * grade, (201, 1))  # flat for x < -8, then the ramp
+    return World("ramp", 0, h, 0.1, -10.0, -10.0, tuple(obstacles), (-9.0, 0.0), (9.0, 0.0))
+
+
+def drive(plant, action, seconds):
+    plant.command(wheel_speeds(action))
+    plant.step(round(seconds * PHYSICS_HZ))
+    return plant.truth()
+
+
+@pytest.fixture
+def flat():
+    with RoverPlant(ramp_world(0.0)) as plant:
+        plant.reset(0.0, 0.0, 0.0)
+        plant.step(48)
+        yield plant
+
+
+def test_heightfield_matches_the_world_model():
+    w = ramp_world(0.3)
+    with RoverPlant(w) as plant:
+        for x, y in [(-9.0, 3.0), (-2.0, -4.0), (5.5, 7.0)]:
+            hit = plant._bc.rayTest([x, y, 20.0], [x, y, -20.0])[0]
+            assert hit[3][2] == pytest.approx(float(w.height_at(x, y)), abs=1e-3)
+
+
+def test_full_forward_drives_at_wheel_speed_times_radius(flat):
+    t0 = flat.truth()
+    t1 = drive(flat, 0, 3.0)
+    speed = (t1.position[0] - t0.position[0]) / 3.0
+    assert speed == pytest.approx(6.0 * 0.11, rel=0.05)
+    assert abs(t1.position[1]) < 0.05
+    np.testing.assert_allclose(t1.wheel_speeds, 6.0, atol=0.2)
+
+
+@pytest.mark.parametrize("action, sign, least_deg", [(2, 1, 30), (4, -1, 30), (3, 1, 2), (5, -1, 2)])
+def test_turn_actions_turn_the_right_way(flat, action, sign, least_deg):
+    # skid steering scrubs: a spin turns ~55 deg/s (kinematics alone: 190), a slow turn ~2.5 deg/s
+    yaw0 = flat.truth().yaw
+    t = drive(flat, action, 1.0)
+    turned = math.remainder(t.yaw - yaw0, 2 * math.pi)
+    assert sign * turned > math.radians(least_deg)
+
+
+def test_spin_turns_in_place(flat):
+    p0 = flat.truth().position
+    t = drive(flat, 2, 2.0)
+    assert np.linalg.norm(t.position[:2] - p0[:2]) < 0.05
+
+
+def test_climbs_its_rated_grade_but_slips_on_a_much_steeper_one():
+    # from a standstill on the slope: load moves to the rear wheels, which slip
+    speeds = {}
+    for grade in (0.35, 0.8):
+        with RoverPlant(ramp_world(grade)) as plant:
+            plant.reset(-7.0, 0.0, 0.0)  # on the ramp
+            plant.step(48)
+            x0 = plant.truth().position[0]
+            t = drive(plant, 0, 3.0)
+            speeds[grade] = (t.position[0] - x0) / 3.0
+            slip = 1.0 - speeds[grade] / (t.wheel_speeds.mean() * 0.11)
+            if grade == 0.8:
+                assert slip > 0.5  # the wheels spin, the rover hardly moves
+    assert speeds[0.35] > 0.25
+    assert speeds[0.8] < 0.0  # slides back down
+
+
+def test_motion_is_continuous_never_teleports(flat):
+    flat.command(wheel_speeds(0))
+    last = flat.truth().position
+    for _ in range(240):
+        flat.step(1)
+        now = flat.truth().position
+        assert np.linalg.norm(now - last) < 0.7 / PHYSICS_HZ * 1.5
+        last = now
+
+
+def test_range_sensors_see_an_obstacle_ahead():
+    w = ramp_world(0.0, [Obstacle(1.5, 0.0, 0.3, 1.0)])
+    with RoverPlant(w) as plant:
+        plant.reset(0.0, 0.0, 0.0)
+        plant.step(10)
+        left, right = plant.ranges()
+        # sensors on the front face, 0.21 m ahead of the centre: expect 1.5 - 0.27 - 0.21 m
+        assert left == pytest.approx(1.5 - math.sqrt(0.3**2 - 0.12**2) - 0.21, abs=0.02)
+        assert right == pytest.approx(left, abs=0.01)
+        plant.reset(0.0, 0.0, math.pi)  # facing away: nothing within range
+        plant.step(10)
+        np.testing.assert_allclose(plant.ranges(), 2.0)
+
+
+def test_bumper_detects_a_collision():
+    w = ramp_world(0.0, [Obstacle(1.0, 0.0, 0.2, 1.0)])
+    with RoverPlant(w) as plant:
+        plant.reset(0.0, 0.0, 0.0)
+        plant.step(10)
+        assert not plant.obstacle_contact()
+        drive(plant, 0, 1.5)
+        assert plant.obstacle_contact()
+
+
+def test_commands_are_clamped_and_checked(flat):
+    np.testing.assert_allclose(flat.command([10, -10, 1, 0]), [6.4, -6.4, 1, 0])
+    with pytest.raises(ValueError):
+        flat.command([1, 2, 3])
+    with pytest.raises(ValueError):
+        flat.command([1, 2, 3, math.nan])
+
+
+def test_sensor_noise_is_seeded_and_centred(flat):
+    noise = SensorNoise()
+    a = SensorSuite(flat, noise, np.random.default_rng(4))
+    b = SensorSuite(flat, noise, np.random.default_rng(4))
+    assert a.gps() == b.gps()
+    fixes = np.array([[f.x, f.y, f.z] for f in (a.gps() for _ in range(400))])
+    truth = flat.truth().position
+    np.testing.assert_allclose(fixes.mean(axis=0), truth, atol=0.01)
+    assert fixes[:, 0].std() == pytest.approx(noise.gps_xy, rel=0.15)
+    exact = SensorSuite(flat, NOISELESS, np.random.default_rng(0))
+    assert exact.compass() == pytest.approx(flat.truth().yaw)

@@ -41,11 +41,17 @@ RANGE_SENSOR_POSES: tuple[tuple[float, float, float, float], ...] = (
 
 Both sit on the chassis front face and look straight ahead, 0.24 m apart: anything at least
 0.24 m wide dead ahead is seen by one of them; the bumper covers the rest of the body."""
-WORLD_GROUP = 0b01
-"""Collision group of terrain and obstacles."""
-ROVER_GROUP = 0b10
-"""Collision group of the rover's links: they collide with the world, and the rover's own
-range-sensor rays (mask WORLD_GROUP) pass through them."""
+TERRAIN_GROUP = 0b001
+"""Collision group of the terrain; also the group PyBullet gives a ray."""
+ROVER_GROUP = 0b010
+"""Collision group of the rover's links."""
+OBSTACLE_GROUP = 0b100
+"""Collision group of the obstacles."""
+WORLD_MASK = ROVER_GROUP | TERRAIN_GROUP
+"""Mask of terrain and obstacles: they meet the rover and rays, never each other, so the static
+world costs no contact tests against itself (that alone made steps 50x slower)."""
+ROVER_MASK = TERRAIN_GROUP | OBSTACLE_GROUP
+"""Mask of the rover's links, and of its range-sensor rays: rays pass through the rover."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +87,10 @@ class RoverPlant:
         self._bc = BulletClient(connection_mode=pybullet.DIRECT)
         bc = self._bc
         bc.setGravity(0, 0, -9.81)
-        bc.setPhysicsEngineParameter(fixedTimeStep=dt, numSolverIterations=SOLVER_ITERATIONS, numSubSteps=0)
+        # collisionFilterMode 0: a pair collides when (groupA & maskB) and (groupB & maskA)
+        bc.setPhysicsEngineParameter(
+            fixedTimeStep=dt, numSolverIterations=SOLVER_ITERATIONS, numSubSteps=0, collisionFilterMode=0
+        )
         self.terrain_id = self._load_terrain()
         self.obstacle_ids = frozenset(self._load_obstacles())
         fd, self._urdf_path = tempfile.mkstemp(prefix="pioneer3at_", suffix=".urdf")
@@ -108,7 +117,7 @@ class RoverPlant:
         z_mid = (float(w.heights.max()) + float(w.heights.min())) / 2
         body = bc.createMultiBody(0, shape, basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, z_mid])
         bc.changeDynamics(body, -1, lateralFriction=TERRAIN_FRICTION)
-        bc.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, WORLD_GROUP | ROVER_GROUP)
+        bc.setCollisionFilterGroupMask(body, -1, TERRAIN_GROUP, WORLD_MASK)
         return body
 
     def _load_obstacles(self) -> list[int]:
@@ -123,7 +132,7 @@ class RoverPlant:
                 shape = bc.createCollisionShape(pybullet.GEOM_CYLINDER, radius=ob.radius, height=length)
                 z = ground - SINK + length / 2
             body = bc.createMultiBody(0, shape, basePosition=[ob.x, ob.y, z])
-            bc.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, WORLD_GROUP | ROVER_GROUP)
+            bc.setCollisionFilterGroupMask(body, -1, OBSTACLE_GROUP, WORLD_MASK)
             ids.append(body)
         return ids
 
@@ -152,7 +161,7 @@ class RoverPlant:
         self._wheel_joints = [names[n] for n in WHEEL_LINKS]
         for link in [-1, *self._wheel_joints]:
             bc.changeDynamics(self.robot_id, link, lateralFriction=p.wheel_friction)
-            bc.setCollisionFilterGroupMask(self.robot_id, link, ROVER_GROUP, WORLD_GROUP)
+            bc.setCollisionFilterGroupMask(self.robot_id, link, ROVER_GROUP, ROVER_MASK)
         self.command(np.zeros(4))
         self.steps = 0
 
@@ -217,7 +226,7 @@ class RoverPlant:
             direction = r @ np.array([math.cos(syaw), math.sin(syaw), 0.0])
             starts.append(origin.tolist())
             ends.append((origin + RANGE_MAX * direction).tolist())
-        hits = bc.rayTestBatch(starts, ends, collisionFilterMask=WORLD_GROUP)
+        hits = bc.rayTestBatch(starts, ends, collisionFilterMask=ROVER_MASK)
         out = np.array([RANGE_MAX if h[0] < 0 else h[2] * RANGE_MAX for h in hits])
         return np.clip(out, RANGE_MIN, RANGE_MAX)
 

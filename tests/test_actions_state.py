@@ -45,9 +45,7 @@ def test_observation_layout_and_normalisation():
     spec = ObservationSpec()
     obs = build_observation((0.0, -10.0), (3.0, -6.0), (2.0, 0.01), math.pi / 2, math.pi / 8, spec)
     assert obs.dtype == np.float32 and obs.shape == (OBS_SIZE,)
-    np.testing.assert_allclose(
-        obs, [5.0 / spec.dist_scale, 0.0, 1.0, 0.5, 0.0, 0.5, 1.0, 0.75], atol=1e-6
-    )
+    np.testing.assert_allclose(obs, [5.0 / spec.dist_scale, 0.0, 1.0, 0.5, 0.0, 0.5, 1.0, 0.75], atol=1e-6)
 
 
 def test_observation_stays_in_unit_box_and_refuses_nan():

@@ -50,7 +50,7 @@ def test_steep_descent_is_clamped_by_default():
 
 
 def test_steep_descent_can_be_refused():
-    with pytest.raises(SteepDescentError, match="63.4 deg"):
+    with pytest.raises(SteepDescentError, match=r"63\.4 deg"):
         segment_energies([(0, 0, 0), (1, 0, 0), (2, 0, -2.0)], EcemParams(steep_descent="error"))
     # exactly 45 deg down is allowed and costs 0
     assert segment_energy((0, 0, 0), (1, 0, -1.0), EcemParams(steep_descent="error")) == pytest.approx(0.0)

@@ -81,7 +81,7 @@ def test_reaching_the_goal_terminates_with_the_goal_reward():
     try:
         env.reset(seed=0)
         for _ in range(40):
-            _, reward, term, trunc, info = env.step(0)
+            _, _, term, trunc, info = env.step(0)
             if term:
                 break
         assert term and not trunc and info["outcome"] == "goal"

@@ -1,0 +1,60 @@
+import importlib
+import pkgutil
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_onboard_packages_import_no_training_dependencies():
+    code = """
+import importlib, pkgutil, sys
+import controller, protocol
+for pkg in (controller, protocol):
+    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+        importlib.import_module(m.name)
+bad = sorted(m for m in ("torch", "pybullet", "gymnasium", "scipy", "matplotlib") if m in sys.modules)
+print(",".join(bad))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == ""
+
+
+def test_every_module_imports():
+    for pkg_name in ("protocol", "controller", "firmware_sim", "training", "export", "econav"):
+        pkg = importlib.import_module(pkg_name)
+        for m in pkgutil.walk_packages(pkg.__path__, pkg_name + "."):
+            if not m.name.endswith("__main__"):
+                importlib.import_module(m.name)
+
+
+def test_console_script_runs():
+    exe = shutil.which("econav") or str(Path(sys.executable).with_name("econav"))
+    out = subprocess.run([exe, "--help"], capture_output=True, text=True, check=True)
+    assert "energy" in out.stdout and "oracle" in out.stdout and "terrain" in out.stdout
+
+
+def test_ruff_is_clean():
+    ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+    if not Path(ruff).exists():
+        pytest.fail("ruff is not installed: install the [dev] extra")
+    for args in (["check", "."], ["format", "--check", "."]):
+        out = subprocess.run([ruff, *args], capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_terrain_and_oracle_commands_write_pictures(tmp_path):
+    from econav.cli import main
+
+    assert main(["terrain", "--world", "forest", "--seed", "4", "--png", str(tmp_path / "t.png")]) == 0
+    assert (
+        main(["oracle", "--world", "desert", "--png", str(tmp_path / "o.png"), "--csv", str(tmp_path / "r")])
+        == 0
+    )
+    for name in ("t.png", "o.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["energy", str(tmp_path / "r_min_energy.csv")]) == 0

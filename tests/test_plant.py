@@ -132,3 +132,13 @@ def test_sensor_noise_is_seeded_and_centred(flat):
     assert fixes[:, 0].std() == pytest.approx(noise.gps_xy, rel=0.15)
     exact = SensorSuite(flat, NOISELESS, np.random.default_rng(0))
     assert exact.compass() == pytest.approx(flat.truth().yaw)
+
+
+def test_static_world_has_no_contacts_with_itself():
+    # sunk obstacles touch the terrain; with PyBullet's default OR filter they were contact-
+    # tested every step, which made the forest 200x slower
+    w = ramp_world(0.2, [Obstacle(-2.0, 3.0, 0.2, 1.0), Obstacle(2.0, -3.0, 0.2, 1.0, "sphere")])
+    with RoverPlant(w) as plant:
+        plant.step(5)
+        for ob in plant.obstacle_ids:
+            assert plant._bc.getContactPoints(bodyA=plant.terrain_id, bodyB=ob) == ()

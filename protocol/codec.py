@@ -1,0 +1,273 @@
+"""Frame codecs over the DBC (``protocol/econav.dbc``, the one declaration of every frame).
+
+* :class:`FrameEncoder` encodes a frame's physical signal values, filling in the E2E alive
+  counter and CRC of protected frames; :class:`WheelCommandEncoder` also signs the wheel command
+  (SecOC freshness and MAC).
+* :func:`decode` turns bytes back into signal values, raising :class:`DecodeError` (never
+  anything else) for an unknown id or a malformed payload.
+* :class:`FrameChecker` runs the E2E check per received frame id; :class:`WheelCommandReceiver`
+  is the motor driver's gate: E2E, then SecOC, counting every kind of rejection.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import cantools
+import cantools.database
+
+from protocol.e2e import COUNTER_MODULO, USABLE, E2EReceiver, E2EStatus, e2e_crc, protect
+from protocol.secoc import AuthStatus, FreshnessSender, FreshnessVerifier, compute_mac
+
+DBC_PATH = Path(__file__).with_name("econav.dbc")
+
+
+class FrameId(enum.IntEnum):
+    """CAN ids (11 bit) of every frame on the bus, as in the DBC."""
+
+    NMT_COMMAND = 0x000
+    SYNC = 0x080
+    WHEEL_COMMAND = 0x100
+    MOTOR_STATUS = 0x190
+    DRIVER_STATE = 0x290
+    DRIVER_DIAG = 0x390
+    GPS_POSITION = 0x1A0
+    GPS_ALTITUDE = 0x2A0
+    COMPASS = 0x1A1
+    RANGE = 0x1A2
+    HEARTBEAT_CONTROLLER = 0x701
+    HEARTBEAT_SIM = 0x705
+    HEARTBEAT_DRIVER = 0x710
+    HEARTBEAT_GPS = 0x720
+    HEARTBEAT_COMPASS = 0x721
+    HEARTBEAT_RANGE = 0x722
+
+
+class NodeId(enum.IntEnum):
+    """CANopen node ids; a node's heartbeat is 0x700 + its id."""
+
+    CONTROLLER = 0x01
+    SIM = 0x05
+    DRIVER = 0x10
+    GPS = 0x20
+    COMPASS = 0x21
+    RANGE = 0x22
+
+
+class NmtState(enum.IntEnum):
+    """CANopen NMT states as sent in heartbeats."""
+
+    BOOT_UP = 0
+    STOPPED = 4
+    OPERATIONAL = 5
+    PRE_OPERATIONAL = 127
+
+
+class NmtCommand(enum.IntEnum):
+    START = 1
+    STOP = 2
+    PRE_OPERATIONAL = 128
+    RESET_NODE = 129
+    RESET_COMMUNICATION = 130
+
+
+class DriveMode(enum.IntEnum):
+    """WHEEL_COMMAND.Mode."""
+
+    DISABLE = 0
+    ENABLE = 1
+    STOP = 2
+    FAULT_RESET = 3
+
+
+class DriverState(enum.IntEnum):
+    """DRIVER_STATE.State (CiA 402-like)."""
+
+    BOOT = 0
+    PRE_OPERATIONAL = 1
+    DISABLED = 2
+    ENABLED = 3
+    STOPPED = 4
+    FAULT = 5
+
+
+PROTECTED: frozenset[int] = frozenset(
+    {
+        FrameId.WHEEL_COMMAND,
+        FrameId.MOTOR_STATUS,
+        FrameId.DRIVER_STATE,
+        FrameId.GPS_POSITION,
+        FrameId.GPS_ALTITUDE,
+        FrameId.COMPASS,
+        FrameId.RANGE,
+    }
+)
+"""Safety-relevant frames: E2E CRC in byte 0, alive counter in the low nibble of byte 1."""
+
+
+def heartbeat_id(node: NodeId) -> int:
+    """CAN id of a node's heartbeat (0x700 + node id)."""
+    return 0x700 + int(node)
+
+
+class DecodeError(ValueError):
+    """A frame cannot be decoded: unknown id, wrong length, or a payload the DBC rejects."""
+
+
+@lru_cache(maxsize=1)
+def database() -> cantools.database.can.Database:
+    """The DBC, loaded once."""
+    db = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(db, cantools.database.can.Database)
+    return db
+
+
+def frame_length(frame_id: int) -> int:
+    """DLC of a known frame [bytes]. Raises DecodeError for an unknown id."""
+    try:
+        return int(database().get_message_by_frame_id(frame_id).length)
+    except KeyError:
+        raise DecodeError(f"unknown frame id 0x{frame_id:03X}") from None
+
+
+def decode(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+    """Physical signal values of a frame (E2E and MAC fields included as raw integers).
+
+    Raises:
+        DecodeError: unknown id, a length other than the DBC's, or undecodable bytes.
+    """
+    length = frame_length(frame_id)
+    if len(data) != length:
+        raise DecodeError(f"frame 0x{frame_id:03X} must be {length} bytes, got {len(data)}")
+    try:
+        values = database().decode_message(frame_id, bytes(data), decode_choices=False, scaling=True)
+    except Exception as e:  # cantools raises several types for bad payloads
+        raise DecodeError(f"frame 0x{frame_id:03X}: {e}") from e
+    return {k: float(v) for k, v in values.items()}  # type: ignore[arg-type]
+
+
+def _encode_raw(frame_id: int, signals: dict[str, Any]) -> bytearray:
+    msg = database().get_message_by_frame_id(frame_id)
+    values = dict(signals)
+    if frame_id in PROTECTED:
+        values.setdefault("E2E_CRC", 0)
+        values.setdefault("E2E_Counter", 0)
+    for name in ("FreshnessLsb", "Mac"):
+        if any(s.name == name for s in msg.signals):
+            values.setdefault(name, 0)
+    return bytearray(msg.encode(values, scaling=True, strict=True))
+
+
+@dataclass
+class FrameEncoder:
+    """Encodes frames, keeping one E2E alive counter per protected frame id."""
+
+    counters: dict[int, int] = field(default_factory=dict)
+
+    def encode(self, frame_id: int, signals: dict[str, Any]) -> bytes:
+        """Payload of ``frame_id`` with ``signals`` (physical values); protected frames get counter and CRC.
+
+        Raises:
+            ValueError: a signal is missing or outside its DBC range.
+        """
+        try:
+            payload = _encode_raw(frame_id, signals)
+        except KeyError:
+            raise ValueError(f"unknown frame id 0x{frame_id:03X}") from None
+        except Exception as e:
+            raise ValueError(f"frame 0x{frame_id:03X}: {e}") from e
+        if frame_id in PROTECTED:
+            protect(frame_id, payload, self._next_counter(frame_id))
+        return bytes(payload)
+
+    def _next_counter(self, frame_id: int) -> int:
+        c = self.counters.get(frame_id, -1)
+        c = (c + 1) % COUNTER_MODULO
+        self.counters[frame_id] = c
+        return c
+
+
+@dataclass
+class WheelCommandEncoder(FrameEncoder):
+    """The controller's wheel command sender: E2E counter, SecOC freshness and MAC, CRC."""
+
+    key: bytes = b""
+    freshness: FreshnessSender = field(default_factory=FreshnessSender)
+
+    def encode_command(self, mode: DriveMode, left: float, right: float) -> bytes:
+        """A signed WHEEL_COMMAND payload: both left wheels at ``left``, right at ``right`` [rad/s]."""
+        if not self.key:
+            raise ValueError("a SecOC key is required to sign wheel commands")
+        fresh = self.freshness.next()
+        payload = _encode_raw(
+            FrameId.WHEEL_COMMAND,
+            {"Mode": int(mode), "LeftSpeed": left, "RightSpeed": right, "FreshnessLsb": fresh & 0xF},
+        )
+        payload[1] = (payload[1] & 0xF0) | self._next_counter(FrameId.WHEEL_COMMAND)
+        payload[5:8] = compute_mac(self.key, FrameId.WHEEL_COMMAND, payload[1:5], fresh)
+        protect(FrameId.WHEEL_COMMAND, payload, payload[1] & 0x0F)
+        return bytes(payload)
+
+
+@dataclass
+class FrameChecker:
+    """E2E receive state for every protected frame id (the controller's view of sensor frames)."""
+
+    receivers: dict[int, E2EReceiver] = field(default_factory=dict)
+
+    def check(self, frame_id: int, data: bytes | bytearray) -> E2EStatus:
+        if frame_id not in PROTECTED:
+            raise ValueError(f"frame 0x{frame_id:03X} is not E2E protected")
+        rx = self.receivers.get(frame_id)
+        if rx is None:
+            rx = self.receivers[frame_id] = E2EReceiver(frame_id, frame_length(frame_id))
+        return rx.check(data)
+
+
+class CommandVerdict(enum.Enum):
+    """Why the motor driver accepted or rejected a wheel command."""
+
+    ACCEPTED = "accepted"
+    BAD_CRC = "crc"
+    BAD_COUNTER = "counter"
+    BAD_MAC = "mac"
+    REPLAY = "replay"
+    MALFORMED = "malformed"
+
+
+@dataclass
+class WheelCommandReceiver:
+    """The motor driver's gate for wheel commands: length, CRC, SecOC, alive counter; counts verdicts."""
+
+    key: bytes
+    e2e: E2EReceiver = field(default_factory=lambda: E2EReceiver(FrameId.WHEEL_COMMAND, 8))
+    counts: dict[str, int] = field(default_factory=lambda: {v.value: 0 for v in CommandVerdict})
+
+    def __post_init__(self) -> None:
+        self.auth = FreshnessVerifier(self.key)
+
+    def receive(self, data: bytes | bytearray) -> tuple[CommandVerdict, dict[str, float] | None]:
+        """Check a WHEEL_COMMAND payload; returns the verdict and, when accepted, its signals."""
+        verdict, signals = self._receive(bytes(data))
+        self.counts[verdict.value] += 1
+        return verdict, signals
+
+    def _receive(self, data: bytes) -> tuple[CommandVerdict, dict[str, float] | None]:
+        # Stateless checks first, then the MAC, and only then the alive counter: a forged or
+        # replayed frame must not move the sequence state that genuine frames are judged by.
+        if len(data) != 8:
+            return CommandVerdict.MALFORMED, None
+        if data[0] != e2e_crc(FrameId.WHEEL_COMMAND, data):
+            return CommandVerdict.BAD_CRC, None
+        auth = self.auth.verify(FrameId.WHEEL_COMMAND, data[1:5], data[1] >> 4, data[5:8])
+        if auth is AuthStatus.REPLAY:
+            return CommandVerdict.REPLAY, None
+        if auth is AuthStatus.BAD_MAC:
+            return CommandVerdict.BAD_MAC, None
+        if self.e2e.check(data) not in USABLE:
+            return CommandVerdict.BAD_COUNTER, None
+        return CommandVerdict.ACCEPTED, decode(FrameId.WHEEL_COMMAND, data)

@@ -18,6 +18,8 @@ COMMANDS: dict[str, str] = {
     "energy": "econav.commands.energy",
     "terrain": "econav.commands.terrain",
     "oracle": "econav.commands.oracle",
+    "bus": "econav.commands.bus",
+    "sim": "econav.commands.sim",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 

@@ -72,6 +72,8 @@ class RoverTruth:
     """Angular velocity about world z [rad/s]."""
     wheel_speeds: NDArray[np.float64]
     """Measured wheel angular speeds (FL, FR, RL, RR) [rad/s]."""
+    wheel_torques: NDArray[np.float64]
+    """Motor torques applied in the last physics step (FL, FR, RL, RR) [N m]."""
     up_z: float
     """z component of the body up axis (1 = level, < 0 = upside down)."""
 
@@ -165,8 +167,18 @@ class RoverPlant:
         self.command(np.zeros(4))
         self.steps = 0
 
-    def command(self, wheel_speeds: NDArray[np.float64] | list[float]) -> NDArray[np.float64]:
-        """Set wheel speed targets (FL, FR, RL, RR) [rad/s]; clamped to the speed limit. Returns them."""
+    def command(
+        self, wheel_speeds: NDArray[np.float64] | list[float], max_torque: float | None = None
+    ) -> NDArray[np.float64]:
+        """Set wheel speed targets (FL, FR, RL, RR) [rad/s], clamped to the speed limit; returns them.
+
+        ``max_torque`` [N m] defaults to the rover's torque limit; 0 lets the wheels coast.
+        """
+        torque = (
+            self.rover.wheel_torque_limit
+            if max_torque is None
+            else min(max_torque, self.rover.wheel_torque_limit)
+        )
         w = np.clip(
             np.asarray(wheel_speeds, dtype=np.float64),
             -self.rover.wheel_speed_limit,
@@ -180,7 +192,7 @@ class RoverPlant:
             self._wheel_joints,
             pybullet.VELOCITY_CONTROL,
             targetVelocities=w.tolist(),
-            forces=[self.rover.wheel_torque_limit] * 4,
+            forces=[max(torque, 0.0)] * 4,
         )
         return w
 
@@ -203,7 +215,7 @@ class RoverPlant:
         lin, ang = bc.getBaseVelocity(self.robot_id)
         r = bc.getMatrixFromQuaternion(quat)  # row-major 3x3: columns are the body axes
         roll, pitch, _ = bc.getEulerFromQuaternion(quat)
-        wheels = [s[1] for s in bc.getJointStates(self.robot_id, self._wheel_joints)]
+        joints = bc.getJointStates(self.robot_id, self._wheel_joints)
         return RoverTruth(
             position=np.array(pos),
             yaw=math.atan2(r[3], r[0]),
@@ -211,7 +223,8 @@ class RoverPlant:
             pitch=pitch,
             velocity=np.array(lin),
             yaw_rate=ang[2],
-            wheel_speeds=np.array(wheels),
+            wheel_speeds=np.array([j[1] for j in joints]),
+            wheel_torques=np.array([j[3] for j in joints]),
             up_z=r[8],
         )
 

@@ -1,0 +1,48 @@
+"""``econav bus``: the loopback socketcand-compatible CAN hub."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the loopback CAN hub (socketcand protocol, 127.0.0.1 only) with optional logging and faults"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", type=int, default=29536, help="TCP port on 127.0.0.1 (default 29536; 0 = any)")
+    p.add_argument("--log", metavar="FILE", help="write all traffic here (.log candump, .asc, .blf, .csv)")
+    p.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each frame with probability P")
+    p.add_argument(
+        "--delay", type=float, default=0.0, metavar="MS", help="delay every frame by MS milliseconds"
+    )
+    p.add_argument(
+        "--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame with probability P"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--max-seconds", type=float, help="stop by itself after this long")
+    p.add_argument(
+        "--status-every", type=float, default=10.0, metavar="S", help="status line period [s] (0 = off)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    from pathlib import Path
+
+    from econav.cli import CommandError
+    from firmware_sim.canhub import Faults, run_hub
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    try:
+        faults = Faults(drop=args.drop, delay_ms=args.delay, corrupt=args.corrupt, seed=args.seed)
+    except ValueError as e:
+        raise CommandError(str(e)) from e
+    if args.log and Path(args.log).suffix.lower() not in (".log", ".asc", ".blf", ".csv", ".txt"):
+        raise CommandError(f"--log {args.log}: use a .log (candump), .asc, .blf or .csv file")
+    if not 0 <= args.port <= 65535:
+        raise CommandError(f"--port must be 0..65535, got {args.port}")
+    try:
+        stats = run_hub(args.port, faults, args.log, args.max_seconds, args.status_every or None)
+    except OSError as e:
+        raise CommandError(f"cannot listen on 127.0.0.1:{args.port}: {e}") from e
+    print(f"econav bus: {stats.line(1.0).split('  ', 1)[1]}")
+    return 0

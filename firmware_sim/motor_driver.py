@@ -1,0 +1,236 @@
+"""Firmware of the simulated Pioneer motor driver (CAN node 0x10): a small state machine.
+
+Inputs: NMT commands, WHEEL_COMMAND frames (bytes), the time ``t`` [s] passed in by the caller
+(the simulator's cycle clock, never the wall clock), and the plant's measured wheel torques.
+Outputs: wheel speed setpoints with a torque limit for the plant, and the signals of
+DRIVER_STATE and DRIVER_DIAG.
+
+    NMT:    boot --(boot_s)--> pre-operational --START--> operational --STOP--> stopped
+    drive:  (operational) disabled --enable--> enabled --stop--> stopped --enable--> enabled
+            any --watchdog / overcurrent / undervoltage--> fault --fault reset--> disabled
+
+* Enabled: the two sides run at the commanded speeds, clamped to the speed limit, with the
+  acceleration limited.
+* Stopped and fault: braking to 0 at the braking deceleration, then holding.
+* Disabled (and NMT not operational): power stage off, the wheels coast (zero torque).
+* Watchdog: while enabled, no accepted command for ``watchdog_s`` -> fault (FaultWatchdog),
+  braking, one more WatchdogTrips.
+* Rejected commands (bad CRC, bad MAC, replay, counter jump, wrong length) are counted and
+  change nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from firmware_sim.rover import PIONEER_3AT
+from protocol.codec import (
+    CommandVerdict,
+    DriveMode,
+    DriverState,
+    NmtCommand,
+    NmtState,
+    NodeId,
+    WheelCommandReceiver,
+)
+from protocol.timing import WATCHDOG_S
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Parameters of the motor driver firmware."""
+
+    watchdog_s: float = WATCHDOG_S
+    """Command watchdog [s]."""
+    boot_s: float = 0.1
+    """Time from power-on to pre-operational [s]."""
+    speed_limit: float = PIONEER_3AT.wheel_speed_limit
+    """Wheel speed clamp [rad/s]."""
+    accel_limit: float = 30.0
+    """Wheel acceleration limit when driving [rad/s^2] (0 -> 6 rad/s in 0.2 s)."""
+    brake_decel: float = 60.0
+    """Wheel deceleration when stopping or on a fault [rad/s^2]."""
+    torque_limit: float = PIONEER_3AT.wheel_torque_limit
+    """Motor torque limit at the wheel [N m]."""
+    torque_per_amp: float = 0.5
+    """Wheel torque per motor amp, gearbox included [N m/A]."""
+    idle_current: float = 0.4
+    """Electronics current [A]."""
+    nominal_voltage: float = 12.6
+    """Battery open-circuit voltage [V]."""
+    internal_resistance: float = 0.08
+    """Battery internal resistance [ohm]."""
+    overcurrent_a: float = 20.0
+    """Total motor current that trips a fault [A]."""
+    undervoltage_v: float = 10.5
+    """Bus voltage that trips a fault [V]."""
+
+
+@dataclass
+class MotorDriver:
+    """The driver node's state; feed it frames and time, read setpoints and status."""
+
+    key: bytes
+    params: DriverParams = field(default_factory=DriverParams)
+    node: NodeId = NodeId.DRIVER
+
+    def __post_init__(self) -> None:
+        self.gate = WheelCommandReceiver(self.key)
+        self.reset(0.0)
+        self.watchdog_trips = 0
+
+    def reset(self, t: float) -> None:
+        """Power-on or NMT reset: back to boot; rejection counters survive like real NVRAM stats."""
+        self.nmt = NmtState.BOOT_UP
+        self.state = DriverState.BOOT
+        self.boot_t = t
+        self.faults = {
+            "watchdog": False,
+            "overcurrent": False,
+            "undervoltage": False,
+            "not_operational": False,
+        }
+        self.target = np.zeros(2)  # left, right [rad/s]
+        self.output = np.zeros(2)
+        self.last_command_t: float | None = None
+        self.current = self.params.idle_current
+        self.voltage = self.params.nominal_voltage
+        self.changed = True
+
+    # ---- inputs ----------------------------------------------------------------------------
+    def on_nmt(self, command: int, node_id: int, t: float) -> None:
+        """An NMT_COMMAND frame."""
+        if node_id not in (0, int(self.node)):
+            return
+        if command == NmtCommand.START and self.nmt != NmtState.BOOT_UP:
+            self.nmt = NmtState.OPERATIONAL
+            if self.state == DriverState.PRE_OPERATIONAL:
+                self._set_state(DriverState.DISABLED)
+        elif command == NmtCommand.STOP:
+            self.nmt = NmtState.STOPPED
+            if self.state != DriverState.FAULT:
+                self._set_state(DriverState.DISABLED)
+        elif command == NmtCommand.PRE_OPERATIONAL and self.nmt != NmtState.BOOT_UP:
+            self.nmt = NmtState.PRE_OPERATIONAL
+            if self.state != DriverState.FAULT:
+                self._set_state(DriverState.PRE_OPERATIONAL)
+        elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self.reset(t)
+
+    def on_wheel_command(self, data: bytes, t: float) -> CommandVerdict:
+        """A WHEEL_COMMAND frame: authenticate, then act on it in the current state."""
+        verdict, signals = self.gate.receive(data)
+        if verdict is not CommandVerdict.ACCEPTED or signals is None:
+            return verdict
+        if self.nmt != NmtState.OPERATIONAL:
+            self._fault_flag("not_operational")
+            return verdict
+        self.last_command_t = t
+        mode = int(signals["Mode"])
+        if self.state == DriverState.FAULT:
+            if mode == DriveMode.FAULT_RESET:
+                for k in self.faults:
+                    self.faults[k] = False
+                self._set_state(DriverState.DISABLED)
+            return verdict
+        if mode == DriveMode.ENABLE:
+            limit = self.params.speed_limit
+            self.target = np.clip([signals["LeftSpeed"], signals["RightSpeed"]], -limit, limit)
+            self._set_state(DriverState.ENABLED)
+        elif mode == DriveMode.STOP:
+            self.target = np.zeros(2)
+            self._set_state(DriverState.STOPPED)
+        elif mode == DriveMode.DISABLE:
+            self.target = np.zeros(2)
+            self._set_state(DriverState.DISABLED)
+        return verdict
+
+    # ---- the control step ------------------------------------------------------------------
+    def update(
+        self, t: float, dt: float, wheel_torques: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], float]:
+        """Advance the firmware to time ``t`` over one step ``dt`` [s].
+
+        Args:
+            wheel_torques: the motor torques the plant applied in the last step (FL, FR, RL, RR) [N m].
+
+        Returns:
+            (wheel speed setpoints FL, FR, RL, RR [rad/s], torque limit [N m]); a torque limit
+            of 0 means the power stage is off and the wheels coast.
+        """
+        p = self.params
+        if self.state == DriverState.BOOT and t - self.boot_t >= p.boot_s:
+            self.nmt = NmtState.PRE_OPERATIONAL
+            self._set_state(DriverState.PRE_OPERATIONAL)
+        self.current = p.idle_current + float(np.abs(wheel_torques).sum()) / p.torque_per_amp
+        self.voltage = p.nominal_voltage - p.internal_resistance * self.current
+        if self.state == DriverState.ENABLED:
+            age = t - (self.last_command_t if self.last_command_t is not None else t)
+            if age > p.watchdog_s:
+                self.watchdog_trips += 1
+                self._fault("watchdog")
+        if self.state not in (DriverState.FAULT, DriverState.BOOT):
+            if self.current > p.overcurrent_a:
+                self._fault("overcurrent")
+            elif self.voltage < p.undervoltage_v:
+                self._fault("undervoltage")
+        powered = self.state in (DriverState.ENABLED, DriverState.STOPPED, DriverState.FAULT)
+        if not powered:
+            self.output = np.zeros(2)
+            return np.zeros(4), 0.0
+        target = self.target if self.state == DriverState.ENABLED else np.zeros(2)
+        rate = p.accel_limit if self.state == DriverState.ENABLED else p.brake_decel
+        step = rate * dt
+        self.output = self.output + np.clip(target - self.output, -step, step)
+        left, right = self.output
+        return np.array([left, right, left, right]), p.torque_limit
+
+    # ---- outputs ---------------------------------------------------------------------------
+    def command_age(self, t: float) -> float:
+        """Time since the last accepted command [s] (inf if none)."""
+        return float("inf") if self.last_command_t is None else t - self.last_command_t
+
+    def state_signals(self, t: float) -> dict[str, float]:
+        """DRIVER_STATE signal values."""
+        age_ms = min(self.command_age(t) * 1000.0, 1020.0)
+        return {
+            "State": int(self.state),
+            "FaultWatchdog": int(self.faults["watchdog"]),
+            "FaultOvercurrent": int(self.faults["overcurrent"]),
+            "FaultUndervoltage": int(self.faults["undervoltage"]),
+            "FaultNotOperational": int(self.faults["not_operational"]),
+            "BusVoltage": min(max(self.voltage, 0.0), 25.5),
+            "Current": min(max(self.current, 0.0), 655.35),
+            "CommandAge": round(age_ms / 4) * 4,
+        }
+
+    def diag_signals(self) -> dict[str, int]:
+        """DRIVER_DIAG signal values (counters wrap)."""
+        c = self.gate.counts
+        return {
+            "RejectedCrc": c["crc"] % 256,
+            "RejectedCounter": c["counter"] % 256,
+            "RejectedMac": c["mac"] % 256,
+            "RejectedReplay": c["replay"] % 256,
+            "RejectedMalformed": c["malformed"] % 256,
+            "WatchdogTrips": self.watchdog_trips % 256,
+            "Accepted": c["accepted"] % 65536,
+        }
+
+    def _set_state(self, state: DriverState) -> None:
+        if state != self.state:
+            self.state = state
+            self.changed = True
+
+    def _fault_flag(self, name: str) -> None:
+        if not self.faults[name]:
+            self.faults[name] = True
+            self.changed = True
+
+    def _fault(self, name: str) -> None:
+        self._fault_flag(name)
+        self.target = np.zeros(2)
+        self._set_state(DriverState.FAULT)

@@ -1,0 +1,260 @@
+"""The simulated rover on the CAN bus: the PyBullet plant plus the firmware of every node on it.
+
+One :class:`RoverSim` runs the motor driver (node 0x10), the GPS (0x20), compass (0x21) and
+range/bumper (0x22) nodes and the clock (0x05) that emits SYNC. Each 20 ms cycle k:
+
+1. the sensor nodes publish what is due at cycle k (rates from :mod:`protocol.timing`),
+   then the clock publishes SYNC(k): SYNC closes the cycle's data, so the controller's answer
+   always follows it on the bus;
+2. the sim reads the bus: NMT and wheel commands go to the driver, anything else is counted;
+   in lockstep it waits until a wheel command is accepted, or freewheels after
+   ``lockstep_timeout_s`` of wall time; in real time it takes whatever has arrived;
+3. the driver firmware runs and the plant advances one cycle (4 or 5 physics steps, 24 per
+   five cycles, so 240 Hz physics stays on the 50 Hz cycle).
+
+Time inside the firmware is the cycle clock t = k * CONTROL_DT, never the wall clock, so a
+lockstep run with one seed repeats frame for frame. The bus is passed in (python-can).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from firmware_sim.motor_driver import DriverParams, MotorDriver
+from firmware_sim.plant import RoverPlant
+from firmware_sim.sensors import SensorNoise, SensorSuite
+from firmware_sim.world import World
+from protocol.codec import (
+    CommandVerdict,
+    DecodeError,
+    FrameEncoder,
+    FrameId,
+    NmtState,
+    NodeId,
+    decode,
+    frame_length,
+    heartbeat_id,
+)
+from protocol.timing import CONTROL_DT, CONTROL_HZ, GPS_HZ, PHYSICS_HZ
+
+log = logging.getLogger("econav.sim")
+
+DRIVER_STATE_EVERY = CONTROL_HZ // 10
+"""Cycles between DRIVER_STATE frames (10 Hz), besides one on every change."""
+DRIVER_HEARTBEAT_EVERY = CONTROL_HZ // 10
+"""Cycles between motor-driver heartbeats (10 Hz)."""
+SLOW_EVERY = CONTROL_HZ
+"""Cycles between DRIVER_DIAG and the sensor and clock heartbeats (1 Hz)."""
+GPS_EVERY = CONTROL_HZ // GPS_HZ
+"""Cycles between GPS fixes (5 Hz)."""
+CONTROLLER_LOST_S = 0.5
+"""A controller heartbeat older than this counts as a lost controller [s]."""
+
+
+@dataclass
+class SimCounters:
+    """What the sim saw on the bus, for its status line and tests."""
+
+    cycles: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    unknown: int = 0
+    malformed: int = 0
+    freewheel_cycles: int = 0
+    controller_lost: int = 0
+    verdicts: dict[str, int] = field(default_factory=lambda: {v.value: 0 for v in CommandVerdict})
+
+
+class RoverSim:
+    """The plant and node firmware of one rover, talking to ``bus``."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        world: World,
+        key: bytes,
+        seed: int = 0,
+        lockstep: bool = True,
+        lockstep_timeout_s: float = 0.1,
+        noise: SensorNoise | None = None,
+        driver_params: DriverParams | None = None,
+        wall_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.bus = bus
+        self.world = world
+        self.lockstep = lockstep
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.wall_clock = wall_clock
+        self.plant = RoverPlant(world)
+        self.plant.step(24)  # settle on the ground
+        self.sensors = SensorSuite(self.plant, noise or SensorNoise(), np.random.default_rng(seed))
+        self.driver = MotorDriver(key, driver_params or DriverParams())
+        self.encoder = FrameEncoder()
+        self.k = 0
+        self.counters = SimCounters()
+        self.controller_heartbeat_t: float | None = None
+        self._controller_present = False
+        self._gps = self.sensors.gps()
+        self._sent_boot = False
+
+    @property
+    def t(self) -> float:
+        """Cycle clock [s]."""
+        return self.k * CONTROL_DT
+
+    def close(self) -> None:
+        self.plant.close()
+
+    # ---- one cycle -------------------------------------------------------------------------
+    def step(self) -> None:
+        """Run cycle k: publish, read the bus, run the firmware, advance the plant."""
+        self._publish()
+        self._receive()
+        truth = self.plant.truth()
+        setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
+        self.plant.command(setpoints, torque)
+        steps = math.floor((self.k + 1) * PHYSICS_HZ * CONTROL_DT + 1e-9) - math.floor(
+            self.k * PHYSICS_HZ * CONTROL_DT + 1e-9
+        )
+        self.plant.step(steps)
+        self.k += 1
+        self.counters.cycles = self.k
+
+    def run(
+        self,
+        max_cycles: int | None = None,
+        max_seconds: float | None = None,
+        status_every_s: float | None = None,
+        status: Callable[[str], None] = log.info,
+    ) -> None:
+        """Run until ``max_cycles`` or ``max_seconds`` of wall time; real time paces by the wall clock."""
+        start = self.wall_clock()
+        next_status = start + status_every_s if status_every_s else math.inf
+        while (max_cycles is None or self.k < max_cycles) and (
+            max_seconds is None or self.wall_clock() - start < max_seconds
+        ):
+            self.step()
+            now = self.wall_clock()
+            if now >= next_status:
+                status(self.status_line(now - start))
+                next_status += status_every_s or math.inf
+            if not self.lockstep:
+                deadline = start + self.k * CONTROL_DT
+                if deadline > now:
+                    time.sleep(deadline - now)
+
+    def status_line(self, elapsed: float) -> str:
+        c, d = self.counters, self.driver
+        rate = c.cycles / elapsed if elapsed > 0 else 0.0
+        rejected = {k: v for k, v in d.gate.counts.items() if k != "accepted" and v}
+        return (
+            f"cycle {c.cycles} (t={self.t:.2f} s, {rate:.0f} cycles/s)  driver {d.state.name.lower()}"
+            f" nmt {d.nmt.name.lower()}  accepted {d.gate.counts['accepted']}  rejected {rejected or 0}"
+            f"  watchdog trips {d.watchdog_trips}  freewheel {c.freewheel_cycles}  unknown {c.unknown}"
+            f"  malformed {c.malformed}  controller {'present' if self._controller_present else 'absent'}"
+        )
+
+    # ---- bus output ------------------------------------------------------------------------
+    def _send(self, frame_id: int, signals: dict[str, float]) -> None:
+        data = self.encoder.encode(frame_id, signals)
+        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        self.counters.frames_sent += 1
+
+    def _publish(self) -> None:
+        k, d = self.k, self.driver
+        if not self._sent_boot:
+            for node in (NodeId.SIM, NodeId.DRIVER, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
+                self._send(heartbeat_id(node), {"NmtState": int(NmtState.BOOT_UP)})
+            self._sent_boot = True
+        enc = np.clip(self.sensors.encoders(), -20.48, 20.47)
+        self._send(
+            FrameId.MOTOR_STATUS,
+            {"SpeedFL": enc[0], "SpeedFR": enc[1], "SpeedRL": enc[2], "SpeedRR": enc[3]},
+        )
+        heading = self.sensors.compass() % (2 * math.pi)
+        self._send(FrameId.COMPASS, {"Heading": min(heading, 6.2831)})
+        ranges = self.sensors.ranges()
+        self._send(
+            FrameId.RANGE,
+            {"Bumper": int(self.sensors.bumper()), "RangeLeft": ranges[0], "RangeRight": ranges[1]},
+        )
+        if k % GPS_EVERY == 0:
+            fix = self.sensors.gps()
+            self._send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": fix.x, "PosY": fix.y})
+            self._send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": fix.z})
+        if d.changed or k % DRIVER_STATE_EVERY == 0:
+            self._send(FrameId.DRIVER_STATE, d.state_signals(self.t))
+            d.changed = False
+        if k % DRIVER_HEARTBEAT_EVERY == 0:
+            self._send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(d.nmt)})
+        if k % SLOW_EVERY == 0:
+            self._send(FrameId.DRIVER_DIAG, d.diag_signals())
+            for node in (NodeId.SIM, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
+                self._send(heartbeat_id(node), {"NmtState": int(NmtState.OPERATIONAL)})
+        self._send(FrameId.SYNC, {"SyncCounter": k % 256})
+
+    # ---- bus input -------------------------------------------------------------------------
+    def _receive(self) -> None:
+        if not self.lockstep:
+            while (msg := self.bus.recv(0.0)) is not None:
+                self._handle(msg)
+            self._check_controller()
+            return
+        deadline = self.wall_clock() + self.lockstep_timeout_s
+        while True:
+            remaining = deadline - self.wall_clock()
+            if remaining <= 0:
+                self.counters.freewheel_cycles += 1
+                break
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                continue
+            if self._handle(msg) is CommandVerdict.ACCEPTED:
+                break
+        self._check_controller()
+
+    def _check_controller(self) -> None:
+        hb = self.controller_heartbeat_t
+        present = hb is not None and self.wall_clock() - hb < CONTROLLER_LOST_S
+        if self._controller_present and not present:
+            self.counters.controller_lost += 1
+            log.warning("controller heartbeat lost at cycle %d", self.k)
+        self._controller_present = present
+
+    def _handle(self, msg: can.Message) -> CommandVerdict | None:
+        """Dispatch one received frame; malformed or unknown frames are counted, never raised."""
+        self.counters.frames_received += 1
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.counters.unknown += 1
+            return None
+        fid = msg.arbitration_id
+        data = bytes(msg.data)
+        if fid == FrameId.WHEEL_COMMAND:
+            verdict = self.driver.on_wheel_command(data, self.t)
+            self.counters.verdicts[verdict.value] += 1
+            return verdict
+        if fid == FrameId.NMT_COMMAND:
+            try:
+                sig = decode(fid, data)
+            except DecodeError:
+                self.counters.malformed += 1
+                return None
+            self.driver.on_nmt(int(sig["NmtCommand"]), int(sig["NmtNodeId"]), self.t)
+            return None
+        if fid == heartbeat_id(NodeId.CONTROLLER):
+            self.controller_heartbeat_t = self.wall_clock()
+            return None
+        try:
+            if len(data) != frame_length(fid):
+                self.counters.malformed += 1
+                return None
+        except DecodeError:
+            self.counters.unknown += 1
+        return None  # a known frame of another node: not the rover's to act on

@@ -77,8 +77,8 @@ class HubStats:
         rate = self.frames_in / elapsed if elapsed > 0 else 0.0
         return (
             f"clients {self.clients}  frames in {self.frames_in} ({rate:.0f}/s)  "
-            f"delivered {self.deliveries}  dropped {self.dropped}  corrupted {self.corrupted}  bad commands {self.bad_commands}  "
-            f"backlog drops {self.backlog_drops}"
+            f"delivered {self.deliveries}  dropped {self.dropped}  corrupted {self.corrupted}  "
+            f"bad commands {self.bad_commands}  backlog drops {self.backlog_drops}"
         )
 
 

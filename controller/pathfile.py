@@ -27,7 +27,7 @@ def read_path_csv(path: str | Path) -> NDArray[np.float64]:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # tolerate the byte-order mark spreadsheets write
     except (OSError, UnicodeDecodeError) as e:
         raise PathFileError(f"{p}: cannot read: {e}") from e
     reader = csv.reader(text.splitlines())
@@ -39,6 +39,9 @@ def read_path_csv(path: str | Path) -> NDArray[np.float64]:
     missing = [c for c in COLUMNS if c not in names]
     if missing:
         raise PathFileError(f"{p}: line 1: header lacks column(s) {', '.join(missing)} (found: {header})")
+    repeated = [c for c in COLUMNS if names.count(c) > 1]
+    if repeated:
+        raise PathFileError(f"{p}: line 1: column(s) {', '.join(repeated)} appear more than once")
     idx = [names.index(c) for c in COLUMNS]
     points: list[tuple[float, float, float]] = []
     for row in reader:

@@ -59,6 +59,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CommandError as e:
         print(f"econav {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file or socket the user named cannot be used
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        print(f"econav {args.command}: error:{where}: {e.strerror or e}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as e:
         top = (e.name or "").split(".")[0]
         if top in EXTRA_OF_MODULE:

@@ -42,6 +42,7 @@ def test_energy_rolling_resistance_variant(tmp_path, capsys):
         ("x,y,z\n0,0,0\n1,0,nan\n", "line 3: column z is not finite: 'nan'"),
         ("x,y,z\n0,0,0\n1,0\n", "line 3: expected 3 columns, found 2"),
         ("", "empty file"),
+        ("x,y,z,z\n0,0,0,0\n1,0,0,0\n", "column(s) z appear more than once"),
     ],
 )
 def test_energy_malformed_file_exits_2_naming_the_problem(tmp_path, capsys, text, message):
@@ -84,3 +85,27 @@ def test_each_command_has_help(name, capsys):
         main([name, "--help"])
     assert e.value.code == 0
     assert "usage: econav " + name in capsys.readouterr().out
+
+
+def test_energy_accepts_a_byte_order_mark(tmp_path, capsys):
+    p = tmp_path / "bom.csv"
+    p.write_bytes("x,y,z\n0,0,0\n1,0,1\n".encode("utf-8-sig"))
+    assert main(["energy", str(p), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["segments"] == 1
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["terrain", "--world", "desert", "--png", "out.txt"], "must end in .png"),
+        (["terrain", "--world", "desert", "--png", "{file}/x.png"], "error: "),
+        (["oracle", "--world", "desert", "--csv", "{file}/p"], "Not a directory"),
+        (["terrain", "--world", "desert", "--seed", "-3"], "seed must be >= 0"),
+    ],
+)
+def test_bad_output_paths_and_seeds_exit_2(tmp_path, argv, message, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    assert main([a.format(file=a_file) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -1,7 +1,9 @@
 """The energy-optimal reference planner: Dijkstra on the world's grid with ECEM edge costs.
 
 The graph has a node per grid point the rover may occupy (outside every obstacle footprint
-grown by the rover's circumscribed radius) and a directed edge to each neighbour in a
+grown by the rover's circumscribed radius, and no steeper than its rated 35 % grade in any
+direction: :func:`firmware_sim.worldgen.drivable_mask`, the rule the world generator checks)
+and a directed edge to each neighbour in a
 16-neighbourhood (the 8 king moves and the 8 knight moves, so routes are not bound to
 multiples of 45 degrees). An edge is dropped when its grade |dz| / planar exceeds the rover's
 rated climb (35 %), in either direction.
@@ -31,6 +33,7 @@ from scipy.sparse.csgraph import dijkstra
 from controller.energy import PAPER, EcemParams, energy_from_deltas, segment_energies
 from firmware_sim.rover import PIONEER_3AT, RoverParams
 from firmware_sim.world import World
+from firmware_sim.worldgen import drivable_mask
 
 KING: Final[tuple[tuple[int, int], ...]] = (
     (1, 0),
@@ -108,7 +111,7 @@ def build_graph(
     """Every drivable edge of ``world``'s grid with its length and ECEM energy (vectorised)."""
     h = world.heights
     ny, nx = h.shape
-    free = ~world.obstacle_mask(inflate=rover.radius)
+    free = drivable_mask(world, rover)
     jj, ii = np.mgrid[0:ny, 0:nx]
     srcs, dsts, lengths, energies = [], [], [], []
     for di, dj in neighbours:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from econav.commands.terrain import add_world_arguments, load_world
+from econav.commands.terrain import add_world_arguments, load_world, png_path
 
 HELP = "minimum-energy and shortest drivable routes (Dijkstra, ECEM edge costs) from start to goal"
 
@@ -26,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from firmware_sim.plot import Overlay, draw_world
     from training.oracle import NoRouteError, plan
 
+    png_path(args.png)
     world = load_world(args)
     try:
         result = plan(world)

@@ -20,6 +20,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
 
 
+def png_path(text: str | None) -> str | None:
+    """Validate a --png argument: it must end in .png."""
+    from econav.cli import CommandError
+
+    if text is not None and not text.lower().endswith(".png"):
+        raise CommandError(f"--png {text}: the file name must end in .png")
+    return text
+
+
 def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim.world.World
     from econav.cli import CommandError
     from firmware_sim.worldgen import make_world
@@ -34,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from firmware_sim.plot import draw_world
     from firmware_sim.rover import PIONEER_3AT
 
+    png_path(args.png)
     world = load_world(args)
     stats = world.stats(PIONEER_3AT.max_grade)
     report = {"world": world.kind, "seed": world.seed, "start": world.start, "goal": world.goal, **stats}

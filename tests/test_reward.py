@@ -1,0 +1,57 @@
+import math
+
+import pytest
+
+from training.reward import RewardConfig, reward_terms
+
+CFG = RewardConfig()
+
+
+def terms(**over):
+    base = dict(
+        energy=0.0,
+        goal_dist=10.0,
+        path_length=1.0,
+        optimal_length=15.0,
+        abrupt=False,
+        step=10,
+        t_max=600,
+        max_proximity=0.0,
+        reached=False,
+        failed=False,
+    )
+    base.update(over)
+    return reward_terms(CFG, **base)
+
+
+def test_energy_term_is_normalised_and_clipped():
+    assert CFG.energy_ref == pytest.approx(25.0 * 6.0 * 0.11 * 0.1)
+    assert terms(energy=0.0)["r_e"] == 0.0
+    assert terms(energy=CFG.energy_ref / 2)["r_e"] == pytest.approx(-25.0)
+    assert terms(energy=10 * CFG.energy_ref)["r_e"] == pytest.approx(-50.0)
+
+
+def test_goal_and_collision():
+    assert terms(reached=True)["r_g"] == 1000.0
+    assert terms(failed=True)["r_g"] == -500.0
+    assert terms()["r_g"] == 0.0
+
+
+def test_distance_shaping_has_two_branches():
+    assert terms(goal_dist=10.0)["r_d"] == pytest.approx(-1.0)
+    assert terms(goal_dist=1.0)["r_d"] == pytest.approx(2.0 * (1 - math.exp(-1.0)))
+    assert terms(goal_dist=0.5)["r_d"] > terms(goal_dist=1.5)["r_d"] > 0
+
+
+def test_path_penalty_only_beyond_the_straight_line():
+    assert terms(path_length=10.0)["r_p"] == 0.0
+    assert terms(path_length=30.0)["r_p"] == pytest.approx(-10.0 * (30 - 15) / 15)
+
+
+def test_smoothness_time_and_proximity():
+    assert terms(abrupt=True)["r_s"] == -1.0
+    assert terms(abrupt=False)["r_s"] == 0.5
+    assert terms(step=100)["r_t"] == 0.0  # paid on reaching the goal only
+    assert terms(step=150, reached=True)["r_t"] == pytest.approx(5.0 * (1 - 150 / 600))
+    assert terms(max_proximity=0.75)["r_o"] == 0.0
+    assert terms(max_proximity=0.76)["r_o"] == -0.5

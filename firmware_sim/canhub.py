@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import logging
 import random
+import signal
 import socket
 import time
 from collections.abc import Callable
@@ -150,7 +151,11 @@ class CanHub:
         self.bound_port = sock.getsockname()[1]
         log.info("econav bus listening on %s:%d", self.host, self.bound_port)
         start = time.monotonic()
-        tasks = []
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, self.stop)  # stop cleanly: the log is closed, not cut
+        tasks = [asyncio.create_task(self._flush_log())]
         if status_every:
             tasks.append(asyncio.create_task(self._status(status_every, start)))
         try:
@@ -173,6 +178,15 @@ class CanHub:
 
     def stop(self) -> None:
         self._stopped.set()
+
+    async def _flush_log(self) -> None:
+        """Flush the traffic log twice a second, so a killed hub loses at most 0.5 s of it."""
+        while True:
+            await asyncio.sleep(0.5)
+            file = getattr(self._logger, "file", None)
+            if file is not None and hasattr(file, "flush"):
+                with contextlib.suppress(ValueError):
+                    file.flush()
 
     async def _status(self, every: float, start: float) -> None:
         while True:

@@ -169,7 +169,7 @@ class MotorDriver:
         self.voltage = p.nominal_voltage - p.internal_resistance * self.current
         if self.state == DriverState.ENABLED:
             age = t - (self.last_command_t if self.last_command_t is not None else t)
-            if age > p.watchdog_s:
+            if age > p.watchdog_s + 1e-9:  # tolerance: t is a multiple of a float period
                 self.watchdog_trips += 1
                 self._fault("watchdog")
         if self.state not in (DriverState.FAULT, DriverState.BOOT):

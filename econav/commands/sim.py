@@ -39,6 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import logging
+    import signal
 
     from econav.cli import CommandError
     from firmware_sim.rover_sim import RoverSim
@@ -53,6 +54,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise CommandError(str(e)) from e
     world = load_world(args)
+
+    def _terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # a TERM stops the sim like Ctrl-C: the bus and plant close cleanly
+
+    signal.signal(signal.SIGTERM, _terminate)
     bus = open_bus(args)
     sim = RoverSim(
         bus,

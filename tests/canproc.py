@@ -1,0 +1,62 @@
+"""Helpers that run the hub and the sim as separate processes for tests (each stops by itself)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+
+logging.getLogger("can").setLevel(logging.ERROR)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"process exited early: {proc.args}")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
+
+
+@contextlib.contextmanager
+def process(args: list[str], log_path: Path) -> Iterator[subprocess.Popen]:
+    with open(log_path, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "econav", *args], stdout=out, stderr=subprocess.STDOUT)
+        try:
+            yield proc
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@contextlib.contextmanager
+def hub(tmp_path: Path, *extra: str, max_seconds: float = 120.0) -> Iterator[int]:
+    port = free_port()
+    args = ["bus", "--port", str(port), "--max-seconds", str(max_seconds), "--status-every", "0", *extra]
+    with process(args, tmp_path / f"bus-{port}.out") as proc:
+        wait_for_port(port, proc)
+        yield port
+
+
+def client(port: int) -> can.BusABC:
+    """Exactly the stock python-can client the README documents."""
+    return can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)

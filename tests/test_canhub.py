@@ -1,0 +1,131 @@
+import subprocess
+import sys
+import textwrap
+
+import can
+import pytest
+from canproc import client, hub
+
+from firmware_sim.canhub import Faults, ProtocolError, format_frame, parse_send
+
+
+def test_parse_send_and_format_frame():
+    assert parse_send("< send 123 4 11 22 33 44 >") == (0x123, False, bytes([0x11, 0x22, 0x33, 0x44]))
+    assert parse_send("< send 1234ABCD 1 a >") == (0x1234ABCD, True, b"\x0a")
+    assert parse_send("< send 080 0 >") == (0x80, False, b"")
+    assert format_frame(0x123, False, b"\x11\x22", 1234.5678901) == b"< frame 123 1234.567890 1122 >"
+    assert format_frame(0x1ABCDEF, True, b"", 1.0) == b"< frame 01ABCDEF 1.000000  >"
+
+
+@pytest.mark.parametrize(
+    "token",
+    [
+        "< send 123 5 11 >",
+        "< send 800 1 00 >",
+        "< send zz 1 00 >",
+        "< send 123 9 " + "0 " * 9 + ">",
+        "< sned >",
+    ],
+)
+def test_parse_send_refuses_bad_commands(token):
+    with pytest.raises(ProtocolError):
+        parse_send(token)
+
+
+def test_faults_are_checked():
+    with pytest.raises(ValueError, match="drop"):
+        Faults(drop=1.5)
+    with pytest.raises(ValueError, match="delay"):
+        Faults(delay_ms=-1)
+
+
+SENDER = textwrap.dedent(
+    """
+    import sys, can
+    port = int(sys.argv[1])
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    for i in range(100):
+        bus.send(can.Message(arbitration_id=0x200 + (i % 3), data=[i, 0xAA], is_extended_id=False))
+    bus.send(can.Message(arbitration_id=0x18FF00AA, data=[1, 2, 3], is_extended_id=True))
+    bus.shutdown()
+    """
+)
+
+
+def receive_all(bus, n, timeout=5.0):
+    got = []
+    while len(got) < n:
+        m = bus.recv(timeout)
+        if m is None:
+            break
+        got.append(m)
+    return got
+
+
+def test_frames_reach_every_other_client_across_processes(tmp_path):
+    log = tmp_path / "traffic.log"
+    with hub(tmp_path, "--log", str(log)) as port:
+        a, b = client(port), client(port)
+        other_channel = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan1")
+        try:
+            subprocess.run([sys.executable, "-c", SENDER, str(port)], check=True, timeout=30)
+            for bus in (a, b):
+                got = receive_all(bus, 101)
+                assert len(got) == 101
+                assert [m.data[0] for m in got[:100]] == list(range(100))
+                assert [m.arbitration_id for m in got[:3]] == [0x200, 0x201, 0x202]
+                assert got[100].is_extended_id and got[100].arbitration_id == 0x18FF00AA
+            a.send(can.Message(arbitration_id=0x300, data=[7], is_extended_id=False))
+            assert b.recv(2.0).arbitration_id == 0x300
+            assert a.recv(0.3) is None  # a sender never hears itself
+            assert other_channel.recv(0.3) is None  # channels are separate
+        finally:
+            for bus in (a, b, other_channel):
+                bus.shutdown()
+    logged = list(can.LogReader(str(log)))
+    assert len(logged) == 102
+
+
+def test_drop_and_corrupt_faults(tmp_path):
+    with hub(tmp_path, "--drop", "1.0") as port:
+        a, b = client(port), client(port)
+        try:
+            for i in range(20):
+                a.send(can.Message(arbitration_id=0x10, data=[i], is_extended_id=False))
+            assert b.recv(0.5) is None
+        finally:
+            a.shutdown()
+            b.shutdown()
+    with hub(tmp_path, "--corrupt", "1.0", "--seed", "3") as port:
+        a, b = client(port), client(port)
+        try:
+            sent = bytes([0x00, 0xFF, 0x55, 0xAA])
+            for _ in range(20):
+                a.send(can.Message(arbitration_id=0x10, data=sent, is_extended_id=False))
+            for m in receive_all(b, 20):
+                flipped = sum(bin(x ^ y).count("1") for x, y in zip(sent, m.data, strict=True))
+                assert flipped == 1
+        finally:
+            a.shutdown()
+            b.shutdown()
+
+
+def test_garbage_from_a_client_is_counted_not_fatal(tmp_path):
+    import socket
+
+    with hub(tmp_path) as port:
+        b = client(port)
+        try:
+            with socket.create_connection(("127.0.0.1", port)) as raw:
+                assert raw.recv(16) == b"< hi >"
+                raw.sendall(b"< send 123 1 00 >")  # before open: refused
+                assert raw.recv(64).startswith(b"< error")
+                raw.sendall(b"< open vcan0 >")
+                assert raw.recv(16) == b"< ok >"
+                raw.sendall(b"< rawmode >")
+                assert raw.recv(16) == b"< ok >"
+                raw.sendall(b"junk < send 123 3 01 > < send 124 1 02 >" + b"<" + b"x" * 400)
+            m = b.recv(2.0)
+            assert m.arbitration_id == 0x124 and bytes(m.data) == b"\x02"
+        finally:
+            b.shutdown()

@@ -1,0 +1,140 @@
+import numpy as np
+import pytest
+
+from firmware_sim.motor_driver import DriverParams, MotorDriver
+from protocol.codec import CommandVerdict, DriveMode, DriverState, NmtCommand, NmtState, WheelCommandEncoder
+from protocol.secoc import DEVELOPMENT_KEY
+from protocol.timing import CONTROL_DT
+
+KEY = DEVELOPMENT_KEY
+NO_TORQUE = np.zeros(4)
+
+
+class Bench:
+    """A driver on the bench: commands and time stepped by hand."""
+
+    def __init__(self):
+        self.d = MotorDriver(KEY)
+        self.enc = WheelCommandEncoder(key=KEY)
+        self.t = 0.0
+
+    def tick(self, n=1, torques=NO_TORQUE):
+        out = None
+        for _ in range(n):
+            self.t += CONTROL_DT
+            out = self.d.update(self.t, CONTROL_DT, torques)
+        return out
+
+    def command(self, mode, left=0.0, right=0.0):
+        return self.d.on_wheel_command(self.enc.encode_command(mode, left, right), self.t)
+
+    def operational(self):
+        self.tick(10)
+        self.d.on_nmt(NmtCommand.START, 0x10, self.t)
+
+
+def test_boot_then_pre_operational_then_operational():
+    b = Bench()
+    assert b.d.state == DriverState.BOOT and b.d.nmt == NmtState.BOOT_UP
+    b.d.on_nmt(NmtCommand.START, 0, b.t)  # ignored while booting
+    assert b.d.nmt == NmtState.BOOT_UP
+    b.tick(5)
+    assert b.d.state == DriverState.PRE_OPERATIONAL and b.d.nmt == NmtState.PRE_OPERATIONAL
+    b.d.on_nmt(NmtCommand.START, 0x22, b.t)  # another node's id
+    assert b.d.nmt == NmtState.PRE_OPERATIONAL
+    b.d.on_nmt(NmtCommand.START, 0x10, b.t)
+    assert b.d.nmt == NmtState.OPERATIONAL and b.d.state == DriverState.DISABLED
+
+
+def test_commands_before_operational_are_refused_and_flagged():
+    b = Bench()
+    b.tick(10)
+    assert b.command(DriveMode.ENABLE, 5, 5) is CommandVerdict.ACCEPTED  # authentic...
+    setpoints, torque = b.tick()
+    assert torque == 0.0 and not setpoints.any()  # ...but not acted on
+    assert b.d.faults["not_operational"]
+
+
+def test_enable_drives_with_acceleration_and_speed_limits():
+    b = Bench()
+    b.operational()
+    b.command(DriveMode.ENABLE, 10.0, -3.0)  # 10 > the 6.4 rad/s clamp
+    setpoints, torque = b.tick()
+    assert b.d.state == DriverState.ENABLED and torque == pytest.approx(2.0)
+    step = DriverParams().accel_limit * CONTROL_DT
+    np.testing.assert_allclose(setpoints, [step, -step, step, -step])
+    for _ in range(20):
+        b.command(DriveMode.ENABLE, 10.0, -3.0)
+        setpoints, _ = b.tick()
+    np.testing.assert_allclose(setpoints, [6.4, -3.0, 6.4, -3.0])
+
+
+def test_watchdog_brakes_to_a_stop_and_latches_a_fault():
+    b = Bench()
+    b.operational()
+    for _ in range(20):
+        b.tick()
+        b.command(DriveMode.ENABLE, 6.0, 6.0)
+    last = b.t
+    while b.d.state == DriverState.ENABLED:
+        b.tick()
+    assert b.t - last == pytest.approx(0.2 + CONTROL_DT)  # tripped on the first cycle past 200 ms
+    assert b.d.state == DriverState.FAULT and b.d.faults["watchdog"] and b.d.watchdog_trips == 1
+    speeds = [b.tick()[0][0] for _ in range(10)]
+    assert speeds[0] < 6.0 and speeds[-1] == 0.0  # braked at 60 rad/s^2: 0.1 s to stop
+    # a drive command does nothing in fault; a fault reset clears it
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    assert b.d.state == DriverState.FAULT
+    b.command(DriveMode.FAULT_RESET)
+    assert b.d.state == DriverState.DISABLED and not any(b.d.faults.values())
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    assert b.d.state == DriverState.ENABLED
+
+
+def test_stop_brakes_and_disable_coasts():
+    b = Bench()
+    b.operational()
+    for _ in range(20):
+        b.command(DriveMode.ENABLE, 6.0, 6.0)
+        b.tick()
+    b.command(DriveMode.STOP)
+    setpoints, torque = b.tick(10)
+    assert b.d.state == DriverState.STOPPED and torque > 0 and not setpoints.any()
+    b.command(DriveMode.DISABLE)
+    setpoints, torque = b.tick()
+    assert b.d.state == DriverState.DISABLED and torque == 0.0
+
+
+def test_overcurrent_trips_a_fault():
+    b = Bench()
+    b.operational()
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    b.tick(torques=np.full(4, 3.0))  # 12 N m / 0.5 N m/A = 24 A > 20 A
+    assert b.d.state == DriverState.FAULT and b.d.faults["overcurrent"]
+    assert b.d.state_signals(b.t)["FaultOvercurrent"] == 1
+
+
+def test_rejections_are_counted_and_reported():
+    b = Bench()
+    b.operational()
+    frame = b.enc.encode_command(DriveMode.ENABLE, 1.0, 1.0)
+    assert b.d.on_wheel_command(frame, b.t) is CommandVerdict.ACCEPTED
+    assert b.d.on_wheel_command(frame, b.t) is CommandVerdict.REPLAY
+    assert b.d.on_wheel_command(b"\x00" * 8, b.t) is CommandVerdict.BAD_CRC
+    assert b.d.on_wheel_command(b"\x00", b.t) is CommandVerdict.MALFORMED
+    diag = b.d.diag_signals()
+    assert (diag["Accepted"], diag["RejectedReplay"], diag["RejectedCrc"], diag["RejectedMalformed"]) == (
+        1,
+        1,
+        1,
+        1,
+    )
+
+
+def test_nmt_reset_reboots():
+    b = Bench()
+    b.operational()
+    b.d.on_nmt(NmtCommand.RESET_NODE, 0, b.t)
+    assert b.d.state == DriverState.BOOT
+    b.tick(10)
+    assert b.d.state == DriverState.PRE_OPERATIONAL

@@ -56,7 +56,18 @@ def main() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     hub = subprocess.Popen(
-        [sys.executable, "-m", "econav", "bus", "--port", str(port), "--max-seconds", "300", "--status-every", "0"],
+        [
+            sys.executable,
+            "-m",
+            "econav",
+            "bus",
+            "--port",
+            str(port),
+            "--max-seconds",
+            "300",
+            "--status-every",
+            "0",
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -68,7 +79,9 @@ def main() -> None:
             except OSError:
                 time.sleep(0.05)
         rx = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
-        sender = subprocess.Popen([sys.executable, "-c", SENDER, str(port), str(args.frames), str(args.latency_frames)])
+        sender = subprocess.Popen(
+            [sys.executable, "-c", SENDER, str(port), str(args.frames), str(args.latency_frames)]
+        )
         first = last = None
         count = 0
         latencies = []

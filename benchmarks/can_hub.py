@@ -39,7 +39,8 @@ SENDER = textwrap.dedent(
         due = start + i * 1_000_000
         while time.monotonic_ns() < due:
             pass
-        bus.send(can.Message(arbitration_id=0x200, data=struct.pack("<Q", time.monotonic_ns()), is_extended_id=False))
+        stamp = struct.pack("<Q", time.monotonic_ns())
+        bus.send(can.Message(arbitration_id=0x200, data=stamp, is_extended_id=False))
     time.sleep(0.5)
     bus.shutdown()
     """

@@ -85,9 +85,17 @@ def open_bus(args: argparse.Namespace) -> Any:
         config = bus_config(args)
     except ValueError as e:
         raise CommandError(str(e)) from e
+    where = ", ".join(f"{k}={v}" for k, v in config.items())
+    if config.get("interface") == "socketcand":
+        # python-can retries a refused connection for 10 s; find out at once
+        import socket
+
+        try:
+            socket.create_connection((config["host"], int(config["port"])), timeout=2.0).close()
+        except OSError as e:
+            raise CommandError(f"cannot open the CAN bus ({where}): {e} (is `econav bus` running?)") from e
     try:
         return can.Bus(**config)
     except (can.CanError, OSError, ValueError, TypeError) as e:
-        where = ", ".join(f"{k}={v}" for k, v in config.items())
         hint = " (is `econav bus` running?)" if config.get("interface") == "socketcand" else ""
         raise CommandError(f"cannot open the CAN bus ({where}): {e}{hint}") from e

@@ -255,7 +255,8 @@ class CanHub:
             client.writer.write(b"< echo >")
         else:
             self.stats.bad_commands += 1
-            client.writer.write(b"< error unknown or out-of-order command >")
+            if not client.raw:  # in raw mode python-can would read an error reply as a frame
+                client.writer.write(b"< error unknown or out-of-order command >")
 
     def _forward(self, sender: _Client, can_id: int, extended: bool, data: bytes) -> None:
         self.stats.frames_in += 1

@@ -62,8 +62,9 @@ def receive_all(bus, n, timeout=5.0):
     return got
 
 
-def test_frames_reach_every_other_client_across_processes(tmp_path):
-    log = tmp_path / "traffic.log"
+@pytest.mark.parametrize("log_name", ["traffic.log", "traffic.asc"])
+def test_frames_reach_every_other_client_across_processes(tmp_path, log_name):
+    log = tmp_path / log_name
     with hub(tmp_path, "--log", str(log)) as port:
         a, b = client(port), client(port)
         other_channel = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan1")

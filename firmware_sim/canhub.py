@@ -11,7 +11,9 @@ Protocol (each reply its own write, as python-can compares one read exactly):
     client: < send 123 4 11 22 33 44 >
     server (to the others): < frame 123 1234.567890 11223344 >
 
-Three hex digits are a standard id, eight an extended one. The hub binds 127.0.0.1 only and
+Three hex digits are a standard id, eight an extended one. A client receives frames from
+RAW_MODE_DELAY_S (50 ms) after its rawmode reply, so that reply arrives alone, as python-can
+requires; it may send at once. The hub binds 127.0.0.1 only and
 never sends socketcand's UDP beacon. Faults for tests (drop, delay, corrupt) are decided per
 frame from one seeded generator, so a run with one seed and one frame order repeats exactly.
 """
@@ -22,6 +24,7 @@ import asyncio
 import contextlib
 import logging
 import random
+import re
 import signal
 import socket
 import time
@@ -37,6 +40,8 @@ DEFAULT_PORT = 29536
 DEFAULT_CHANNEL = "vcan0"
 MAX_TOKEN = 256
 """Longest command accepted between < and > [characters]."""
+RAW_MODE_DELAY_S = 0.05
+"""Pause between the rawmode reply and the first frame forwarded to that client [s]."""
 MAX_CLIENT_BACKLOG = 1 << 20
 """Unsent bytes queued for one client before the hub drops its frames [bytes]."""
 
@@ -87,18 +92,24 @@ class ProtocolError(ValueError):
     """A client sent something that is not a valid socketcand command."""
 
 
+_ID = re.compile(r"[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}")
+_HEX = re.compile(r"[0-9A-Fa-f]{1,2}")
+
+
 def parse_send(token: str) -> tuple[int, bool, bytes]:
-    """``< send ID DLC B... >`` -> (arbitration id, extended, data). Raises ProtocolError."""
+    """``< send ID DLC B... >`` -> (arbitration id, extended, data). Raises ProtocolError.
+
+    The id is 3 hex digits (standard) or 8 (extended); DLC and bytes are 1-2 hex digits.
+    """
     parts = token[1:-1].split()
     if len(parts) < 3 or parts[0] != "send":
         raise ProtocolError(f"not a send command: {token!r}")
     id_text, dlc_text, data_text = parts[1], parts[2], parts[3:]
-    try:
-        can_id = int(id_text, 16)
-        dlc = int(dlc_text, 16)
-        data = bytes(int(b, 16) for b in data_text)
-    except ValueError:
-        raise ProtocolError(f"bad number in {token!r}") from None
+    if not _ID.fullmatch(id_text) or not all(_HEX.fullmatch(x) for x in (dlc_text, *data_text)):
+        raise ProtocolError(f"bad number in {token!r}")
+    can_id = int(id_text, 16)
+    dlc = int(dlc_text, 16)
+    data = bytes(int(b, 16) for b in data_text)
     extended = len(id_text) > 3
     if can_id > (0x1FFFFFFF if extended else 0x7FF):
         raise ProtocolError(f"id {id_text} out of range")
@@ -119,6 +130,9 @@ class _Client:
     peer: str
     channel: str | None = None
     raw: bool = False
+    """In raw mode: may send frames."""
+    receiving: bool = False
+    """Gets frames: set RAW_MODE_DELAY_S after the rawmode reply."""
 
 
 @dataclass
@@ -224,8 +238,8 @@ class CanHub:
                     token = buffer[start : end + 1].decode("ascii", "replace")
                     buffer = buffer[end + 1 :]
                     self._command(client, token)
-        except (ConnectionError, asyncio.IncompleteReadError):
-            pass
+        except (ConnectionError, asyncio.IncompleteReadError, asyncio.CancelledError):
+            pass  # the client left, or the hub is shutting down
         finally:
             self._clients.discard(client)
             self.stats.clients = len(self._clients)
@@ -243,6 +257,9 @@ class CanHub:
         elif verb == "rawmode" and client.channel is not None:
             client.raw = True
             client.writer.write(b"< ok >")
+            # python-can compares its next read with "< ok >" exactly: let that read happen
+            # before any frame can follow the reply into the same TCP segment
+            asyncio.get_running_loop().call_later(RAW_MODE_DELAY_S, setattr, client, "receiving", True)
         elif verb == "send" and client.raw:
             try:
                 can_id, extended, data = parse_send(token)
@@ -280,7 +297,7 @@ class CanHub:
     def _deliver(self, sender: _Client, can_id: int, extended: bool, data: bytes, stamp: float) -> None:
         line = format_frame(can_id, extended, data, stamp)
         for c in self._clients:
-            if c is sender or not c.raw or c.channel != sender.channel:
+            if c is sender or not c.receiving or c.channel != sender.channel:
                 continue
             if c.writer.transport.get_write_buffer_size() > MAX_CLIENT_BACKLOG:
                 self.stats.backlog_drops += 1

@@ -12,11 +12,14 @@ DRIVER_STATE and DRIVER_DIAG.
 * Enabled: the two sides run at the commanded speeds, clamped to the speed limit, with the
   acceleration limited.
 * Stopped and fault: braking to 0 at the braking deceleration, then holding.
-* Disabled (and NMT not operational): power stage off, the wheels coast (zero torque).
+* Disabled (and NMT not operational): the wheels are braked to 0 first, then the power stage
+  goes off and they coast (zero torque).
 * Watchdog: while enabled, no accepted command for ``watchdog_s`` -> fault (FaultWatchdog),
   braking, one more WatchdogTrips.
-* Rejected commands (bad CRC, bad MAC, replay, counter jump, wrong length) are counted and
-  change nothing else.
+* Rejected commands (bad CRC, bad MAC, replay or stale, counter jump, wrong length) are counted
+  and change nothing else, except that more than ``auth_fault_limit`` bad MACs within
+  ``auth_fault_window_s`` raise FaultAuthentication: a forger guessing 24-bit MACs meets a
+  stopped rover, not a moving one.
 """
 
 from __future__ import annotations
@@ -67,6 +70,14 @@ class DriverParams:
     """Total motor current that trips a fault [A]."""
     undervoltage_v: float = 10.5
     """Bus voltage that trips a fault [V]."""
+    freshness_max_age: int = 0
+    """How many cycles old an accepted command's SYNC cycle may be: 0 in lockstep, 2 in real time."""
+    auth_fault_limit: int = 100
+    """Bad MACs within ``auth_fault_window_s`` that raise FaultAuthentication: twice the
+    legitimate command rate. Below it a forger needs 2^24 / 100 s (46 h) per expected lucky
+    24-bit MAC in lockstep; above it the rover stops."""
+    auth_fault_window_s: float = 1.0
+    """Window of the bad-MAC count [s]."""
 
 
 @dataclass
@@ -92,7 +103,9 @@ class MotorDriver:
             "overcurrent": False,
             "undervoltage": False,
             "not_operational": False,
+            "authentication": False,
         }
+        self._bad_macs: list[float] = []
         self.target = np.zeros(2)  # left, right [rad/s]
         self.output = np.zeros(2)
         self.last_command_t: float | None = None
@@ -107,6 +120,9 @@ class MotorDriver:
             return
         if command == NmtCommand.START and self.nmt != NmtState.BOOT_UP:
             self.nmt = NmtState.OPERATIONAL
+            if self.faults["not_operational"]:
+                self.faults["not_operational"] = False
+                self.changed = True
             if self.state == DriverState.PRE_OPERATIONAL:
                 self._set_state(DriverState.DISABLED)
         elif command == NmtCommand.STOP:
@@ -120,9 +136,14 @@ class MotorDriver:
         elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             self.reset(t)
 
-    def on_wheel_command(self, data: bytes, t: float) -> CommandVerdict:
-        """A WHEEL_COMMAND frame: authenticate, then act on it in the current state."""
-        verdict, signals = self.gate.receive(data)
+    def on_wheel_command(self, data: bytes, t: float, cycle: int) -> CommandVerdict:
+        """A WHEEL_COMMAND frame received at cycle ``cycle`` (time ``t``): authenticate, then act."""
+        verdict, signals = self.gate.receive(data, cycle, self.params.freshness_max_age)
+        if verdict is CommandVerdict.BAD_MAC:
+            window = self.params.auth_fault_window_s
+            self._bad_macs = [x for x in self._bad_macs if t - x < window] + [t]
+            if len(self._bad_macs) > self.params.auth_fault_limit:
+                self._fault("authentication")
         if verdict is not CommandVerdict.ACCEPTED or signals is None:
             return verdict
         if self.nmt != NmtState.OPERATIONAL:
@@ -178,9 +199,8 @@ class MotorDriver:
             elif self.voltage < p.undervoltage_v:
                 self._fault("undervoltage")
         powered = self.state in (DriverState.ENABLED, DriverState.STOPPED, DriverState.FAULT)
-        if not powered:
-            self.output = np.zeros(2)
-            return np.zeros(4), 0.0
+        if not powered and not self.output.any():
+            return np.zeros(4), 0.0  # power stage off: the wheels coast
         target = self.target if self.state == DriverState.ENABLED else np.zeros(2)
         rate = p.accel_limit if self.state == DriverState.ENABLED else p.brake_decel
         step = rate * dt
@@ -202,6 +222,7 @@ class MotorDriver:
             "FaultOvercurrent": int(self.faults["overcurrent"]),
             "FaultUndervoltage": int(self.faults["undervoltage"]),
             "FaultNotOperational": int(self.faults["not_operational"]),
+            "FaultAuthentication": int(self.faults["authentication"]),
             "BusVoltage": min(max(self.voltage, 0.0), 25.5),
             "Current": min(max(self.current, 0.0), 655.35),
             "CommandAge": round(age_ms / 4) * 4,

@@ -7,8 +7,10 @@ range/bumper (0x22) nodes and the clock (0x05) that emits SYNC. Each 20 ms cycle
    then the clock publishes SYNC(k): SYNC closes the cycle's data, so the controller's answer
    always follows it on the bus;
 2. the sim reads the bus: NMT and wheel commands go to the driver, anything else is counted;
-   in lockstep it waits until a wheel command is accepted, or freewheels after
-   ``lockstep_timeout_s`` of wall time; in real time it takes whatever has arrived;
+   in lockstep it waits until the wheel command answering SYNC(k) is accepted (its SecOC
+   freshness is the cycle index, so a late answer to an earlier SYNC is refused as stale), or
+   freewheels after ``lockstep_timeout_s`` of wall time; in real time it takes whatever has
+   arrived, accepting answers to SYNCs up to REALTIME_MAX_AGE cycles old;
 3. the driver firmware runs and the plant advances one cycle (4 or 5 physics steps, 24 per
    five cycles, so 240 Hz physics stays on the 50 Hz cycle).
 
@@ -54,6 +56,8 @@ SLOW_EVERY = CONTROL_HZ
 """Cycles between DRIVER_DIAG and the sensor and clock heartbeats (1 Hz)."""
 GPS_EVERY = CONTROL_HZ // GPS_HZ
 """Cycles between GPS fixes (5 Hz)."""
+REALTIME_MAX_AGE = 2
+"""In real time, a command may answer a SYNC up to this many cycles old (transport jitter)."""
 CONTROLLER_LOST_S = 0.5
 """A controller heartbeat older than this counts as a lost controller [s]."""
 
@@ -95,7 +99,8 @@ class RoverSim:
         self.plant = RoverPlant(world)
         self.plant.step(24)  # settle on the ground
         self.sensors = SensorSuite(self.plant, noise or SensorNoise(), np.random.default_rng(seed))
-        self.driver = MotorDriver(key, driver_params or DriverParams())
+        params = driver_params or DriverParams(freshness_max_age=0 if lockstep else REALTIME_MAX_AGE)
+        self.driver = MotorDriver(key, params)
         self.encoder = FrameEncoder()
         self.k = 0
         self.counters = SimCounters()
@@ -133,8 +138,11 @@ class RoverSim:
         max_seconds: float | None = None,
         status_every_s: float | None = None,
         status: Callable[[str], None] = log.info,
-    ) -> None:
-        """Run until ``max_cycles`` or ``max_seconds`` of wall time; real time paces by the wall clock."""
+    ) -> float:
+        """Run until ``max_cycles`` or ``max_seconds`` of wall time; real time paces by the wall clock.
+
+        Returns the wall time it ran [s].
+        """
         start = self.wall_clock()
         next_status = start + status_every_s if status_every_s else math.inf
         while (max_cycles is None or self.k < max_cycles) and (
@@ -149,6 +157,7 @@ class RoverSim:
                 deadline = start + self.k * CONTROL_DT
                 if deadline > now:
                     time.sleep(deadline - now)
+        return self.wall_clock() - start
 
     def status_line(self, elapsed: float) -> str:
         c, d = self.counters, self.driver
@@ -198,7 +207,7 @@ class RoverSim:
             self._send(FrameId.DRIVER_DIAG, d.diag_signals())
             for node in (NodeId.SIM, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
                 self._send(heartbeat_id(node), {"NmtState": int(NmtState.OPERATIONAL)})
-        self._send(FrameId.SYNC, {"SyncCounter": k % 256})
+        self._send(FrameId.SYNC, {"SyncCounter": k % 256, "Cycle": k})
 
     # ---- bus input -------------------------------------------------------------------------
     def _receive(self) -> None:
@@ -237,7 +246,7 @@ class RoverSim:
         fid = msg.arbitration_id
         data = bytes(msg.data)
         if fid == FrameId.WHEEL_COMMAND:
-            verdict = self.driver.on_wheel_command(data, self.t)
+            verdict = self.driver.on_wheel_command(data, self.t, self.k)
             self.counters.verdicts[verdict.value] += 1
             return verdict
         if fid == FrameId.NMT_COMMAND:

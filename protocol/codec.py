@@ -21,7 +21,7 @@ import cantools
 import cantools.database
 
 from protocol.e2e import COUNTER_MODULO, USABLE, E2EReceiver, E2EStatus, e2e_crc, protect
-from protocol.secoc import AuthStatus, FreshnessSender, FreshnessVerifier, compute_mac
+from protocol.secoc import AuthStatus, FreshnessVerifier, compute_mac
 
 DBC_PATH = Path(__file__).with_name("econav.dbc")
 
@@ -196,19 +196,19 @@ class WheelCommandEncoder(FrameEncoder):
     """The controller's wheel command sender: E2E counter, SecOC freshness and MAC, CRC."""
 
     key: bytes = b""
-    freshness: FreshnessSender = field(default_factory=FreshnessSender)
 
-    def encode_command(self, mode: DriveMode, left: float, right: float) -> bytes:
-        """A signed WHEEL_COMMAND payload: both left wheels at ``left``, right at ``right`` [rad/s]."""
+    def encode_command(self, mode: DriveMode, left: float, right: float, cycle: int) -> bytes:
+        """A signed WHEEL_COMMAND answering SYNC ``cycle``; wheel speeds ``left``, ``right`` [rad/s]."""
         if not self.key:
             raise ValueError("a SecOC key is required to sign wheel commands")
-        fresh = self.freshness.next()
+        if not 0 <= cycle < 1 << 32:
+            raise ValueError(f"cycle must be a 32-bit index, got {cycle}")
         payload = _encode_raw(
             FrameId.WHEEL_COMMAND,
-            {"Mode": int(mode), "LeftSpeed": left, "RightSpeed": right, "FreshnessLsb": fresh & 0xF},
+            {"Mode": int(mode), "LeftSpeed": left, "RightSpeed": right, "FreshnessLsb": cycle & 0xF},
         )
         payload[1] = (payload[1] & 0xF0) | self._next_counter(FrameId.WHEEL_COMMAND)
-        payload[5:8] = compute_mac(self.key, FrameId.WHEEL_COMMAND, payload[1:5], fresh)
+        payload[5:8] = compute_mac(self.key, FrameId.WHEEL_COMMAND, payload[1:5], cycle)
         protect(FrameId.WHEEL_COMMAND, payload, payload[1] & 0x0F)
         return bytes(payload)
 
@@ -236,6 +236,7 @@ class CommandVerdict(enum.Enum):
     BAD_COUNTER = "counter"
     BAD_MAC = "mac"
     REPLAY = "replay"
+    """Replayed, repeated, or answering an older cycle than the receiver accepts."""
     MALFORMED = "malformed"
 
 
@@ -250,21 +251,27 @@ class WheelCommandReceiver:
     def __post_init__(self) -> None:
         self.auth = FreshnessVerifier(self.key)
 
-    def receive(self, data: bytes | bytearray) -> tuple[CommandVerdict, dict[str, float] | None]:
-        """Check a WHEEL_COMMAND payload; returns the verdict and, when accepted, its signals."""
-        verdict, signals = self._receive(bytes(data))
+    def receive(
+        self, data: bytes | bytearray, now: int, max_age: int = 0
+    ) -> tuple[CommandVerdict, dict[str, float] | None]:
+        """Check a WHEEL_COMMAND payload at cycle ``now``; returns the verdict and, if accepted, its signals.
+
+        ``max_age``: how many cycles old the command's freshness (its SYNC cycle) may be; 0 in
+        lockstep (only the current cycle's command), a few cycles in real time.
+        """
+        verdict, signals = self._receive(bytes(data), now, max_age)
         self.counts[verdict.value] += 1
         return verdict, signals
 
-    def _receive(self, data: bytes) -> tuple[CommandVerdict, dict[str, float] | None]:
+    def _receive(self, data: bytes, now: int, max_age: int) -> tuple[CommandVerdict, dict[str, float] | None]:
         # Stateless checks first, then the MAC, and only then the alive counter: a forged or
         # replayed frame must not move the sequence state that genuine frames are judged by.
         if len(data) != 8:
             return CommandVerdict.MALFORMED, None
         if data[0] != e2e_crc(FrameId.WHEEL_COMMAND, data):
             return CommandVerdict.BAD_CRC, None
-        auth = self.auth.verify(FrameId.WHEEL_COMMAND, data[1:5], data[1] >> 4, data[5:8])
-        if auth is AuthStatus.REPLAY:
+        auth = self.auth.verify(FrameId.WHEEL_COMMAND, data[1:5], data[1] >> 4, data[5:8], now, max_age)
+        if auth in (AuthStatus.REPLAY, AuthStatus.STALE):
             return CommandVerdict.REPLAY, None
         if auth is AuthStatus.BAD_MAC:
             return CommandVerdict.BAD_MAC, None

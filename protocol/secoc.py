@@ -1,14 +1,17 @@
-"""Authentication of the wheel command after AUTOSAR SecOC.
+"""Authentication of the wheel command after AUTOSAR SecOC, with a cycle-based freshness value.
 
     MAC = HMAC-SHA256(key, id_lo | id_hi | payload[1:5] | freshness as 4 bytes LE)[:3]
 
-The freshness value is a 32-bit message counter kept by the sender and the receiver; only its
-four least significant bits travel in the frame (FreshnessLsb). The receiver rebuilds the full
-value as the smallest value above the last accepted one with those bits, trying up to
-``resync_window`` later candidates (frames lost), and accepts the first whose MAC verifies. A
-frame whose MAC verifies only with an older freshness value (at or below the last accepted) is
-a replay; one that verifies with none is forged or corrupted. The key comes from configuration
-(:func:`key_from_env`); :data:`DEVELOPMENT_KEY` is public and for simulation only.
+The freshness value is the index k of the controller cycle the command answers: the clock
+node's SYNC carries k in full (32 bits), so the sender and the receiver agree on it without a
+stored counter, a restarted controller is fresh at once, and no loss can desynchronise them.
+Only the four least significant bits travel in the frame (FreshnessLsb). The receiver, at its
+own cycle ``now``, rebuilds candidate values ``c <= now`` with those bits and accepts a frame
+whose MAC verifies with a ``c`` that is at most ``max_age`` cycles old and newer than the last
+accepted one. A MAC that verifies only with an older value, or with the last accepted value
+again, is a replay or a stale frame; one that verifies with none is forged or corrupted. The key
+comes from configuration (:func:`key_from_env`); :data:`DEVELOPMENT_KEY` is public and for
+simulation only.
 """
 
 from __future__ import annotations
@@ -26,8 +29,8 @@ KEY_ENV = "ECONAV_CAN_KEY"
 """Environment variable with the SecOC key as hex (16 to 64 bytes)."""
 DEVELOPMENT_KEY = bytes.fromhex("65636f6e61762d73696d2d6b65792d30")
 """b"econav-sim-key-0": the public key of the simulator. Never use it on a real vehicle."""
-DEFAULT_RESYNC_WINDOW = 64
-"""Freshness candidates tried after the last accepted value (64 frames = 1.3 s at 50 Hz)."""
+REPLAY_LOOKBACK = 64
+"""How many cycles back a frame that failed is tried, to tell a replay from a forgery."""
 
 
 def key_from_env(environ: dict[str, str] | None = None) -> bytes:
@@ -62,18 +65,11 @@ def compute_mac(key: bytes, frame_id: int, authentic: bytes | bytearray, freshne
 class AuthStatus(enum.Enum):
     OK = "ok"
     BAD_MAC = "bad_mac"
+    """Verifies with no recent freshness value: forged, or signed with another key."""
     REPLAY = "replay"
-
-
-@dataclass
-class FreshnessSender:
-    """The sender's freshness counter."""
-
-    value: int = 0
-
-    def next(self) -> int:
-        self.value = (self.value + 1) % FRESHNESS_MODULO
-        return self.value
+    """Verifies with a value already accepted (a repeat) or with one older than that."""
+    STALE = "stale"
+    """Verifies with a value newer than the last accepted but more than ``max_age`` cycles old."""
 
 
 @dataclass
@@ -81,34 +77,31 @@ class FreshnessVerifier:
     """The receiver's freshness state and MAC check, with counts per outcome."""
 
     key: bytes
-    last: int = 0
-    resync_window: int = DEFAULT_RESYNC_WINDOW
+    last: int = -1
+    """Freshness value (cycle) of the last accepted frame; -1 = none yet."""
     counts: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in AuthStatus})
 
-    def verify(self, frame_id: int, authentic: bytes | bytearray, lsb: int, mac: bytes) -> AuthStatus:
-        status = self._verify(frame_id, authentic, lsb, mac)
+    def verify(
+        self, frame_id: int, authentic: bytes | bytearray, lsb: int, mac: bytes, now: int, max_age: int = 0
+    ) -> AuthStatus:
+        """Check a frame received at cycle ``now``; ``max_age`` = 0 accepts only the current cycle."""
+        status = self._verify(frame_id, authentic, lsb, mac, now, max_age)
         self.counts[status.value] += 1
         return status
 
-    def _verify(self, frame_id: int, authentic: bytes | bytearray, lsb: int, mac: bytes) -> AuthStatus:
+    def _verify(
+        self, frame_id: int, authentic: bytes | bytearray, lsb: int, mac: bytes, now: int, max_age: int
+    ) -> AuthStatus:
         step = 1 << FRESHNESS_LSB_BITS
-        mask = step - 1
-        candidate = (self.last & ~mask) | (lsb & mask)
-        if candidate <= self.last:
-            candidate += step
-        while candidate - self.last <= self.resync_window:
+        newest = now - ((now - lsb) % step)  # the largest value <= now with these low bits
+        candidate = newest
+        while candidate >= max(0, now - max(max_age, REPLAY_LOOKBACK)):
             if hmac.compare_digest(compute_mac(self.key, frame_id, authentic, candidate), mac):
-                self.last = candidate % FRESHNESS_MODULO
+                if candidate <= self.last:
+                    return AuthStatus.REPLAY
+                if candidate < now - max_age:
+                    return AuthStatus.STALE
+                self.last = candidate
                 return AuthStatus.OK
-            candidate += step
-        # not fresh: does it verify with an older value, i.e. is it a recorded frame?
-        older = candidate - step
-        while older > self.last:
-            older -= step
-        for _ in range(self.resync_window // step + 1):
-            if older < 0:
-                break
-            if hmac.compare_digest(compute_mac(self.key, frame_id, authentic, older), mac):
-                return AuthStatus.REPLAY
-            older -= step
+            candidate -= step
         return AuthStatus.BAD_MAC

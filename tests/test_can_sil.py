@@ -55,10 +55,11 @@ class Controller:
             fid, data = m.arbitration_id, bytes(m.data)
             if fid == FrameId.SYNC:
                 self.sync += 1
+                self.cycle = int(decode(fid, data)["Cycle"])
                 if before_command:
                     before_command(self)
                 if answer:
-                    frame = self.enc.encode_command(mode, speed, speed)
+                    frame = self.enc.encode_command(mode, speed, speed, self.cycle)
                     self.sent.append(frame)
                     self.send(FrameId.WHEEL_COMMAND, frame)
                 if self.sync % 5 == 0:

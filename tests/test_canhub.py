@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import textwrap
+import time
 
 import can
 import pytest
@@ -67,7 +68,7 @@ def test_frames_reach_every_other_client_across_processes(tmp_path, log_name):
     log = tmp_path / log_name
     with hub(tmp_path, "--log", str(log)) as port:
         a, b = client(port), client(port)
-        other_channel = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan1")
+        other_channel = client(port, channel="vcan1")
         try:
             subprocess.run([sys.executable, "-c", SENDER, str(port)], check=True, timeout=30)
             for bus in (a, b):
@@ -103,7 +104,9 @@ def test_drop_and_corrupt_faults(tmp_path):
             sent = bytes([0x00, 0xFF, 0x55, 0xAA])
             for _ in range(20):
                 a.send(can.Message(arbitration_id=0x10, data=sent, is_extended_id=False))
-            for m in receive_all(b, 20):
+            got = receive_all(b, 20)
+            assert len(got) == 20
+            for m in got:
                 flipped = sum(bin(x ^ y).count("1") for x, y in zip(sent, m.data, strict=True))
                 assert flipped == 1
         finally:
@@ -125,8 +128,38 @@ def test_garbage_from_a_client_is_counted_not_fatal(tmp_path):
                 assert raw.recv(16) == b"< ok >"
                 raw.sendall(b"< rawmode >")
                 assert raw.recv(16) == b"< ok >"
+                time.sleep(0.1)
                 raw.sendall(b"junk < send 123 3 01 > < send 124 1 02 >" + b"<" + b"x" * 400)
             m = b.recv(2.0)
             assert m.arbitration_id == 0x124 and bytes(m.data) == b"\x02"
         finally:
             b.shutdown()
+
+
+BLASTER = textwrap.dedent(
+    """
+    import sys, time, can
+    port = int(sys.argv[1])
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        bus.send(can.Message(arbitration_id=0x080, data=[1], is_extended_id=False))
+        time.sleep(0.0002)
+    bus.shutdown()
+    """
+)
+
+
+def test_clients_can_join_a_busy_bus(tmp_path):
+    # the rawmode reply must arrive alone even while frames stream: python-can compares it exactly
+    with hub(tmp_path) as port:
+        blaster = subprocess.Popen([sys.executable, "-c", BLASTER, str(port), "4"])
+        try:
+            time.sleep(0.5)
+            for _ in range(30):
+                bus = can.Bus(
+                    interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True
+                )
+                bus.shutdown()
+        finally:
+            blaster.wait(20)

@@ -16,17 +16,23 @@ class Bench:
     def __init__(self):
         self.d = MotorDriver(KEY)
         self.enc = WheelCommandEncoder(key=KEY)
-        self.t = 0.0
+        self.k = 0
+
+    @property
+    def t(self):
+        return self.k * CONTROL_DT
 
     def tick(self, n=1, torques=NO_TORQUE):
         out = None
         for _ in range(n):
-            self.t += CONTROL_DT
+            self.k += 1
             out = self.d.update(self.t, CONTROL_DT, torques)
         return out
 
     def command(self, mode, left=0.0, right=0.0):
-        return self.d.on_wheel_command(self.enc.encode_command(mode, left, right), self.t)
+        return self.d.on_wheel_command(
+            self.enc.encode_command(mode, left, right, cycle=self.k), self.t, self.k
+        )
 
     def operational(self):
         self.tick(10)
@@ -53,6 +59,9 @@ def test_commands_before_operational_are_refused_and_flagged():
     setpoints, torque = b.tick()
     assert torque == 0.0 and not setpoints.any()  # ...but not acted on
     assert b.d.faults["not_operational"]
+    assert b.d.state_signals(b.t)["FaultNotOperational"] == 1
+    b.d.on_nmt(NmtCommand.START, 0x10, b.t)
+    assert not b.d.faults["not_operational"]
 
 
 def test_enable_drives_with_acceleration_and_speed_limits():
@@ -82,11 +91,13 @@ def test_watchdog_brakes_to_a_stop_and_latches_a_fault():
     assert b.d.state == DriverState.FAULT and b.d.faults["watchdog"] and b.d.watchdog_trips == 1
     speeds = [b.tick()[0][0] for _ in range(10)]
     assert speeds[0] < 6.0 and speeds[-1] == 0.0  # braked at 60 rad/s^2: 0.1 s to stop
-    # a drive command does nothing in fault; a fault reset clears it
+    # a drive command does nothing in fault; a fault reset clears it (one command per cycle)
     b.command(DriveMode.ENABLE, 6.0, 6.0)
     assert b.d.state == DriverState.FAULT
+    b.tick()
     b.command(DriveMode.FAULT_RESET)
     assert b.d.state == DriverState.DISABLED and not any(b.d.faults.values())
+    b.tick()
     b.command(DriveMode.ENABLE, 6.0, 6.0)
     assert b.d.state == DriverState.ENABLED
 
@@ -105,6 +116,20 @@ def test_stop_brakes_and_disable_coasts():
     assert b.d.state == DriverState.DISABLED and torque == 0.0
 
 
+def test_disable_at_speed_brakes_before_coasting():
+    b = Bench()
+    b.operational()
+    for _ in range(20):
+        b.command(DriveMode.ENABLE, 6.0, 6.0)
+        b.tick()
+    b.d.on_nmt(NmtCommand.STOP, 0, b.t)
+    setpoints, torque = b.tick()
+    assert b.d.state == DriverState.DISABLED
+    assert torque > 0 and 0 < setpoints[0] < 6.0  # braking, not coasting
+    setpoints, torque = b.tick(10)
+    assert torque == 0.0 and not setpoints.any()
+
+
 def test_overcurrent_trips_a_fault():
     b = Bench()
     b.operational()
@@ -117,11 +142,11 @@ def test_overcurrent_trips_a_fault():
 def test_rejections_are_counted_and_reported():
     b = Bench()
     b.operational()
-    frame = b.enc.encode_command(DriveMode.ENABLE, 1.0, 1.0)
-    assert b.d.on_wheel_command(frame, b.t) is CommandVerdict.ACCEPTED
-    assert b.d.on_wheel_command(frame, b.t) is CommandVerdict.REPLAY
-    assert b.d.on_wheel_command(b"\x00" * 8, b.t) is CommandVerdict.BAD_CRC
-    assert b.d.on_wheel_command(b"\x00", b.t) is CommandVerdict.MALFORMED
+    frame = b.enc.encode_command(DriveMode.ENABLE, 1.0, 1.0, cycle=b.k)
+    assert b.d.on_wheel_command(frame, b.t, b.k) is CommandVerdict.ACCEPTED
+    assert b.d.on_wheel_command(frame, b.t, b.k) is CommandVerdict.REPLAY
+    assert b.d.on_wheel_command(b"\x00" * 8, b.t, b.k) is CommandVerdict.BAD_CRC
+    assert b.d.on_wheel_command(b"\x00", b.t, b.k) is CommandVerdict.MALFORMED
     diag = b.d.diag_signals()
     assert (diag["Accepted"], diag["RejectedReplay"], diag["RejectedCrc"], diag["RejectedMalformed"]) == (
         1,
@@ -138,3 +163,23 @@ def test_nmt_reset_reboots():
     assert b.d.state == DriverState.BOOT
     b.tick(10)
     assert b.d.state == DriverState.PRE_OPERATIONAL
+
+
+def test_a_flood_of_forgeries_raises_an_authentication_fault():
+    from protocol.e2e import protect
+
+    b = Bench()
+    b.operational()
+    for _ in range(5):
+        b.command(DriveMode.ENABLE, 6.0, 6.0)
+        b.tick()
+    for i in range(101):
+        if i == 100:
+            assert b.d.state == DriverState.ENABLED  # 100 in a second are tolerated (and counted)
+        forged = bytearray(b.enc.encode_command(DriveMode.ENABLE, 6.0, 6.0, cycle=b.k))
+        forged[6] ^= 1 + i // 256
+        forged[7] ^= 1 + i % 255  # guess another MAC, fix up the CRC
+        protect(0x100, forged, forged[1] & 0x0F)
+        assert b.d.on_wheel_command(bytes(forged), b.t, b.k) is CommandVerdict.BAD_MAC
+    assert b.d.state == DriverState.FAULT and b.d.faults["authentication"]
+    assert b.d.state_signals(b.t)["FaultAuthentication"] == 1

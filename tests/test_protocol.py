@@ -57,7 +57,8 @@ GOLDEN = [
         {"SpeedFL": 6.0, "SpeedFR": -6.0, "SpeedRL": 0.01, "SpeedRR": -0.01},
         "e2005882da01f0ff",
     ),
-    (FrameId.SYNC, {"SyncCounter": 7}, "07"),
+    # SYNC: counter byte, then the full cycle index 263 = 0x107 LE
+    (FrameId.SYNC, {"SyncCounter": 7, "Cycle": 263}, "0707010000"),
 ]
 
 
@@ -74,11 +75,11 @@ def test_golden_frames(frame_id, signals, golden):
 
 def test_golden_wheel_commands():
     enc = WheelCommandEncoder(key=KEY)
-    first = enc.encode_command(DriveMode.ENABLE, 6.0, -3.0)
-    second = enc.encode_command(DriveMode.STOP, 0.0, 0.0)
+    first = enc.encode_command(DriveMode.ENABLE, 6.0, -3.0, cycle=1)
+    second = enc.encode_command(DriveMode.STOP, 0.0, 0.0, cycle=2)
     assert first.hex() == "66106189dad1e202"
     assert second.hex() == "da21020000b5c940"
-    # byte 1: counter 1 | freshness lsb 2 << 4; byte 2: mode 2 (stop); MAC over id|bytes 1..4|freshness 2
+    # byte 1: counter 1 | freshness lsb 2 << 4; byte 2: mode 2 (stop); MAC over id|bytes 1..4|cycle 2
     assert second[5:8] == compute_mac(KEY, 0x100, second[1:5], 2)
     assert decode(FrameId.WHEEL_COMMAND, first)["RightSpeed"] == pytest.approx(-3.0)
 
@@ -131,8 +132,8 @@ def test_decode_encode_round_trip_within_resolution(frame_id, data):
 @settings(max_examples=200, deadline=None)
 @given(st.floats(-10.24, 10.23), st.floats(-10.24, 10.23), st.sampled_from(list(DriveMode)))
 def test_wheel_command_round_trip(left, right, mode):
-    data = WheelCommandEncoder(key=KEY).encode_command(mode, left, right)
-    verdict, signals = WheelCommandReceiver(KEY).receive(data)
+    data = WheelCommandEncoder(key=KEY).encode_command(mode, left, right, cycle=77)
+    verdict, signals = WheelCommandReceiver(KEY).receive(data, now=77)
     assert verdict is CommandVerdict.ACCEPTED
     assert abs(signals["LeftSpeed"] - left) <= 0.005 + 1e-9
     assert abs(signals["RightSpeed"] - right) <= 0.005 + 1e-9
@@ -145,7 +146,7 @@ def test_arbitrary_bytes_never_crash_a_decoder(frame_id, payload):
     with contextlib.suppress(DecodeError):
         decode(frame_id, payload)
     rx = WheelCommandReceiver(KEY)
-    verdict, _ = rx.receive(payload)
+    verdict, _ = rx.receive(payload, now=1000, max_age=2)
     assert verdict is not CommandVerdict.ACCEPTED  # a random payload never authenticates
     checker = FrameChecker()
     for fid in PROTECTED:
@@ -193,44 +194,59 @@ def test_payload_moved_to_another_id_fails_the_crc():
 def test_forged_replayed_corrupted_and_jumped_commands_are_rejected_and_counted():
     enc = WheelCommandEncoder(key=KEY)
     rx = WheelCommandReceiver(KEY)
-    good = [enc.encode_command(DriveMode.ENABLE, 3.0, 3.0) for _ in range(30)]
-    assert rx.receive(good[0])[0] is CommandVerdict.ACCEPTED
-    assert rx.receive(good[1])[0] is CommandVerdict.ACCEPTED
+    good = [enc.encode_command(DriveMode.ENABLE, 3.0, 3.0, cycle=k) for k in range(30)]
+    assert rx.receive(good[0], now=0)[0] is CommandVerdict.ACCEPTED
+    assert rx.receive(good[1], now=1)[0] is CommandVerdict.ACCEPTED
     # replay: an exact copy of an earlier frame, and a repeat of the last one
-    assert rx.receive(good[0])[0] is CommandVerdict.REPLAY
-    assert rx.receive(good[1])[0] is CommandVerdict.REPLAY
+    assert rx.receive(good[0], now=2)[0] is CommandVerdict.REPLAY
+    assert rx.receive(good[1], now=2)[0] is CommandVerdict.REPLAY
     # forged: an attacker without the key changes the speed and fixes up the CRC
     forged = bytearray(good[2])
     forged[3] ^= 0x10
     protect(0x100, forged, forged[1] & 0x0F)
-    assert rx.receive(forged)[0] is CommandVerdict.BAD_MAC
+    assert rx.receive(forged, now=2)[0] is CommandVerdict.BAD_MAC
     # signed with another key
     other = WheelCommandEncoder(key=b"k" * 16)
-    assert rx.receive(other.encode_command(DriveMode.ENABLE, 3.0, 3.0))[0] is CommandVerdict.BAD_MAC
+    assert (
+        rx.receive(other.encode_command(DriveMode.ENABLE, 3.0, 3.0, cycle=2), now=2)[0]
+        is CommandVerdict.BAD_MAC
+    )
     # corrupted on the wire
     corrupt = bytearray(good[2])
     corrupt[6] ^= 0x04
-    assert rx.receive(corrupt)[0] is CommandVerdict.BAD_CRC
-    assert rx.receive(good[2][:7])[0] is CommandVerdict.MALFORMED
+    assert rx.receive(corrupt, now=2)[0] is CommandVerdict.BAD_CRC
+    assert rx.receive(good[2][:7], now=2)[0] is CommandVerdict.MALFORMED
     # genuine frames are still accepted after all that
-    assert rx.receive(good[2])[0] is CommandVerdict.ACCEPTED
-    # a counter jump beyond the limit (4 frames lost): SecOC resyncs, E2E rejects once
-    assert rx.receive(good[7])[0] is CommandVerdict.BAD_COUNTER
-    assert rx.receive(good[8])[0] is CommandVerdict.ACCEPTED
+    assert rx.receive(good[2], now=2)[0] is CommandVerdict.ACCEPTED
+    # a counter jump beyond the limit (4 frames lost): fresh and authentic, E2E rejects once
+    assert rx.receive(good[7], now=7)[0] is CommandVerdict.BAD_COUNTER
+    assert rx.receive(good[8], now=8)[0] is CommandVerdict.ACCEPTED
     assert rx.counts == {"accepted": 4, "crc": 1, "counter": 1, "mac": 2, "replay": 2, "malformed": 1}
 
 
-def test_freshness_resynchronises_after_many_lost_frames_but_not_forever():
+def test_freshness_is_the_cycle_index():
     enc = WheelCommandEncoder(key=KEY)
-    frames_ = [enc.encode_command(DriveMode.ENABLE, 1.0, 1.0) for _ in range(200)]
+
+    def verify(v, cycle, now, max_age=0):
+        frame = enc.encode_command(DriveMode.ENABLE, 1.0, 1.0, cycle=cycle)
+        return v.verify(0x100, frame[1:5], frame[1] >> 4, frame[5:8], now, max_age)
+
     v = FreshnessVerifier(KEY)
-
-    def verify(frame):
-        return v.verify(0x100, frame[1:5], frame[1] >> 4, frame[5:8])
-
-    assert verify(frames_[0]) is AuthStatus.OK
-    assert verify(frames_[50]) is AuthStatus.OK  # 49 lost: within the 64-frame window
-    assert verify(frames_[150]) is AuthStatus.BAD_MAC  # 99 lost: beyond it
+    assert verify(v, 10, now=10) is AuthStatus.OK
+    # lockstep: an answer to the previous SYNC arriving late is stale, not this cycle's command
+    assert verify(v, 11, now=12) is AuthStatus.STALE
+    assert verify(v, 12, now=12) is AuthStatus.OK
+    # real time: answers up to max_age cycles old are accepted, in order
+    assert verify(v, 13, now=15, max_age=2) is AuthStatus.OK
+    assert verify(v, 13, now=15, max_age=2) is AuthStatus.REPLAY
+    # long loss or a restarted sender never desynchronises: the cycle comes from SYNC
+    assert verify(v, 5000, now=5000) is AuthStatus.OK
+    # a frame recorded long ago is still recognised as a replay, within the look-back
+    assert verify(v, 4950, now=5001) is AuthStatus.REPLAY
+    # a command for a cycle that has not happened yet is not accepted
+    assert verify(v, 5010, now=5002) is AuthStatus.BAD_MAC
+    with pytest.raises(ValueError, match="32-bit"):
+        enc.encode_command(DriveMode.ENABLE, 0.0, 0.0, cycle=-1)
 
 
 def test_key_from_configuration():

@@ -36,8 +36,16 @@ def run(args: argparse.Namespace) -> int:
         faults = Faults(drop=args.drop, delay_ms=args.delay, corrupt=args.corrupt, seed=args.seed)
     except ValueError as e:
         raise CommandError(str(e)) from e
+    import math
+
     if args.log and Path(args.log).suffix.lower() not in (".log", ".asc", ".blf", ".csv", ".txt"):
         raise CommandError(f"--log {args.log}: use a .log (candump), .asc, .blf or .csv file")
+    if args.log and not Path(args.log).resolve().parent.is_dir():
+        raise CommandError(f"--log {args.log}: the folder {Path(args.log).resolve().parent} does not exist")
+    if not (math.isfinite(args.status_every) and args.status_every >= 0):
+        raise CommandError(f"--status-every must be >= 0, got {args.status_every}")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise CommandError(f"--max-seconds must be > 0, got {args.max_seconds}")
     if not 0 <= args.port <= 65535:
         raise CommandError(f"--port must be 0..65535, got {args.port}")
     try:

@@ -10,12 +10,14 @@ loopback hub at 127.0.0.1:29536, channel vcan0. On Linux with vcan
 from __future__ import annotations
 
 import argparse
+import contextlib
 from typing import Any
 
 DEFAULT_INTERFACE = "socketcand"
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 29536
 DEFAULT_CHANNEL = "vcan0"
+LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
 
 
 def add_can_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,17 +54,21 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
         if not sep or not key:
             raise ValueError(f"--can-option must be KEY=VALUE, got {item!r}")
         explicit[key] = _parse_value(value)
-    if not explicit:
-        try:
-            return dict(can.util.load_config())
-        except can.CanInterfaceNotImplementedError:
-            pass  # nothing configured: the loopback hub
     config: dict[str, Any] = {"interface": DEFAULT_INTERFACE, "channel": DEFAULT_CHANNEL}
+    if not explicit:
+        with contextlib.suppress(can.CanInterfaceNotImplementedError):  # nothing configured: the hub
+            config = dict(can.util.load_config())
     config.update(explicit)
-    if config["interface"] == "socketcand":
+    if config.get("interface") == "socketcand":
         config.setdefault("host", DEFAULT_HOST)
         config.setdefault("port", DEFAULT_PORT)
+        config.setdefault("channel", DEFAULT_CHANNEL)
         config.setdefault("tcp_tune", True)  # TCP_NODELAY: without it Nagle adds ~40 ms per frame
+        if config["host"] not in LOOPBACK_HOSTS:
+            raise ValueError(
+                f"--can-host {config['host']}: econav talks to a socketcand hub on loopback only "
+                f"({', '.join(LOOPBACK_HOSTS)})"
+            )
     return config
 
 

@@ -47,8 +47,16 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)
-    if args.lockstep_timeout <= 0:
-        raise CommandError("--lockstep-timeout must be > 0")
+    import math
+
+    if not (math.isfinite(args.lockstep_timeout) and args.lockstep_timeout > 0):
+        raise CommandError(f"--lockstep-timeout must be a finite number > 0, got {args.lockstep_timeout}")
+    if not (math.isfinite(args.status_every) and args.status_every >= 0):
+        raise CommandError(f"--status-every must be >= 0, got {args.status_every}")
+    for flag in ("max_seconds", "max_cycles"):
+        v = getattr(args, flag)
+        if v is not None and not v > 0:
+            raise CommandError(f"--{flag.replace('_', '-')} must be > 0, got {v}")
     try:
         key = key_from_env()
     except ValueError as e:
@@ -68,10 +76,11 @@ def run(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout,
     )
+    wall = sim.wall_clock()
     try:
         sim.run(args.max_cycles, args.max_seconds, args.status_every or None, status=print)
     finally:
-        print(sim.status_line(max(sim.t, 1e-9)))
+        print(sim.status_line(max(sim.wall_clock() - wall, 1e-9)))
         sim.close()
         bus.shutdown()
     return 0

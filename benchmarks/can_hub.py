@@ -37,6 +37,9 @@ SENDER = textwrap.dedent(
     start = time.monotonic_ns()
     for i in range(m):
         due = start + i * 1_000_000
+        ahead = due - time.monotonic_ns()
+        if ahead > 300_000:
+            time.sleep((ahead - 200_000) / 1e9)  # sleep most of the gap: a spinning sender steals a core
         while time.monotonic_ns() < due:
             pass
         stamp = struct.pack("<Q", time.monotonic_ns())

@@ -58,3 +58,14 @@ def test_unreachable_bus_is_a_clear_error(no_python_can_config, capsys):
     assert main(["sim", "--world", "desert", "--can-port", "1", "--max-cycles", "1"]) == 2
     err = capsys.readouterr().err
     assert "cannot open the CAN bus" in err and "econav bus" in err
+
+
+def test_python_can_socketcand_config_gets_the_hub_defaults(no_python_can_config, monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "socketcand")
+    config = bus_config(parse())
+    assert (config["host"], config["port"], config["channel"]) == ("127.0.0.1", 29536, "vcan0")
+
+
+def test_only_loopback_hubs(no_python_can_config):
+    with pytest.raises(ValueError, match="loopback only"):
+        bus_config(parse("--can-host", "10.1.2.3"))

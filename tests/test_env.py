@@ -60,12 +60,16 @@ def test_one_seed_gives_identical_rollouts():
 
 
 def test_info_reports_energy_length_and_outcome():
+    from controller.energy import segment_energy
+
     env = EconavEnv("desert")
     try:
-        env.reset(seed=0)
+        _, info = env.reset(seed=0)
         total = 0.0
         for _ in range(30):
+            before = info["position"]
             _, reward, term, trunc, info = env.step(0)
+            assert info["energy"] == pytest.approx(segment_energy(before, info["position"]))
             total += info["energy"]
             assert reward == pytest.approx(sum(info["reward_terms"].values()))
         assert info["energy_total"] == pytest.approx(total)
@@ -155,5 +159,18 @@ def test_observation_follows_the_sensors():
         assert obs[3] == pytest.approx(0.25, abs=0.01) and obs[4] == pytest.approx(0.5, abs=0.01)
         assert obs[5] == pytest.approx(1.0, abs=0.01)  # facing +x
         assert obs[7] == pytest.approx(0.5)  # level
+    finally:
+        env.close()
+
+
+def test_tipping_over_fails():
+    env = EconavEnv(flat_world(start=(0.0, 0.0), goal=(5.0, 0.0)))
+    try:
+        env.reset(seed=0)
+        bc, robot = env.plant._bc, env.plant.robot_id
+        bc.resetBasePositionAndOrientation(robot, [0, 0, 0.4], bc.getQuaternionFromEuler([3.0, 0, 0]))
+        _, _, term, _, info = env.step(1)
+        assert term and info["outcome"] == "tipped"
+        assert info["reward_terms"]["r_g"] == -500.0
     finally:
         env.close()

@@ -31,9 +31,11 @@ def flat():
 
 
 def test_heightfield_matches_the_world_model():
-    w = ramp_world(0.3)
+    xs = np.linspace(-10, 10, 201)
+    h = 0.05 * (xs[None, :] + 10) + 0.02 * (xs[:, None] + 10) ** 1.5  # varies along x and along y
+    w = World("tilted", 0, h, 0.1, -10.0, -10.0, (), (-9.0, 0.0), (9.0, 0.0))
     with RoverPlant(w) as plant:
-        for x, y in [(-9.0, 3.0), (-2.0, -4.0), (5.5, 7.0)]:
+        for x, y in [(-9.0, 3.0), (-2.0, -4.0), (5.5, 7.0), (8.0, -8.0)]:
             hit = plant._bc.rayTest([x, y, 20.0], [x, y, -20.0])[0]
             assert hit[3][2] == pytest.approx(float(w.height_at(x, y)), abs=1e-3)
 

@@ -60,9 +60,9 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
             config = dict(can.util.load_config())
     config.update(explicit)
     if config.get("interface") == "socketcand":
-        config.setdefault("host", DEFAULT_HOST)
-        config.setdefault("port", DEFAULT_PORT)
-        config.setdefault("channel", DEFAULT_CHANNEL)
+        for key, default in (("host", DEFAULT_HOST), ("port", DEFAULT_PORT), ("channel", DEFAULT_CHANNEL)):
+            if config.get(key) is None:  # python-can's config reports unset keys as None
+                config[key] = default
         config.setdefault("tcp_tune", True)  # TCP_NODELAY: without it Nagle adds ~40 ms per frame
         if config["host"] not in LOOPBACK_HOSTS:
             raise ValueError(

@@ -63,7 +63,7 @@ def receive_all(bus, n, timeout=5.0):
     return got
 
 
-@pytest.mark.parametrize("log_name", ["traffic.log", "traffic.asc"])
+@pytest.mark.parametrize("log_name", ["traffic.log", "traffic.asc", "traffic.blf"])
 def test_frames_reach_every_other_client_across_processes(tmp_path, log_name):
     log = tmp_path / log_name
     with hub(tmp_path, "--log", str(log)) as port:

@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+from scipy import stats
+
+from training.replay import PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+
+
+def fill(buf, n):
+    for i in range(n):
+        buf.add(np.full(8, i, np.float32), i % 6, float(i), np.full(8, i + 1, np.float32), i % 10 == 9)
+
+
+def test_sampling_frequencies_match_p_alpha():
+    # chi-square goodness of fit of 200,000 draws against P(i) = p_i^alpha / sum p^alpha
+    rng = np.random.default_rng(0)
+    buf = PrioritizedReplayBuffer(100, 8, rng, alpha=0.6)
+    fill(buf, 100)
+    td = np.linspace(0.0, 5.0, 100)
+    buf.update_priorities(np.arange(100), td)
+    expected_p = (td + buf.eps) ** 0.6
+    expected_p /= expected_p.sum()
+    counts = np.zeros(100)
+    for _ in range(200_000 // 250):
+        np.add.at(counts, buf.sample(250, beta=0.5).indices, 1)
+    _, pvalue = stats.chisquare(counts, expected_p * counts.sum())
+    assert pvalue > 0.001
+    # and a skewed buffer really is skewed
+    assert counts[-1] > 5 * counts[1]
+
+
+def test_is_weights_follow_eq25_normalised_over_the_buffer():
+    rng = np.random.default_rng(1)
+    buf = PrioritizedReplayBuffer(8, 8, rng, alpha=1.0, eps=1e-9)
+    fill(buf, 8)
+    buf.update_priorities(np.arange(8), np.array([1, 1, 1, 1, 1, 1, 1, 4.0]))
+    batch = buf.sample(64, beta=1.0)
+    p = np.where(batch.indices == 7, 4 / 11, 1 / 11)
+    w = (8 * p) ** -1.0
+    w_max = (8 * (1 / 11)) ** -1.0  # the smallest P in the buffer
+    np.testing.assert_allclose(batch.weights, w / w_max, rtol=1e-6)
+    assert batch.weights.max() <= 1.0
+
+
+def test_new_transitions_enter_at_the_max_priority():
+    buf = PrioritizedReplayBuffer(16, 8, np.random.default_rng(2), alpha=1.0)
+    fill(buf, 4)
+    buf.update_priorities(np.array([0, 1, 2, 3]), np.array([0.1, 0.1, 7.0, 0.1]))
+    i = buf.add(np.zeros(8, np.float32), 0, 0.0, np.zeros(8, np.float32), False)
+    assert buf.sum_tree[buf.leaves + i] == pytest.approx(7.0 + buf.eps)
+    assert buf.total == pytest.approx(7.3 + 7.0 + 5 * buf.eps)
+
+
+def test_ring_buffer_overwrites_and_trees_stay_consistent():
+    rng = np.random.default_rng(3)
+    buf = PrioritizedReplayBuffer(10, 8, rng)  # 16 leaves, 10 used
+    fill(buf, 25)
+    assert len(buf) == 10 and buf.next_index == 5
+    for _ in range(50):
+        b = buf.sample(32)
+        assert b.indices.max() < 10
+        buf.update_priorities(b.indices, rng.normal(0, 3, 32))
+    leaves = buf.sum_tree[buf.leaves : buf.leaves + 10]
+    assert buf.total == pytest.approx(leaves.sum())
+    assert buf.min_tree[1] == pytest.approx(leaves.min())
+    assert np.all(buf.sum_tree[buf.leaves + 10 :] == 0)
+
+
+def test_a_sampled_batch_holds_the_stored_transitions():
+    buf = PrioritizedReplayBuffer(32, 8, np.random.default_rng(4))
+    fill(buf, 20)
+    b = buf.sample(16)
+    np.testing.assert_array_equal(b.obs[:, 0], b.indices)
+    np.testing.assert_array_equal(b.next_obs[:, 0], b.indices + 1)
+    np.testing.assert_array_equal(b.rewards, b.indices)
+    np.testing.assert_array_equal(b.actions, b.indices % 6)
+
+
+def test_uniform_buffer_and_errors():
+    buf = ReplayBuffer(5, 8, np.random.default_rng(5))
+    with pytest.raises(ValueError, match="empty"):
+        buf.sample(4)
+    fill(buf, 3)
+    b = buf.sample(100)
+    assert set(b.indices.tolist()) <= {0, 1, 2} and np.all(b.weights == 1)
+    with pytest.raises(ValueError, match="alpha"):
+        PrioritizedReplayBuffer(5, 8, np.random.default_rng(), alpha=2.0)
+    per = PrioritizedReplayBuffer(5, 8, np.random.default_rng())
+    fill(per, 2)
+    with pytest.raises(ValueError, match="finite"):
+        per.update_priorities(np.array([0]), np.array([np.nan]))
+    with pytest.raises(ValueError, match="beta"):
+        per.sample(2, beta=1.5)
+
+
+def test_beta_anneals_linearly_to_one():
+    assert beta_schedule(0, 0.4, 100) == pytest.approx(0.4)
+    assert beta_schedule(50, 0.4, 100) == pytest.approx(0.7)
+    assert beta_schedule(100, 0.4, 100) == 1.0
+    assert beta_schedule(10_000, 0.4, 100) == 1.0

@@ -1,0 +1,176 @@
+"""Experience replay: uniform, and prioritised (paper Eqs 4, 5, 25, 26), vectorised in numpy.
+
+Prioritised replay (Schaul et al. 2016, as the paper uses it):
+
+    priority(i) = |delta_i| + eps                                          (Eq 5)
+    P(i)        = priority(i)^alpha / sum_k priority(k)^alpha               (Eq 4)
+    w_i         = (N * P(i))^-beta / max_j w_j                              (Eq 25)
+    beta_{t+1}  = min(1, beta_t + d_beta)                                   (Eq 26)
+
+New transitions enter at the largest priority seen so far, so each is replayed at least once
+soon. ``p^alpha`` lives in a sum tree (sampling in O(log N)) and a min tree (the largest IS
+weight belongs to the smallest probability, over the whole buffer, not just the batch). Both
+trees are complete binary trees in flat arrays (node i has children 2i and 2i+1, leaves from
+``capacity``); sampling and updates walk all batch items down or up one level at a time, so a
+batch costs O(log N) numpy operations, not O(B log N) Python steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass
+class Batch:
+    """A sampled batch; ``weights`` are 1 for uniform replay."""
+
+    obs: NDArray[np.float32]
+    actions: NDArray[np.int64]
+    rewards: NDArray[np.float32]
+    next_obs: NDArray[np.float32]
+    dones: NDArray[np.float32]
+    indices: NDArray[np.int64]
+    weights: NDArray[np.float32]
+
+
+class ReplayBuffer:
+    """Uniform replay over a ring buffer of transitions (s, a, r, s', done)."""
+
+    def __init__(self, capacity: int, obs_size: int, rng: np.random.Generator) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self.rng = rng
+        self.obs = np.zeros((capacity, obs_size), np.float32)
+        self.next_obs = np.zeros((capacity, obs_size), np.float32)
+        self.actions = np.zeros(capacity, np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.dones = np.zeros(capacity, np.float32)
+        self.size = 0
+        self.next_index = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(
+        self, obs: NDArray[np.float32], action: int, reward: float, next_obs: NDArray[np.float32], done: bool
+    ) -> int:
+        """Store one transition; returns its slot."""
+        i = self.next_index
+        self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
+        self.next_obs[i], self.dones[i] = next_obs, float(done)
+        self.next_index = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+        return i
+
+    def _batch(self, idx: NDArray[np.int64], weights: NDArray[np.float32]) -> Batch:
+        return Batch(
+            self.obs[idx],
+            self.actions[idx],
+            self.rewards[idx],
+            self.next_obs[idx],
+            self.dones[idx],
+            idx,
+            weights,
+        )
+
+    def sample(self, batch_size: int, beta: float = 1.0) -> Batch:
+        """A uniform batch (``beta`` is ignored)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        idx = self.rng.integers(0, self.size, batch_size)
+        return self._batch(idx, np.ones(batch_size, np.float32))
+
+    def update_priorities(self, indices: NDArray[np.int64], td_errors: NDArray[np.float64]) -> None:
+        """Uniform replay keeps no priorities."""
+
+
+class PrioritizedReplayBuffer(ReplayBuffer):
+    """Proportional prioritised replay over a sum tree and a min tree."""
+
+    def __init__(
+        self, capacity: int, obs_size: int, rng: np.random.Generator, alpha: float = 0.6, eps: float = 1e-6
+    ) -> None:
+        super().__init__(capacity, obs_size, rng)
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+        if eps <= 0:
+            raise ValueError(f"eps must be > 0, got {eps}")
+        self.alpha = alpha
+        self.eps = eps
+        self.leaves = 1 << max(0, (capacity - 1).bit_length())
+        self.depth = self.leaves.bit_length() - 1
+        self.sum_tree = np.zeros(2 * self.leaves)
+        self.min_tree = np.full(2 * self.leaves, np.inf)
+        self.max_priority = 1.0
+        """Largest priority(i) = |delta| + eps seen so far (new transitions get it)."""
+
+    @property
+    def total(self) -> float:
+        """sum_k priority(k)^alpha."""
+        return float(self.sum_tree[1])
+
+    def add(
+        self, obs: NDArray[np.float32], action: int, reward: float, next_obs: NDArray[np.float32], done: bool
+    ) -> int:
+        i = super().add(obs, action, reward, next_obs, done)
+        self._set(np.array([i]), np.array([self.max_priority**self.alpha]))
+        return i
+
+    def _set(self, idx: NDArray[np.int64], values: NDArray[np.float64]) -> None:
+        """Write p^alpha at slots ``idx`` and repair both trees above them, level by level."""
+        node = idx + self.leaves
+        self.sum_tree[node] = values
+        self.min_tree[node] = values
+        for _ in range(self.depth):
+            node = node >> 1  # duplicates just write the same sum twice: no np.unique needed
+            left = node << 1
+            right = left + 1
+            self.sum_tree[node] = self.sum_tree[left] + self.sum_tree[right]
+            self.min_tree[node] = np.minimum(self.min_tree[left], self.min_tree[right])
+
+    def sample(self, batch_size: int, beta: float = 0.4) -> Batch:
+        """A batch drawn with P(i) (Eq 4), stratified over ``batch_size`` equal slices of the total mass.
+
+        Returns IS weights (Eq 25) normalised by the largest weight in the whole buffer.
+        """
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        if not 0.0 <= beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {beta}")
+        total = self.total
+        bounds = np.arange(batch_size + 1) * (total / batch_size)
+        mass = self.rng.uniform(bounds[:-1], bounds[1:])
+        node = np.ones(batch_size, np.int64)
+        tree = self.sum_tree
+        for _ in range(self.depth):  # descend: go right when the mass exceeds the left subtree
+            left = node << 1
+            left_sum = tree[left]
+            right = mass > left_sum
+            mass -= left_sum * right
+            node = left + right
+        idx = np.minimum(node - self.leaves, self.size - 1)  # float round-off at the right edge
+        p = self.sum_tree[idx + self.leaves] / total
+        p_min = self.min_tree[1] / total
+        weights = (p / p_min) ** (-beta)  # (N P)^-beta / max_j (N P_j)^-beta
+        return self._batch(idx, weights.astype(np.float32))
+
+    def update_priorities(self, indices: NDArray[np.int64], td_errors: NDArray[np.float64]) -> None:
+        """priority = |delta| + eps (Eq 5) for the sampled slots; the last write of a slot wins."""
+        priority = np.abs(np.asarray(td_errors, np.float64)) + self.eps
+        if not np.all(np.isfinite(priority)):
+            raise ValueError("TD errors must be finite")
+        idx = np.asarray(indices, np.int64)
+        # a slot sampled twice in one batch: keep one value (numpy fancy assignment keeps the last)
+        self._set(idx, priority**self.alpha)
+        self.max_priority = max(self.max_priority, float(priority.max()))
+
+
+def beta_schedule(step: int, beta0: float, anneal_steps: int) -> float:
+    """beta annealed linearly from ``beta0`` to 1 over ``anneal_steps`` (Eq 26)."""
+    if anneal_steps <= 0:
+        return 1.0
+    return min(1.0, beta0 + (1.0 - beta0) * step / anneal_steps)

@@ -1,0 +1,96 @@
+import csv
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from training.dqn import ALGOS, CheckpointError, DQNConfig, policy_from_checkpoint, td_loss, train
+from training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork
+from training.replay import Batch
+
+FAST = {"total_steps": 300, "learning_starts": 100, "buffer_size": 1000, "target_update": 100}
+
+
+@pytest.mark.parametrize("algo", list(ALGOS))
+def test_every_algo_trains_and_checkpoints(tmp_path, algo):
+    cfg = DQNConfig(algo=algo, world="desert", **FAST)
+    summary = train(cfg, tmp_path, progress=False)
+    assert summary["steps"] == 300 and summary["updates"] == (300 - 100) // 2 + 1
+    with (tmp_path / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and int(rows[-1]["step"]) == 300
+    loaded_cfg, net = policy_from_checkpoint(tmp_path / "checkpoint.pt")
+    assert loaded_cfg == cfg
+    s = ALGOS[algo]
+    assert isinstance(net, DuelingQNetwork if s["dueling"] else MlpQNetwork)
+    if s["attention"]:
+        assert isinstance(net.input_attention, HadamardAttention)
+
+
+def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path):
+    cfg = DQNConfig(algo="ad-dueling", world="rocky", **{**FAST, "total_steps": 700})
+    train(cfg, tmp_path / "straight", progress=False)
+    train(cfg, tmp_path / "resumed", progress=False, stop_after=350)  # "interrupted"
+    train(cfg, tmp_path / "resumed", progress=False)
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
+    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)
+    for k, v in a["online"].items():
+        torch.testing.assert_close(v, b["online"][k], rtol=0, atol=0)
+    assert (tmp_path / "straight" / "metrics.csv").read_text() == (tmp_path / "resumed" / "metrics.csv").read_text()
+
+
+def test_resuming_with_another_config_is_refused(tmp_path):
+    train(DQNConfig(algo="dqn", **FAST), tmp_path, progress=False)
+    with pytest.raises(CheckpointError, match="differs in: algo"):
+        train(DQNConfig(algo="ddqn", **FAST), tmp_path, progress=False)
+
+
+class TableQ(nn.Module):
+    """Q-values looked up from a table by the first observation entry."""
+
+    def __init__(self, table):
+        super().__init__()
+        self.table = torch.tensor(table, dtype=torch.float32)
+
+    def forward(self, obs):
+        return self.table[obs[:, 0].long()]
+
+
+def test_double_and_plain_targets():
+    batch = Batch(
+        obs=np.zeros((1, 8), np.float32),
+        actions=np.array([0]),
+        rewards=np.array([1.0], np.float32),
+        next_obs=np.ones((1, 8), np.float32),
+        dones=np.array([0.0], np.float32),
+        indices=np.array([0]),
+        weights=np.ones(1, np.float32),
+    )
+    online = TableQ([[0.0] * 6, [5.0, 1, 1, 1, 1, 1]])  # online prefers action 0 in s'
+    target = TableQ([[0.0] * 6, [2.0, 9, 1, 1, 1, 1]])  # target's max is action 1
+    _, td_plain = td_loss(DQNConfig(algo="dqn"), online, target, batch)
+    _, td_double = td_loss(DQNConfig(algo="ddqn"), online, target, batch)
+    assert td_plain[0] == pytest.approx(1 + 0.99 * 9)  # max_a Q_target(s', a)
+    assert td_double[0] == pytest.approx(1 + 0.99 * 2)  # Q_target(s', argmax_a Q_online(s', a))
+    batch.dones[:] = 1.0
+    _, td_terminal = td_loss(DQNConfig(algo="dqn"), online, target, batch)
+    assert td_terminal[0] == pytest.approx(1.0)
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="unknown algo"):
+        DQNConfig(algo="rainbow")
+    with pytest.raises(ValueError, match="total_steps"):
+        DQNConfig(total_steps=0)
+    with pytest.raises(ValueError, match="unknown env settings: bogus"):
+        DQNConfig(env={"bogus": 1})
+
+
+def test_a_corrupt_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable econav checkpoint"):
+        policy_from_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        policy_from_checkpoint(tmp_path / "missing.pt")

@@ -20,6 +20,8 @@ COMMANDS: dict[str, str] = {
     "oracle": "econav.commands.oracle",
     "bus": "econav.commands.bus",
     "sim": "econav.commands.sim",
+    "train": "econav.commands.train",
+    "evaluate": "econav.commands.evaluate",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 
@@ -29,6 +31,8 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "scipy": "sim",
     "matplotlib": "sim",
     "gymnasium": "train",
+    "torch": "train",
+    "tqdm": "train",
 }
 """Third-party module -> the econav extra that installs it."""
 

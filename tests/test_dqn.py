@@ -37,7 +37,9 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path):
     b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)
     for k, v in a["online"].items():
         torch.testing.assert_close(v, b["online"][k], rtol=0, atol=0)
-    assert (tmp_path / "straight" / "metrics.csv").read_text() == (tmp_path / "resumed" / "metrics.csv").read_text()
+    assert (tmp_path / "straight" / "metrics.csv").read_text() == (
+        tmp_path / "resumed" / "metrics.csv"
+    ).read_text()
 
 
 def test_resuming_with_another_config_is_refused(tmp_path):

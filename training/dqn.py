@@ -270,12 +270,12 @@ def train(
             row = [state.episode, state.step, f"{ep_return:.3f}", info["steps"], outcome]
             row += [f"{info['energy_total']:.4f}", f"{info['path_length']:.3f}", f"{success:.3f}"]
             writer.writerow([*row, f"{epsilon(cfg, state.step):.4f}"])
+            metrics_file.flush()
             bar.set_postfix(
                 ret=f"{ep_return:.0f}", success=f"{success:.0%}", energy=f"{info['energy_total']:.1f}"
             )
             stopping = stop_after is not None and state.step >= stop_after
             if state.step - last_ckpt >= cfg.checkpoint_every or state.step >= cfg.total_steps or stopping:
-                metrics_file.flush()
                 state.wall_s = time.monotonic() - start_wall
                 _save(ckpt_path, cfg, online, target, optimizer, buffer, state)
                 last_ckpt = state.step

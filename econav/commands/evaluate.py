@@ -1,0 +1,52 @@
+"""``econav evaluate``: success, collisions and energy of a policy, against the oracle."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "evaluate a trained policy (checkpoint) on a world: success, collisions, energy vs the oracle"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, metavar="FILE", help="a checkpoint.pt written by econav train")
+    p.add_argument(
+        "--world", choices=("desert", "forest", "rocky"), help="default: the world it was trained on"
+    )
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from econav.cli import CommandError
+    from training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
+    from training.env import EnvConfig
+    from training.evaluate import evaluate
+
+    if args.policy.endswith(".onnx"):
+        raise CommandError("ONNX policies are evaluated once the export issue lands; pass a checkpoint.pt")
+    if args.episodes < 1:
+        raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        cfg, net = policy_from_checkpoint(args.policy)
+    except CheckpointError as e:
+        raise CommandError(str(e)) from e
+    result = evaluate(
+        lambda obs: greedy_action(net, obs),
+        args.world or cfg.world,
+        args.episodes,
+        args.seed,
+        EnvConfig(**cfg.env),
+    )
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return 0
+    r = result
+    print(f"{args.policy} ({cfg.algo}) on {r.world}, {r.episodes} episodes")
+    print(f"  success {r.success_rate:.0%}  collisions {r.collision_rate:.0%}  outcomes {r.outcomes}")
+    print(f"  energy {r.energy_mean:.3f} +- {r.energy_std:.3f} u", end="  ")
+    print(f"(oracle minimum {r.oracle_min_energy:.3f} u, x{r.energy_ratio:.2f})")
+    print(f"  path length {r.path_length_mean:.2f} m  steps {r.steps_mean:.0f}")
+    return 0

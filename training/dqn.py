@@ -238,11 +238,7 @@ def train(
             ep_return, done, info = 0.0, False, {}
             while not done and state.step < cfg.total_steps:
                 eps = epsilon(cfg, state.step)
-                if rng.random() < eps:
-                    action = int(rng.integers(N_ACTIONS))
-                else:
-                    with torch.no_grad():
-                        action = int(online(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+                action = int(rng.integers(N_ACTIONS)) if rng.random() < eps else greedy_action(online, obs)
                 next_obs, reward, terminated, truncated, info = env.step(action)
                 buffer.add(obs, action, reward, next_obs, terminated)  # truncation is not a terminal state
                 obs, ep_return, done = next_obs, ep_return + reward, terminated or truncated

@@ -55,3 +55,13 @@ def test_smoothness_time_and_proximity():
     assert terms(step=150, reached=True)["r_t"] == pytest.approx(5.0 * (1 - 150 / 600))
     assert terms(max_proximity=0.75)["r_o"] == 0.0
     assert terms(max_proximity=0.76)["r_o"] == -0.5
+
+
+def test_optional_progress_term_is_off_by_default():
+    assert "r_prog" not in terms(previous_goal_dist=5.0, goal_dist=4.9)
+    on = reward_terms(
+        RewardConfig(progress_weight=10.0),
+        energy=0.0, goal_dist=4.9, path_length=1.0, optimal_length=15.0, abrupt=False,
+        step=1, t_max=600, max_proximity=0.0, reached=False, failed=False, previous_goal_dist=5.0,
+    )  # fmt: skip
+    assert on["r_prog"] == pytest.approx(1.0)

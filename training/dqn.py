@@ -41,6 +41,7 @@ from controller.state import OBS_SIZE
 from training.env import EconavEnv, EnvConfig
 from training.networks import make_network
 from training.replay import PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+from training.reward import RewardConfig
 
 ALGOS: dict[str, dict[str, bool]] = {
     "dqn": {"double": False, "dueling": False, "attention": False, "prioritized": False},
@@ -102,6 +103,8 @@ class DQNConfig:
     """Steps between checkpoints (taken at the next episode end)."""
     env: dict[str, Any] = field(default_factory=dict)
     """Overrides of :class:`training.env.EnvConfig` fields."""
+    reward: dict[str, Any] = field(default_factory=dict)
+    """Overrides of :class:`training.reward.RewardConfig` fields (default: the paper's)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -121,6 +124,9 @@ class DQNConfig:
         unknown = set(self.env) - {f.name for f in fields(EnvConfig)}
         if unknown:
             raise ValueError(f"unknown env settings: {', '.join(sorted(unknown))}")
+        unknown = set(self.reward) - {f.name for f in fields(RewardConfig)}
+        if unknown:
+            raise ValueError(f"unknown reward settings: {', '.join(sorted(unknown))}")
 
     @property
     def switches(self) -> dict[str, bool]:
@@ -212,7 +218,7 @@ def train(
     if ckpt_path.exists():
         state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
         _truncate_metrics(out / METRICS, state.episode)  # drop episodes logged after the checkpoint
-    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env))
+    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env), reward=RewardConfig(**cfg.reward))
     metrics_file = (out / METRICS).open("a", newline="")
     writer = csv.writer(metrics_file)
     if state.episode == 0 and state.step == 0:

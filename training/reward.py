@@ -19,6 +19,9 @@ Choices where the paper is silent, each a field of :class:`RewardConfig`:
   is positive and sums to ~lambda_t * t_max / 2 over a timed-out episode, which rewards
   dawdling - the opposite of the paper's stated intent ("reach the goal as soon as possible").
 * Tipping over and leaving the world end the episode as failures with the collision reward.
+* Optional, never the default: ``progress_weight`` > 0 adds a potential-based progress term
+  r_prog = progress_weight * (D_{t-1} - D_t) (Ng et al. 1999: it leaves the optimal policy
+  unchanged) for experiments on the learning difficulty recorded in docs/design-notes.md.
 * Proximity d_i is the normalised distance reading of :func:`controller.state.proximity`
   (1 = touching); theta_o = 0.75, i.e. an obstacle nearer than about 0.5 m.
 """
@@ -66,6 +69,8 @@ class RewardConfig:
     """Obstacle-proximity weight lambda_o (paper)."""
     theta_o: float = 0.75
     """theta_o, proximity above which r_o applies [-]."""
+    progress_weight: float = 0.0
+    """Not in the paper: weight of the potential-based progress term [1/m]; 0 = off."""
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -84,6 +89,7 @@ def reward_terms(
     max_proximity: float,
     reached: bool,
     failed: bool,
+    previous_goal_dist: float | None = None,
 ) -> dict[str, float]:
     """The seven terms of Eq 20 for one step; their sum is the reward.
 
@@ -98,6 +104,7 @@ def reward_terms(
         max_proximity: largest normalised distance reading, in [0, 1].
         reached: the goal was reached on this step.
         failed: the episode failed on this step (collision, tipped, left the world).
+        previous_goal_dist: D_{t-1} [m], for the optional progress term.
     """
     r_e = -cfg.lambda_e * min(max(energy, 0.0) / cfg.energy_ref, 1.0)
     r_g = cfg.goal if reached else (cfg.collision if failed else 0.0)
@@ -109,4 +116,7 @@ def reward_terms(
     r_s = cfg.abrupt if abrupt else cfg.smooth
     r_t = cfg.lambda_t * (1.0 - step / t_max) if reached else 0.0
     r_o = -cfg.lambda_o if max_proximity > cfg.theta_o else 0.0
-    return {"r_e": r_e, "r_g": r_g, "r_d": r_d, "r_p": r_p, "r_s": r_s, "r_t": r_t, "r_o": r_o}
+    terms = {"r_e": r_e, "r_g": r_g, "r_d": r_d, "r_p": r_p, "r_s": r_s, "r_t": r_t, "r_o": r_o}
+    if cfg.progress_weight and previous_goal_dist is not None:
+        terms["r_prog"] = cfg.progress_weight * (previous_goal_dist - goal_dist)
+    return terms

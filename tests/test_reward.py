@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import pytest
@@ -65,3 +66,18 @@ def test_optional_progress_term_is_off_by_default():
         step=1, t_max=600, max_proximity=0.0, reached=False, failed=False, previous_goal_dist=5.0,
     )  # fmt: skip
     assert on["r_prog"] == pytest.approx(1.0)
+
+
+def test_path_penalty_increment_sums_to_the_final_penalty():
+    cfg = RewardConfig(path_penalty="increment")
+    lengths = [14.0, 15.5, 17.0, 19.0, 22.0]
+    total = 0.0
+    for prev, now in itertools.pairwise(lengths):
+        total += reward_terms(
+            cfg, energy=0.0, goal_dist=5.0, path_length=now, optimal_length=15.0, abrupt=False, step=1,
+            t_max=600, max_proximity=0.0, reached=False, failed=False, previous_path_length=prev,
+        )["r_p"]  # fmt: skip
+    assert total == pytest.approx(-10.0 * (22.0 - 15.0) / 15.0)
+    with pytest.raises(ValueError, match="path_penalty"):
+        reward_terms(RewardConfig(path_penalty="x"), energy=0, goal_dist=1, path_length=1, optimal_length=1,
+                     abrupt=False, step=1, t_max=2, max_proximity=0, reached=False, failed=False)  # fmt: skip

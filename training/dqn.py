@@ -98,6 +98,10 @@ class DQNConfig:
     """d_attn of the input attention (Eq 21); the branch attention uses ``hidden``."""
     heads: int = 4
     """Attention heads h (Eq 22)."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this before they enter the replay buffer: the paper's rewards
+    reach +1000, and a Huber loss (slope 1 beyond |delta| = 1) learns Q-values of that size only
+    slowly. Metrics report the unscaled returns."""
     max_grad_norm: float = 10.0
     checkpoint_every: int = 10_000
     """Steps between checkpoints (taken at the next episode end)."""
@@ -119,6 +123,8 @@ class DQNConfig:
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.reward_scale > 0:
+            raise ValueError(f"reward_scale must be > 0, got {self.reward_scale}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         unknown = set(self.env) - {f.name for f in fields(EnvConfig)}
@@ -246,7 +252,8 @@ def train(
                 eps = epsilon(cfg, state.step)
                 action = int(rng.integers(N_ACTIONS)) if rng.random() < eps else greedy_action(online, obs)
                 next_obs, reward, terminated, truncated, info = env.step(action)
-                buffer.add(obs, action, reward, next_obs, terminated)  # truncation is not a terminal state
+                # truncation is not a terminal state
+                buffer.add(obs, action, reward * cfg.reward_scale, next_obs, terminated)
                 obs, ep_return, done = next_obs, ep_return + reward, terminated or truncated
                 state.step += 1
                 if state.step >= cfg.learning_starts and state.step % cfg.train_freq == 0:

@@ -163,6 +163,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._steps += 1
         truth = self.plant.truth()
         previous_goal_dist = math.hypot(self.goal[0] - self._position[0], self.goal[1] - self._position[1])
+        previous_path_length = self._path_length
         energy = segment_energy(self._position, truth.position)
         self._path_length += float(np.linalg.norm(truth.position - self._position))
         self._energy_total += energy
@@ -198,6 +199,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             reached=outcome == "goal",
             failed=outcome in ("collision", "tipped", "out_of_bounds"),
             previous_goal_dist=previous_goal_dist,
+            previous_path_length=previous_path_length,
         )
         self._prev_action = a
         terminated = outcome not in ("running", "timeout")

@@ -19,6 +19,10 @@ Choices where the paper is silent, each a field of :class:`RewardConfig`:
   is positive and sums to ~lambda_t * t_max / 2 over a timed-out episode, which rewards
   dawdling - the opposite of the paper's stated intent ("reach the goal as soon as possible").
 * Tipping over and leaving the world end the episode as failures with the collision reward.
+* Optional, never the default: ``path_penalty="increment"`` pays Eq 16 as its increase per
+  step, -lambda_p * (excess_t - excess_{t-1}), so an episode's r_p sums to the penalty of its
+  final path once. Paid every step as written, r_p grows with every metre of detour and
+  makes ending a lost episode early (a collision) the best move (docs/design-notes.md).
 * Optional, never the default: ``progress_weight`` > 0 adds a potential-based progress term
   r_prog = progress_weight * (D_{t-1} - D_t) (Ng et al. 1999: it leaves the optimal policy
   unchanged) for experiments on the learning difficulty recorded in docs/design-notes.md.
@@ -69,6 +73,8 @@ class RewardConfig:
     """Obstacle-proximity weight lambda_o (paper)."""
     theta_o: float = 0.75
     """theta_o, proximity above which r_o applies [-]."""
+    path_penalty: str = "per_step"
+    """How Eq 16 is paid: "per_step" (the paper, literally) or "increment" (its change per step)."""
     progress_weight: float = 0.0
     """Not in the paper: weight of the potential-based progress term [1/m]; 0 = off."""
 
@@ -90,6 +96,7 @@ def reward_terms(
     reached: bool,
     failed: bool,
     previous_goal_dist: float | None = None,
+    previous_path_length: float | None = None,
 ) -> dict[str, float]:
     """The seven terms of Eq 20 for one step; their sum is the reward.
 
@@ -105,7 +112,10 @@ def reward_terms(
         reached: the goal was reached on this step.
         failed: the episode failed on this step (collision, tipped, left the world).
         previous_goal_dist: D_{t-1} [m], for the optional progress term.
+        previous_path_length: l_{t-1} [m], for ``path_penalty="increment"``.
     """
+    if cfg.path_penalty not in ("per_step", "increment"):
+        raise ValueError(f"path_penalty must be 'per_step' or 'increment', got {cfg.path_penalty!r}")
     r_e = -cfg.lambda_e * min(max(energy, 0.0) / cfg.energy_ref, 1.0)
     r_g = cfg.goal if reached else (cfg.collision if failed else 0.0)
     if goal_dist < cfg.d_alpha:
@@ -113,6 +123,8 @@ def reward_terms(
     else:
         r_d = -goal_dist / cfg.far_scale
     r_p = -cfg.lambda_p * max(0.0, (path_length - optimal_length) / optimal_length)
+    if cfg.path_penalty == "increment" and previous_path_length is not None:
+        r_p -= -cfg.lambda_p * max(0.0, (previous_path_length - optimal_length) / optimal_length)
     r_s = cfg.abrupt if abrupt else cfg.smooth
     r_t = cfg.lambda_t * (1.0 - step / t_max) if reached else 0.0
     r_o = -cfg.lambda_o if max_proximity > cfg.theta_o else 0.0

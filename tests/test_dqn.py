@@ -96,3 +96,16 @@ def test_a_corrupt_checkpoint_is_a_clear_error(tmp_path):
         policy_from_checkpoint(bad)
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         policy_from_checkpoint(tmp_path / "missing.pt")
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_clean(tmp_path):
+    cfg = DQNConfig(algo="dqn", **{**FAST, "checkpoint_every": 10_000, "total_steps": 400})
+    (tmp_path / "metrics.csv").write_text("episode,step\n1,50\n2,100\n")  # left by a killed run
+    train(cfg, tmp_path, progress=False, stop_after=150)
+    train(cfg, tmp_path, progress=False)
+    train(cfg, tmp_path, progress=False)  # once more after the end: nothing breaks
+    with (tmp_path / "metrics.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0][0] == "episode" and sum(r[0] == "episode" for r in rows) == 1
+    episodes = [int(r[0]) for r in rows[1:]]
+    assert episodes == list(range(1, len(episodes) + 1))

@@ -53,6 +53,9 @@ ALGOS: dict[str, dict[str, bool]] = {
 }
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
+METRIC_COLUMNS = (
+    "episode", "step", "return", "length", "outcome", "energy", "path_length", "success_rate_100", "epsilon",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -221,26 +224,18 @@ def train(
         buffer = ReplayBuffer(cfg.buffer_size, OBS_SIZE, rng)
     state = TrainState()
     ckpt_path = out / CHECKPOINT
-    if ckpt_path.exists():
+    resumed = ckpt_path.exists()
+    if resumed:
         state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
         _truncate_metrics(out / METRICS, state.episode)  # drop episodes logged after the checkpoint
     env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env), reward=RewardConfig(**cfg.reward))
-    metrics_file = (out / METRICS).open("a", newline="")
+    # no checkpoint: a fresh run (rows of a run that died before its first checkpoint go)
+    metrics_path = out / METRICS
+    fresh = not resumed or not metrics_path.exists() or metrics_path.stat().st_size == 0
+    metrics_file = metrics_path.open("w" if not resumed else "a", newline="")
     writer = csv.writer(metrics_file)
-    if state.episode == 0 and state.step == 0:
-        writer.writerow(
-            [
-                "episode",
-                "step",
-                "return",
-                "length",
-                "outcome",
-                "energy",
-                "path_length",
-                "success_rate_100",
-                "epsilon",
-            ]
-        )
+    if fresh:
+        writer.writerow(METRIC_COLUMNS)
     bar = _progress(cfg.total_steps, state.step, progress)
     last_ckpt = state.step
     start_wall = time.monotonic() - state.wall_s
@@ -313,7 +308,8 @@ def _truncate_metrics(path: Path, episodes: int) -> None:
         return
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
-    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= episodes]
+    body = [r for r in rows if r and r[0].isdigit() and int(r[0]) <= episodes]
+    kept = [list(METRIC_COLUMNS), *body]
     with path.open("w", newline="") as f:
         csv.writer(f).writerows(kept)
 

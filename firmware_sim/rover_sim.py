@@ -24,13 +24,13 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from firmware_sim.motor_driver import DriverParams, MotorDriver
-from firmware_sim.plant import RoverPlant
+from firmware_sim.plant import RoverPlant, RoverTruth
 from firmware_sim.sensors import SensorNoise, SensorSuite
 from firmware_sim.world import World
 from protocol.codec import (
@@ -73,7 +73,6 @@ class SimCounters:
     malformed: int = 0
     freewheel_cycles: int = 0
     controller_lost: int = 0
-    verdicts: dict[str, int] = field(default_factory=lambda: {v.value: 0 for v in CommandVerdict})
 
 
 class RoverSim:
@@ -120,9 +119,9 @@ class RoverSim:
     # ---- one cycle -------------------------------------------------------------------------
     def step(self) -> None:
         """Run cycle k: publish, read the bus, run the firmware, advance the plant."""
-        self._publish()
+        truth = self.plant.truth()  # one read serves the sensor frames and the driver: no physics between
+        self._publish(truth)
         self._receive()
-        truth = self.plant.truth()
         setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
         self.plant.command(setpoints, torque)
         steps = math.floor((self.k + 1) * PHYSICS_HZ * CONTROL_DT + 1e-9) - math.floor(
@@ -176,18 +175,18 @@ class RoverSim:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         self.counters.frames_sent += 1
 
-    def _publish(self) -> None:
+    def _publish(self, truth: RoverTruth) -> None:
         k, d = self.k, self.driver
         if not self._sent_boot:
             for node in (NodeId.SIM, NodeId.DRIVER, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
                 self._send(heartbeat_id(node), {"NmtState": int(NmtState.BOOT_UP)})
             self._sent_boot = True
-        enc = np.clip(self.sensors.encoders(), -20.48, 20.47)
+        enc = np.clip(self.sensors.encoders(truth), -20.48, 20.47)
         self._send(
             FrameId.MOTOR_STATUS,
             {"SpeedFL": enc[0], "SpeedFR": enc[1], "SpeedRL": enc[2], "SpeedRR": enc[3]},
         )
-        heading = self.sensors.compass() % (2 * math.pi)
+        heading = self.sensors.compass(truth) % (2 * math.pi)
         self._send(FrameId.COMPASS, {"Heading": min(heading, 6.2831)})
         ranges = self.sensors.ranges()
         self._send(
@@ -195,7 +194,7 @@ class RoverSim:
             {"Bumper": int(self.sensors.bumper()), "RangeLeft": ranges[0], "RangeRight": ranges[1]},
         )
         if k % GPS_EVERY == 0:
-            fix = self.sensors.gps()
+            fix = self.sensors.gps(truth)
             self._send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": fix.x, "PosY": fix.y})
             self._send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": fix.z})
         if d.changed or k % DRIVER_STATE_EVERY == 0:
@@ -246,9 +245,7 @@ class RoverSim:
         fid = msg.arbitration_id
         data = bytes(msg.data)
         if fid == FrameId.WHEEL_COMMAND:
-            verdict = self.driver.on_wheel_command(data, self.t, self.k)
-            self.counters.verdicts[verdict.value] += 1
-            return verdict
+            return self.driver.on_wheel_command(data, self.t, self.k)  # the driver counts verdicts
         if fid == FrameId.NMT_COMMAND:
             try:
                 sig = decode(fid, data)

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.state import RANGE_MAX, RANGE_MIN
-from firmware_sim.plant import RoverPlant
+from firmware_sim.plant import RoverPlant, RoverTruth
 
 
 @dataclass(frozen=True)
@@ -60,16 +60,19 @@ class SensorSuite:
         self.noise = noise
         self.rng = rng
 
-    def gps(self) -> GpsFix:
-        """A GPS fix of the chassis centre."""
-        p = self.plant.truth().position
+    def _truth(self, truth: RoverTruth | None) -> RoverTruth:
+        return self.plant.truth() if truth is None else truth
+
+    def gps(self, truth: RoverTruth | None = None) -> GpsFix:
+        """A GPS fix of the chassis centre (``truth``: the plant state already read this step)."""
+        p = self._truth(truth).position
         n = self.noise
         e = self.rng.normal(0.0, 1.0, 3) * np.array([n.gps_xy, n.gps_xy, n.gps_z])
         return GpsFix(float(p[0] + e[0]), float(p[1] + e[1]), float(p[2] + e[2]))
 
-    def compass(self) -> float:
+    def compass(self, truth: RoverTruth | None = None) -> float:
         """Heading [rad] in [-pi, pi)."""
-        return wrap_angle(self.plant.truth().yaw + float(self.rng.normal(0.0, self.noise.compass)))
+        return wrap_angle(self._truth(truth).yaw + float(self.rng.normal(0.0, self.noise.compass)))
 
     def ranges(self) -> NDArray[np.float64]:
         """Left and right distance readings [m], within [RANGE_MIN, RANGE_MAX]."""
@@ -80,6 +83,6 @@ class SensorSuite:
         """Touch sensor: the rover is in contact with an obstacle (noise-free switch)."""
         return self.plant.obstacle_contact()
 
-    def encoders(self) -> NDArray[np.float64]:
+    def encoders(self, truth: RoverTruth | None = None) -> NDArray[np.float64]:
         """Wheel speeds (FL, FR, RL, RR) [rad/s]."""
-        return self.plant.truth().wheel_speeds + self.rng.normal(0.0, self.noise.encoder, 4)
+        return self._truth(truth).wheel_speeds + self.rng.normal(0.0, self.noise.encoder, 4)

@@ -63,7 +63,7 @@ from numpy.typing import NDArray
 from controller.actions import N_ACTIONS, is_abrupt_switch, wheel_speeds
 from controller.energy import segment_energy
 from controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
-from firmware_sim.plant import RoverPlant
+from firmware_sim.plant import RoverPlant, RoverTruth
 from firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
 from firmware_sim.world import World
 from firmware_sim.worldgen import make_world
@@ -169,8 +169,8 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._energy_total += energy
         self._position = truth.position
         if self._steps % DECISIONS_PER_GPS_FIX == 0:
-            self._take_fix()
-        obs, prox = self._observe()
+            self._take_fix(truth)
+        obs, prox = self._observe(truth)
 
         cfg = self.config
         goal_dist = math.hypot(self.goal[0] - truth.position[0], self.goal[1] - truth.position[1])
@@ -210,19 +210,19 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self.plant.close()
 
     # ---- internals -------------------------------------------------------------------------
-    def _take_fix(self) -> None:
+    def _take_fix(self, truth: RoverTruth | None = None) -> None:
         assert self._sensors is not None
-        self._fix = self._sensors.gps()
+        self._fix = self._sensors.gps(truth)
         self._slope.update(self._fix.x, self._fix.y, self._fix.z)
 
-    def _observe(self) -> tuple[NDArray[np.float32], float]:
+    def _observe(self, truth: RoverTruth | None = None) -> tuple[NDArray[np.float32], float]:
         assert self._sensors is not None
         ranges = self._sensors.ranges()
         obs = build_observation(
             (self._fix.x, self._fix.y),
             self.goal,
             (float(ranges[0]), float(ranges[1])),
-            self._sensors.compass(),
+            self._sensors.compass(truth),
             self._slope.slope,
             self.obs_spec,
         )

@@ -65,7 +65,7 @@ def test_double_and_plain_targets():
         actions=np.array([0]),
         rewards=np.array([1.0], np.float32),
         next_obs=np.ones((1, 8), np.float32),
-        dones=np.array([0.0], np.float32),
+        discounts=np.array([0.99], np.float32),
         indices=np.array([0]),
         weights=np.ones(1, np.float32),
     )
@@ -75,7 +75,7 @@ def test_double_and_plain_targets():
     _, td_double = td_loss(DQNConfig(algo="ddqn"), online, target, batch)
     assert td_plain[0] == pytest.approx(1 + 0.99 * 9)  # max_a Q_target(s', a)
     assert td_double[0] == pytest.approx(1 + 0.99 * 2)  # Q_target(s', argmax_a Q_online(s', a))
-    batch.dones[:] = 1.0
+    batch.discounts[:] = 0.0
     _, td_terminal = td_loss(DQNConfig(algo="dqn"), online, target, batch)
     assert td_terminal[0] == pytest.approx(1.0)
 

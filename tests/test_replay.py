@@ -2,12 +2,18 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from training.replay import PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+from training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 
 
 def fill(buf, n):
     for i in range(n):
-        buf.add(np.full(8, i, np.float32), i % 6, float(i), np.full(8, i + 1, np.float32), i % 10 == 9)
+        buf.add(
+            np.full(8, i, np.float32),
+            i % 6,
+            float(i),
+            np.full(8, i + 1, np.float32),
+            0.0 if i % 10 == 9 else 0.99,
+        )
 
 
 def test_sampling_frequencies_match_p_alpha():
@@ -45,7 +51,7 @@ def test_new_transitions_enter_at_the_max_priority():
     buf = PrioritizedReplayBuffer(16, 8, np.random.default_rng(2), alpha=1.0)
     fill(buf, 4)
     buf.update_priorities(np.array([0, 1, 2, 3]), np.array([0.1, 0.1, 7.0, 0.1]))
-    i = buf.add(np.zeros(8, np.float32), 0, 0.0, np.zeros(8, np.float32), False)
+    i = buf.add(np.zeros(8, np.float32), 0, 0.0, np.zeros(8, np.float32), 0.99)
     assert buf.sum_tree[buf.leaves + i] == pytest.approx(7.0 + buf.eps)
     assert buf.total == pytest.approx(7.3 + 7.0 + 5 * buf.eps)
 
@@ -97,3 +103,47 @@ def test_beta_anneals_linearly_to_one():
     assert beta_schedule(50, 0.4, 100) == pytest.approx(0.7)
     assert beta_schedule(100, 0.4, 100) == 1.0
     assert beta_schedule(10_000, 0.4, 100) == 1.0
+
+
+def _steps(acc, rewards, terminal_at=None, truncate_at=None):
+    out = []
+    for t, r in enumerate(rewards):
+        obs, nxt = np.full(8, t, np.float32), np.full(8, t + 1, np.float32)
+        out += acc.push(obs, t, r, nxt, t == terminal_at, t == truncate_at)
+    return out
+
+
+def test_n_step_returns_and_bootstrap_discounts():
+    acc = NStepAccumulator(3, 0.5)
+    out = _steps(acc, [1.0, 2.0, 4.0, 8.0])
+    # two complete 3-step transitions: from s0 (1 + 0.5*2 + 0.25*4) and s1 (2 + 0.5*4 + 0.25*8)
+    assert [(o[0], a, r, n[0], g) for o, a, r, n, g in out] == [
+        (0, 0, 3.0, 3, 0.125),
+        (1, 1, 6.0, 4, 0.125),
+    ]
+
+
+def test_n_step_terminal_flushes_with_zero_discount():
+    acc = NStepAccumulator(3, 0.5)
+    out = _steps(acc, [1.0, 2.0, 4.0, 8.0], terminal_at=3)
+    assert [(a, r, g) for _, a, r, _, g in out] == [
+        (0, 3.0, 0.125),
+        (1, 6.0, 0.0),
+        (2, 8.0, 0.0),
+        (3, 8.0, 0.0),
+    ]
+    assert all(n[0] == 4 for _, a, _, n, _ in out[1:])  # every flushed one ends in the last state
+
+
+def test_n_step_truncation_bootstraps_with_the_steps_taken():
+    acc = NStepAccumulator(3, 0.5)
+    out = _steps(acc, [1.0, 2.0], truncate_at=1)
+    assert [(a, r, g) for _, a, r, _, g in out] == [(0, 2.0, 0.25), (1, 2.0, 0.5)]
+    with pytest.raises(ValueError, match="n must be"):
+        NStepAccumulator(0, 0.9)
+
+
+def test_one_step_accumulator_is_plain_replay():
+    acc = NStepAccumulator(1, 0.9)
+    out = _steps(acc, [1.0, 2.0])
+    assert [(a, r, g) for _, a, r, _, g in out] == [(0, 1.0, 0.9), (1, 2.0, pytest.approx(0.9))]

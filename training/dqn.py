@@ -13,8 +13,9 @@ switches, CleanRL-style readability), so the paper's ablation compares like with
 The dueling variants use Double-DQN targets, as the dueling paper did; the baselines DQN and
 Double DQN differ only in that switch.
 
-    target  y = r + gamma (1 - done) Q_target(s', argmax_a Q_online(s', a))   (double)
-            y = r + gamma (1 - done) max_a Q_target(s', a)                     (plain)
+    target  y = R + g Q_target(s', argmax_a Q_online(s', a))   (double)
+            y = R + g max_a Q_target(s', a)                     (plain)
+            R = sum_{i<k} gamma^i r_{t+i}, s' = s_{t+k}, g = gamma^k (0 if the episode terminated)
     loss      = mean_i w_i * Huber(Q_online(s_i, a_i) - y_i)      w_i = IS weights (Eq 25), 1 if uniform
     priority  = |delta_i| + eps                                   (Eq 5)
 
@@ -40,7 +41,7 @@ from controller.actions import N_ACTIONS
 from controller.state import OBS_SIZE
 from training.env import EconavEnv, EnvConfig
 from training.networks import make_network
-from training.replay import PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+from training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 from training.reward import RewardConfig
 
 ALGOS: dict[str, dict[str, bool]] = {
@@ -76,6 +77,10 @@ class DQNConfig:
     """Adam learning rate."""
     gamma: float = 0.99
     """Discount: a horizon of ~100 decisions (10 s), a third of a start-goal drive."""
+    n_step: int = 10
+    """Steps k of the n-step return R (1 = plain one-step DQN). With one-step targets and hard
+    target updates, value moves back about one decision per target update; a drive to the goal
+    is ~250 decisions (docs/design-notes.md)."""
     batch_size: int = 64
     buffer_size: int = 200_000
     """Replay capacity [transitions]."""
@@ -123,6 +128,7 @@ class DQNConfig:
             "train_freq",
             "target_update",
             "checkpoint_every",
+            "n_step",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -187,7 +193,7 @@ def td_loss(
     next_obs = torch.from_numpy(batch.next_obs)
     actions = torch.from_numpy(batch.actions)
     rewards = torch.from_numpy(batch.rewards)
-    dones = torch.from_numpy(batch.dones)
+    discounts = torch.from_numpy(batch.discounts)
     weights = torch.from_numpy(batch.weights)
     with torch.no_grad():
         next_target = target(next_obs)
@@ -196,7 +202,7 @@ def td_loss(
             next_q = next_target.gather(1, best).squeeze(1)
         else:
             next_q = next_target.max(dim=1).values
-        y = rewards + cfg.gamma * (1.0 - dones) * next_q
+        y = rewards + discounts * next_q
     q = online(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
     delta = q - y
     loss = (weights * nn.functional.smooth_l1_loss(q, y, reduction="none")).mean()
@@ -222,6 +228,7 @@ def train(
         buffer = PrioritizedReplayBuffer(cfg.buffer_size, OBS_SIZE, rng, cfg.per_alpha, cfg.per_eps)
     else:
         buffer = ReplayBuffer(cfg.buffer_size, OBS_SIZE, rng)
+    nstep = NStepAccumulator(cfg.n_step, cfg.gamma)
     state = TrainState()
     ckpt_path = out / CHECKPOINT
     resumed = ckpt_path.exists()
@@ -242,13 +249,16 @@ def train(
     try:
         while state.step < cfg.total_steps:
             obs, _ = env.reset(seed=episode_seed(cfg, state.episode))
+            nstep.clear()
             ep_return, done, info = 0.0, False, {}
             while not done and state.step < cfg.total_steps:
                 eps = epsilon(cfg, state.step)
                 action = int(rng.integers(N_ACTIONS)) if rng.random() < eps else greedy_action(online, obs)
                 next_obs, reward, terminated, truncated, info = env.step(action)
-                # truncation is not a terminal state
-                buffer.add(obs, action, reward * cfg.reward_scale, next_obs, terminated)
+                for transition in nstep.push(
+                    obs, action, reward * cfg.reward_scale, next_obs, terminated, truncated
+                ):
+                    buffer.add(*transition)  # truncation is not a terminal state: it bootstraps
                 obs, ep_return, done = next_obs, ep_return + reward, terminated or truncated
                 state.step += 1
                 if state.step >= cfg.learning_starts and state.step % cfg.train_freq == 0:
@@ -340,7 +350,7 @@ def _save(
             "next_obs": buffer.next_obs[:n].copy(),
             "actions": buffer.actions[:n].copy(),
             "rewards": buffer.rewards[:n].copy(),
-            "dones": buffer.dones[:n].copy(),
+            "discounts": buffer.discounts[:n].copy(),
             "next_index": buffer.next_index,
             "priorities": buffer.sum_tree[buffer.leaves : buffer.leaves + n].copy()
             if isinstance(buffer, PrioritizedReplayBuffer)
@@ -404,7 +414,7 @@ def _restore(
     b = payload["buffer"]
     n = len(b["actions"])
     buffer.obs[:n], buffer.next_obs[:n], buffer.actions[:n] = b["obs"], b["next_obs"], b["actions"]
-    buffer.rewards[:n], buffer.dones[:n] = b["rewards"], b["dones"]
+    buffer.rewards[:n], buffer.discounts[:n] = b["rewards"], b["discounts"]
     buffer.size, buffer.next_index = n, b["next_index"]
     buffer.rng.bit_generator.state = b["rng"]
     if isinstance(buffer, PrioritizedReplayBuffer):

@@ -17,6 +17,7 @@ batch costs O(log N) numpy operations, not O(B log N) Python steps.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,13 +32,18 @@ class Batch:
     actions: NDArray[np.int64]
     rewards: NDArray[np.float32]
     next_obs: NDArray[np.float32]
-    dones: NDArray[np.float32]
+    discounts: NDArray[np.float32]
+    """Bootstrap factor of each target: gamma^k after k reward steps, 0 after a terminal state."""
     indices: NDArray[np.int64]
     weights: NDArray[np.float32]
 
 
 class ReplayBuffer:
-    """Uniform replay over a ring buffer of transitions (s, a, r, s', done)."""
+    """Uniform replay over a ring buffer of transitions (s, a, r, s', discount).
+
+    ``discount`` is the factor of the bootstrap term in the TD target y = r + discount * Q(s'):
+    gamma^k for a k-step transition, 0 when the episode terminated within it.
+    """
 
     def __init__(self, capacity: int, obs_size: int, rng: np.random.Generator) -> None:
         if capacity < 1:
@@ -48,7 +54,7 @@ class ReplayBuffer:
         self.next_obs = np.zeros((capacity, obs_size), np.float32)
         self.actions = np.zeros(capacity, np.int64)
         self.rewards = np.zeros(capacity, np.float32)
-        self.dones = np.zeros(capacity, np.float32)
+        self.discounts = np.zeros(capacity, np.float32)
         self.size = 0
         self.next_index = 0
 
@@ -56,12 +62,17 @@ class ReplayBuffer:
         return self.size
 
     def add(
-        self, obs: NDArray[np.float32], action: int, reward: float, next_obs: NDArray[np.float32], done: bool
+        self,
+        obs: NDArray[np.float32],
+        action: int,
+        reward: float,
+        next_obs: NDArray[np.float32],
+        discount: float,
     ) -> int:
         """Store one transition; returns its slot."""
         i = self.next_index
         self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
-        self.next_obs[i], self.dones[i] = next_obs, float(done)
+        self.next_obs[i], self.discounts[i] = next_obs, discount
         self.next_index = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         return i
@@ -72,7 +83,7 @@ class ReplayBuffer:
             self.actions[idx],
             self.rewards[idx],
             self.next_obs[idx],
-            self.dones[idx],
+            self.discounts[idx],
             idx,
             weights,
         )
@@ -114,9 +125,14 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         return float(self.sum_tree[1])
 
     def add(
-        self, obs: NDArray[np.float32], action: int, reward: float, next_obs: NDArray[np.float32], done: bool
+        self,
+        obs: NDArray[np.float32],
+        action: int,
+        reward: float,
+        next_obs: NDArray[np.float32],
+        discount: float,
     ) -> int:
-        i = super().add(obs, action, reward, next_obs, done)
+        i = super().add(obs, action, reward, next_obs, discount)
         self._set(np.array([i]), np.array([self.max_priority**self.alpha]))
         return i
 
@@ -174,3 +190,54 @@ def beta_schedule(step: int, beta0: float, anneal_steps: int) -> float:
     if anneal_steps <= 0:
         return 1.0
     return min(1.0, beta0 + (1.0 - beta0) * step / anneal_steps)
+
+
+class NStepAccumulator:
+    """Turns one-step experience into n-step transitions (Sutton & Barto 7.1; Rainbow).
+
+        R_t^(n) = sum_{i<k} gamma^i r_{t+i},   target y = R_t^(n) + gamma^k Q(s_{t+k})
+
+    with k = n, or fewer at the end of an episode: a terminal state ends every pending
+    transition with discount 0, a truncation (time limit) with gamma^k and the last state as
+    the bootstrap state (truncation is not termination). n = 1 is plain one-step replay.
+    """
+
+    def __init__(self, n: int, gamma: float) -> None:
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.n = n
+        self.gamma = gamma
+        self._pending: deque[tuple[NDArray[np.float32], int, float]] = deque()
+
+    def push(
+        self,
+        obs: NDArray[np.float32],
+        action: int,
+        reward: float,
+        next_obs: NDArray[np.float32],
+        terminated: bool,
+        truncated: bool,
+    ) -> list[tuple[NDArray[np.float32], int, float, NDArray[np.float32], float]]:
+        """Add one step; returns the transitions (s, a, R, s', discount) now complete."""
+        self._pending.append((obs, action, reward))
+        out = []
+        if terminated or truncated:
+            while self._pending:
+                out.append(self._emit(next_obs, 0.0 if terminated else None))
+        elif len(self._pending) == self.n:
+            out.append(self._emit(next_obs, None))
+        return out
+
+    def _emit(
+        self, bootstrap_obs: NDArray[np.float32], discount: float | None
+    ) -> tuple[NDArray[np.float32], int, float, NDArray[np.float32], float]:
+        ret = 0.0
+        for i, (_, _, r) in enumerate(self._pending):
+            ret += self.gamma**i * r
+        k = len(self._pending)
+        obs, action, _ = self._pending.popleft()
+        return obs, action, ret, bootstrap_obs, self.gamma**k if discount is None else discount
+
+    def clear(self) -> None:
+        """Drop unfinished transitions (a new episode starts)."""
+        self._pending.clear()

@@ -174,3 +174,23 @@ def test_tipping_over_fails():
         assert info["reward_terms"]["r_g"] == -500.0
     finally:
         env.close()
+
+
+def test_exploring_starts_are_drivable_and_away_from_the_goal():
+    from firmware_sim.worldgen import drivable_mask
+    from training.env import RANDOM_START_MIN_GOAL_DIST
+
+    env = EconavEnv("forest", config=EnvConfig(random_start_prob=1.0))
+    free = drivable_mask(env.world)
+    w = env.world
+    starts = set()
+    for seed in range(5):
+        _, info = env.reset(seed=seed)
+        x, y, _ = info["position"]
+        starts.add((round(x, 1), round(y, 1)))
+        assert info["goal_dist"] >= RANDOM_START_MIN_GOAL_DIST - 0.2
+        assert free[round((y - w.y_min) / w.resolution), round((x - w.x_min) / w.resolution)]
+    assert len(starts) == 5
+    env.close()
+    with pytest.raises(ValueError, match="random_start_prob"):
+        EnvConfig(random_start_prob=1.5)

@@ -105,3 +105,22 @@ def test_default_worlds_have_routes_and_energy_beats_shortest(kind):
     assert r.min_energy.energy <= r.shortest.energy
     assert r.shortest.length <= r.min_energy.length
     assert 14.0 < r.shortest.length < 18.0
+
+
+def test_cost_to_go_is_zero_at_the_goal_and_bounded_by_the_routes():
+    from firmware_sim.worldgen import make_world
+    from training.oracle import cost_to_go
+
+    world = make_world("desert")
+    field = cost_to_go(world, length_cost=0.1)
+    routes = plan(world)
+    assert field.at(*world.goal) == pytest.approx(0.0, abs=1e-9)
+    assert np.all(np.isfinite(field.values))
+    start = field.at(*world.start)
+    # the cheapest E + 0.1 D is no dearer than either route priced so, and at least the least energy
+    for r in (routes.min_energy, routes.shortest):
+        assert start <= r.energy + 0.1 * r.length + 1e-6
+    assert start >= routes.min_energy.energy - 1e-6
+    # cells with no route (obstacles) rise above their drivable neighbours
+    blocked = world.obstacle_mask(inflate=0.5)
+    assert field.values[blocked].mean() > field.values[~blocked].min()

@@ -81,3 +81,17 @@ def test_path_penalty_increment_sums_to_the_final_penalty():
     with pytest.raises(ValueError, match="path_penalty"):
         reward_terms(RewardConfig(path_penalty="x"), energy=0, goal_dist=1, path_length=1, optimal_length=1,
                      abrupt=False, step=1, t_max=2, max_proximity=0, reached=False, failed=False)  # fmt: skip
+
+
+def test_shaping_with_a_given_potential_and_discount():
+    cfg = RewardConfig(progress_weight=2.0, progress_potential="oracle", shaping_gamma=0.9)
+    kw = dict(energy=0.0, goal_dist=4.0, path_length=1.0, optimal_length=15.0, abrupt=False, step=1,
+              t_max=600,
+              max_proximity=0.0, previous_goal_dist=5.0, potential=-3.0, previous_potential=-4.0)  # fmt: skip
+    assert reward_terms(cfg, **kw, reached=False, failed=False)["r_prog"] == pytest.approx(
+        2.0 * (0.9 * -3.0 + 4.0)
+    )
+    # a terminal state has potential 0, whatever the field says there
+    assert reward_terms(cfg, **kw, reached=False, failed=True)["r_prog"] == pytest.approx(2.0 * 4.0)
+    with pytest.raises(ValueError, match="progress_potential"):
+        reward_terms(RewardConfig(progress_potential="bogus"), **kw, reached=False, failed=False)

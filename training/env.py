@@ -59,6 +59,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from controller.actions import N_ACTIONS, is_abrupt_switch, wheel_speeds
 from controller.energy import segment_energy
@@ -66,13 +67,15 @@ from controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_ob
 from firmware_sim.plant import RoverPlant, RoverTruth
 from firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
 from firmware_sim.world import World
-from firmware_sim.worldgen import make_world
+from firmware_sim.worldgen import drivable_mask, make_world
 from protocol.timing import DECISION_HZ, GPS_HZ, PHYSICS_STEPS_PER_DECISION
 from training.reward import RewardConfig, reward_terms
 
 SETTLE_STEPS = 48
 """Physics steps the rover rests on the ground after a reset (0.2 s)."""
 DECISIONS_PER_GPS_FIX = round(DECISION_HZ / GPS_HZ)
+RANDOM_START_MIN_GOAL_DIST = 1.5
+"""Exploring starts lie at least this far from the goal [m]."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,15 @@ class EnvConfig:
     """The rover has tipped over when its up axis' z component falls below this (60 deg)."""
     edge_margin: float = 0.3
     """Leaving the world: the chassis centre closer than this to the edge [m]."""
+    random_start_prob: float = 0.0
+    """Training aid ("exploring starts", Sutton & Barto 5.3), never used in evaluation: the share
+    of resets that start at a uniformly drawn drivable point joined to the goal (at least
+    RANDOM_START_MIN_GOAL_DIST from it and 1 m from the edge) with a uniform heading. The goal's
+    value then reaches the whole map instead of creeping back along one route."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.random_start_prob <= 1.0:
+            raise ValueError(f"random_start_prob must be in [0, 1], got {self.random_start_prob}")
 
 
 class EconavEnv(gym.Env[NDArray[np.float32], int]):
@@ -125,6 +137,12 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._sensors: SensorSuite | None = None
         self._fix = GpsFix(0.0, 0.0, 0.0)
         self._steps = 0
+        self._start_cells: NDArray[np.float64] | None = None
+        self._cost_to_go = None
+        if self.reward_config.progress_weight and self.reward_config.progress_potential == "oracle":
+            from training.oracle import cost_to_go
+
+            self._cost_to_go = cost_to_go(self.world)
 
     # ---- gymnasium API ---------------------------------------------------------------------
     def reset(
@@ -134,7 +152,11 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         cfg, rng = self.config, self.np_random
         x, y = self.world.start
         yaw = self.world.start_yaw
-        if cfg.start_jitter_m > 0:
+        if cfg.random_start_prob > 0 and rng.random() < cfg.random_start_prob:
+            cells = self._random_start_cells()
+            x, y = cells[int(rng.integers(len(cells)))]
+            yaw = float(rng.uniform(-math.pi, math.pi))
+        elif cfg.start_jitter_m > 0:
             x += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
             y += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
         if cfg.start_jitter_yaw > 0:
@@ -162,6 +184,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self.plant.step(PHYSICS_STEPS_PER_DECISION)
         self._steps += 1
         truth = self.plant.truth()
+        previous_position = self._position
         previous_goal_dist = math.hypot(self.goal[0] - self._position[0], self.goal[1] - self._position[1])
         previous_path_length = self._path_length
         energy = segment_energy(self._position, truth.position)
@@ -200,6 +223,8 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             failed=outcome in ("collision", "tipped", "out_of_bounds"),
             previous_goal_dist=previous_goal_dist,
             previous_path_length=previous_path_length,
+            potential=self._potential(truth.position),
+            previous_potential=self._potential(previous_position),
         )
         self._prev_action = a
         terminated = outcome not in ("running", "timeout")
@@ -210,6 +235,29 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self.plant.close()
 
     # ---- internals -------------------------------------------------------------------------
+    def _potential(self, position: NDArray[np.float64]) -> float | None:
+        """Phi of the oracle progress term (None: the default, -D_t)."""
+        if self._cost_to_go is None:
+            return None
+        return -self._cost_to_go.at(float(position[0]), float(position[1]))
+
+    def _random_start_cells(self) -> NDArray[np.float64]:
+        if self._start_cells is None:
+            w = self.world
+            labels, _ = ndimage.label(drivable_mask(w))
+            ny, nx = labels.shape
+            xs = w.x_min + np.arange(nx) * w.resolution
+            ys = w.y_min + np.arange(ny) * w.resolution
+            gx, gy = np.meshgrid(xs, ys)
+            gi = round((w.goal[0] - w.x_min) / w.resolution)
+            gj = round((w.goal[1] - w.y_min) / w.resolution)
+            x0, x1, y0, y1 = w.bounds
+            ok = (labels == labels[gj, gi]) & (labels != 0)
+            ok &= np.hypot(gx - w.goal[0], gy - w.goal[1]) >= RANDOM_START_MIN_GOAL_DIST
+            ok &= (gx >= x0 + 1) & (gx <= x1 - 1) & (gy >= y0 + 1) & (gy <= y1 - 1)
+            self._start_cells = np.column_stack([gx[ok], gy[ok]])
+        return self._start_cells
+
     def _take_fix(self, truth: RoverTruth | None = None) -> None:
         assert self._sensors is not None
         self._fix = self._sensors.gps(truth)

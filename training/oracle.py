@@ -193,3 +193,60 @@ def plan(
         min_energy=_route(world, graph, graph.energy + TIE_BREAK * graph.length, s, g, params),
         shortest=_route(world, graph, graph.length, s, g, params),
     )
+
+
+@dataclass(frozen=True)
+class CostToGo:
+    """The oracle's cost from every grid point to the goal, E + length_cost * D along the cheapest route.
+
+    Grid points with no route (obstacles, steep cells, cut-off pockets) take the value of the
+    nearest point that has one plus the distance to it times ``fill_slope``, so the field is
+    finite everywhere and still rises into obstacles. :meth:`at` interpolates bilinearly.
+    """
+
+    world: World
+    values: NDArray[np.float64]
+    """(ny, nx) cost to go [u]."""
+
+    def at(self, x: float, y: float) -> float:
+        w = self.world
+        ny, nx = self.values.shape
+        fi = min(max((x - w.x_min) / w.resolution, 0.0), nx - 1.000001)
+        fj = min(max((y - w.y_min) / w.resolution, 0.0), ny - 1.000001)
+        i, j = int(fi), int(fj)
+        a, b = fi - i, fj - j
+        v = self.values
+        return float(
+            (1 - a) * (1 - b) * v[j, i]
+            + a * (1 - b) * v[j, i + 1]
+            + (1 - a) * b * v[j + 1, i]
+            + a * b * v[j + 1, i + 1]
+        )
+
+
+def cost_to_go(
+    world: World,
+    length_cost: float = 0.1,
+    goal: tuple[float, float] | None = None,
+    fill_slope: float = 1.0,
+    rover: RoverParams = PIONEER_3AT,
+    params: EcemParams = PAPER,
+) -> CostToGo:
+    """Dijkstra from the goal over the reversed graph with edge cost E + length_cost * D [u].
+
+    ``length_cost`` [u/m] prices distance where ECEM prices none (level ground and descents cost
+    0 in the literal model), so the field slopes towards the goal everywhere.
+    """
+    from scipy import ndimage
+
+    graph = build_graph(world, rover, params)
+    g = _node(world, goal or world.goal)
+    cost = graph.energy + length_cost * graph.length
+    reverse = csr_matrix((cost, (graph.dst, graph.src)), shape=(graph.n_nodes, graph.n_nodes))
+    dist = dijkstra(reverse, directed=True, indices=g).reshape(world.heights.shape)
+    finite = np.isfinite(dist)
+    if not finite.any():
+        raise NoRouteError("the goal is not drivable")
+    gap, (jj, ii) = ndimage.distance_transform_edt(~finite, return_indices=True)
+    filled = np.where(finite, dist, dist[jj, ii] + fill_slope * gap * world.resolution)
+    return CostToGo(world, filled)

@@ -23,9 +23,10 @@ Choices where the paper is silent, each a field of :class:`RewardConfig`:
   step, -lambda_p * (excess_t - excess_{t-1}), so an episode's r_p sums to the penalty of its
   final path once. Paid every step as written, r_p grows with every metre of detour and
   makes ending a lost episode early (a collision) the best move (docs/design-notes.md).
-* Optional, never the default: ``progress_weight`` > 0 adds a potential-based progress term
-  r_prog = progress_weight * (D_{t-1} - D_t) (Ng et al. 1999: it leaves the optimal policy
-  unchanged) for experiments on the learning difficulty recorded in docs/design-notes.md.
+* Optional, never the default: ``progress_weight`` > 0 adds a potential-based shaping term
+  r_prog = progress_weight * (gamma_s * Phi_t - Phi_{t-1}) (Ng et al. 1999: with gamma_s the
+  agent's discount it leaves the optimal policy unchanged), Phi = -D_t or minus the oracle's
+  cost to go, for the learning difficulty recorded in docs/design-notes.md.
 * Proximity d_i is the normalised distance reading of :func:`controller.state.proximity`
   (1 = touching); theta_o = 0.75, i.e. an obstacle nearer than about 0.5 m.
 """
@@ -76,7 +77,12 @@ class RewardConfig:
     path_penalty: str = "per_step"
     """How Eq 16 is paid: "per_step" (the paper, literally) or "increment" (its change per step)."""
     progress_weight: float = 0.0
-    """Not in the paper: weight of the potential-based progress term [1/m]; 0 = off."""
+    """Not in the paper: weight of the potential-based progress term; 0 = off."""
+    progress_potential: str = "distance"
+    """Potential of the progress term: "distance" (Phi = -D_t [m]) or "oracle" (Phi = -the
+    oracle's cost to go, E + 0.1 u/m * D along the cheapest route [u], :func:`training.oracle.cost_to_go`)."""
+    shaping_gamma: float = 1.0
+    """gamma of the shaping term F = gamma * Phi(s') - Phi(s); set it to the agent's discount."""
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -97,6 +103,8 @@ def reward_terms(
     failed: bool,
     previous_goal_dist: float | None = None,
     previous_path_length: float | None = None,
+    potential: float | None = None,
+    previous_potential: float | None = None,
 ) -> dict[str, float]:
     """The seven terms of Eq 20 for one step; their sum is the reward.
 
@@ -113,7 +121,10 @@ def reward_terms(
         failed: the episode failed on this step (collision, tipped, left the world).
         previous_goal_dist: D_{t-1} [m], for the optional progress term.
         previous_path_length: l_{t-1} [m], for ``path_penalty="increment"``.
+        potential, previous_potential: Phi_t and Phi_{t-1} of the progress term; default -D_t, -D_{t-1}.
     """
+    if cfg.progress_potential not in ("distance", "oracle"):
+        raise ValueError(f"progress_potential must be 'distance' or 'oracle', got {cfg.progress_potential!r}")
     if cfg.path_penalty not in ("per_step", "increment"):
         raise ValueError(f"path_penalty must be 'per_step' or 'increment', got {cfg.path_penalty!r}")
     r_e = -cfg.lambda_e * min(max(energy, 0.0) / cfg.energy_ref, 1.0)
@@ -130,5 +141,8 @@ def reward_terms(
     r_o = -cfg.lambda_o if max_proximity > cfg.theta_o else 0.0
     terms = {"r_e": r_e, "r_g": r_g, "r_d": r_d, "r_p": r_p, "r_s": r_s, "r_t": r_t, "r_o": r_o}
     if cfg.progress_weight and previous_goal_dist is not None:
-        terms["r_prog"] = cfg.progress_weight * (previous_goal_dist - goal_dist)
+        phi = -goal_dist if potential is None else potential
+        phi_prev = -previous_goal_dist if previous_potential is None else previous_potential
+        phi = 0.0 if reached or failed else phi  # Phi of a terminal state is 0
+        terms["r_prog"] = cfg.progress_weight * (cfg.shaping_gamma * phi - phi_prev)
     return terms

@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "sim": "econav.commands.sim",
     "train": "econav.commands.train",
     "evaluate": "econav.commands.evaluate",
+    "export": "econav.commands.export",
+    "validate": "econav.commands.validate",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 
@@ -33,6 +35,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "gymnasium": "train",
     "torch": "train",
     "tqdm": "train",
+    "onnx": "train",
 }
 """Third-party module -> the econav extra that installs it."""
 

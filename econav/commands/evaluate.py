@@ -8,7 +8,12 @@ HELP = "evaluate a trained policy (checkpoint) on a world: success, collisions, 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", required=True, metavar="FILE", help="a checkpoint.pt written by econav train")
+    p.add_argument(
+        "--policy",
+        required=True,
+        metavar="FILE",
+        help="a checkpoint.pt (econav train) or a policy .onnx (econav export)",
+    )
     p.add_argument(
         "--world", choices=("desert", "forest", "rocky"), help="default: the world it was trained on"
     )
@@ -19,32 +24,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
 
     from econav.cli import CommandError
     from training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
     from training.env import EnvConfig
     from training.evaluate import evaluate
 
-    if args.policy.endswith(".onnx"):
-        raise CommandError("ONNX policies are evaluated once the export issue lands; pass a checkpoint.pt")
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
-    try:
-        cfg, net = policy_from_checkpoint(args.policy)
-    except CheckpointError as e:
-        raise CommandError(str(e)) from e
+    if args.policy.endswith(".onnx"):
+        from controller.policy import OnnxPolicy, PolicyError
+
+        try:
+            onnx_policy = OnnxPolicy(args.policy)
+        except PolicyError as e:
+            raise CommandError(f"{e} (check it with: econav validate {args.policy})") from e
+        meta = onnx_policy.metadata
+        trained = meta.training.get("config", {})
+        world, env = meta.world.kind, EnvConfig(**trained.get("env", {}))
+        label = f"{trained.get('algo', '?')}, ONNX"
+        policy = lambda obs: onnx_policy.act(obs)[0]  # noqa: E731
+    else:
+        try:
+            cfg, net = policy_from_checkpoint(args.policy)
+        except CheckpointError as e:
+            raise CommandError(str(e)) from e
+        world, env, label = cfg.world, EnvConfig(**cfg.env), cfg.algo
+        policy = lambda obs: greedy_action(net, obs)  # noqa: E731
     result = evaluate(
-        lambda obs: greedy_action(net, obs),
-        args.world or cfg.world,
-        args.episodes,
-        args.seed,
-        EnvConfig(**cfg.env),
+        policy, args.world or world, args.episodes, args.seed, replace(env, random_start_prob=0.0)
     )
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
         return 0
     r = result
-    print(f"{args.policy} ({cfg.algo}) on {r.world}, {r.episodes} episodes")
+    print(f"{args.policy} ({label}) on {r.world}, {r.episodes} episodes")
     print(f"  success {r.success_rate:.0%}  collisions {r.collision_rate:.0%}  outcomes {r.outcomes}")
     print(f"  energy {r.energy_mean:.3f} +- {r.energy_std:.3f} u", end="  ")
     print(f"(oracle minimum {r.oracle_min_energy:.3f} u, x{r.energy_ratio:.2f})")

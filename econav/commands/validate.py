@@ -1,0 +1,41 @@
+"""``econav validate``: check a policy file (graph, metadata, and against its checkpoint)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "check an ONNX policy: graph, opset, metadata, and (with --checkpoint) outputs against torch"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("policy", metavar="POLICY.onnx")
+    p.add_argument("--checkpoint", metavar="CKPT", help="compare with the checkpoint it was exported from")
+    p.add_argument("--states", type=int, default=10_000, help="random states for the Q-value comparison")
+    p.add_argument("--episodes", type=int, default=2, help="closed-loop episodes with both networks")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from econav.cli import CommandError
+    from export.validate import validate
+
+    if args.states < 1:
+        raise CommandError(f"--states must be >= 1, got {args.states}")
+    if args.episodes < 0:
+        raise CommandError(f"--episodes must be >= 0, got {args.episodes}")
+    report = validate(args.policy, args.checkpoint, args.states, args.episodes, args.seed)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        for c in report.checks:
+            print(f"{'ok  ' if c.ok else 'FAIL'} {c.name:<12} {c.detail}")
+        if report.latency_us:
+            lat = report.latency_us
+            print(
+                f"     latency      batch 1, 1 thread: median {lat['median']:.1f} us, p99 {lat['p99']:.1f} us"
+            )
+        print("valid" if report.ok else "INVALID")
+    return 0 if report.ok else 1

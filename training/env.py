@@ -142,7 +142,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         if self.reward_config.progress_weight and self.reward_config.progress_potential == "oracle":
             from training.oracle import cost_to_go
 
-            self._cost_to_go = cost_to_go(self.world)
+            self._cost_to_go = cost_to_go(self.world, self.reward_config.oracle_length_cost)
 
     # ---- gymnasium API ---------------------------------------------------------------------
     def reset(

@@ -79,8 +79,11 @@ class RewardConfig:
     progress_weight: float = 0.0
     """Not in the paper: weight of the potential-based progress term; 0 = off."""
     progress_potential: str = "distance"
-    """Potential of the progress term: "distance" (Phi = -D_t [m]) or "oracle" (Phi = -the
-    oracle's cost to go, E + 0.1 u/m * D along the cheapest route [u], :func:`training.oracle.cost_to_go`)."""
+    """Potential of the progress term: "distance" (Phi = -D_t [m]) or "oracle" (Phi = minus the
+    oracle's cost to go, E + oracle_length_cost * D along the cheapest route [u],
+    :func:`training.oracle.cost_to_go`)."""
+    oracle_length_cost: float = 0.1
+    """Price of distance in the oracle potential, E + oracle_length_cost * D [u/m]."""
     shaping_gamma: float = 1.0
     """gamma of the shaping term F = gamma * Phi(s') - Phi(s); set it to the agent's discount."""
 

@@ -41,6 +41,12 @@ class RoverParams:
     35 % grade at ~0.35 m/s with ~50 % wheel slip and slides back on 50 % (tests/test_plant.py)."""
     wheel_friction: float = 0.9
     """Tyre-ground Coulomb friction coefficient [-]."""
+    wheel_axial_friction_scale: float = 0.5
+    """Friction along the wheel axle relative to rolling direction [-] (PyBullet anisotropic
+    friction). A tyre scrubs sideways far more easily than it grips in its rolling direction;
+    with isotropic friction the 2 N m motors cannot skid-steer at all (measured yaw rate
+    0.00 rad/s for every action on the desert, docs/design-notes.md). 0.5 spins ~90 deg/s in
+    place and still climbs the rated 35 % grade; 0.35 or less cannot (tests/test_plant.py)."""
     max_grade: float = 0.35
     """Steepest grade the rover is rated to climb (rise over run) [-]."""
 

@@ -49,9 +49,11 @@ def test_full_forward_drives_at_wheel_speed_times_radius(flat):
     np.testing.assert_allclose(t1.wheel_speeds, 6.0, atol=0.2)
 
 
-@pytest.mark.parametrize("action, sign, least_deg", [(2, 1, 30), (4, -1, 30), (3, 1, 2), (5, -1, 2)])
+@pytest.mark.parametrize("action, sign, least_deg", [(2, 1, 60), (4, -1, 60), (3, 1, 2), (5, -1, 2)])
 def test_turn_actions_turn_the_right_way(flat, action, sign, least_deg):
-    # skid steering scrubs: a spin turns ~55 deg/s (kinematics alone: 190), a slow turn ~2.5 deg/s
+    # skid steering scrubs: a spin turns ~90 deg/s (kinematics alone: 190; a real Pioneer 3-AT
+    # ~140), a slow turn ~3.5 deg/s. With isotropic tyre friction a spin managed 55 deg/s on
+    # level ground and none on the desert's dunes (wheel_axial_friction_scale).
     yaw0 = flat.truth().yaw
     t = drive(flat, action, 1.0)
     turned = math.remainder(t.yaw - yaw0, 2 * math.pi)

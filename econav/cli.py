@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "econav.commands.evaluate",
     "export": "econav.commands.export",
     "validate": "econav.commands.validate",
+    "run": "econav.commands.run",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 

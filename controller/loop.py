@@ -1,0 +1,366 @@
+"""The onboard controller's cycle: frames in, estimator, state, policy, wheel command out.
+
+:class:`OnboardController` is pure logic with no clock and no I/O of its own: the runner
+(:mod:`controller.runner`) hands it each received CAN frame (:meth:`receive`) and calls
+:meth:`cycle` once per 20 ms period with the cycle index k (from SYNC, or its own timer); time
+is t = k * CONTROL_DT. Each cycle:
+
+1. the pose EKF (:mod:`controller.estimator`) predicts over the cycles since the last one with
+   the latest wheel speeds and fuses what arrived: odometry, compass, GPS;
+2. safety: a bumper contact, a driver fault, the driver's heartbeat lost, or no valid sensor
+   data for ``sensor_timeout_s`` (GPS: ``gps_timeout_s``, the filter coasts until then) -> stop
+   and say why; reaching the goal (estimated) -> stop for good;
+3. every DECISION_DIVIDER cycles the Eq 11 state is built by :func:`controller.state.build_observation`
+   (the code training used) from the estimate, and the policy picks an action;
+4. a signed WHEEL_COMMAND answers the cycle (every cycle, so the driver's watchdog stays fed),
+   with the action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster),
+   plus NMT START while the driver is pre-operational and a heartbeat every 5 cycles;
+5. the ECEM ledger (:mod:`controller.energy`) adds the estimated path's energy.
+
+Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
+gone the controller resets a fault, re-enables the driver and drives on; each stop is counted
+with its reason. The goal and a collision latch.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
+from controller.energy import segment_energy
+from controller.estimator import EstimatorParams, PoseEstimator, wrap
+from controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
+from protocol.codec import (
+    PROTECTED,
+    DecodeError,
+    DriveMode,
+    DriverState,
+    FrameChecker,
+    FrameEncoder,
+    FrameId,
+    NmtCommand,
+    NmtState,
+    NodeId,
+    WheelCommandEncoder,
+    decode,
+    heartbeat_id,
+)
+from protocol.e2e import USABLE
+from protocol.timing import CONTROL_DT, DECISION_DIVIDER
+
+HEARTBEAT_EVERY = 5
+"""Cycles between controller heartbeats (10 Hz)."""
+LEDGER_MIN_STEP_M = 0.2
+"""The energy ledger adds a segment once the estimate moved this far in the plane [m]: shorter
+steps would turn GPS altitude noise into uphill energy."""
+
+
+class Policy(Protocol):
+    """What the loop needs of a policy (controller.policy.OnnxPolicy, or a test double)."""
+
+    def act(self, state: NDArray[np.float32]) -> tuple[int, NDArray[np.float32]]: ...
+
+
+class Status(enum.Enum):
+    STARTING = "starting"
+    """Waiting for the first GPS fix and compass reading, or for the driver."""
+    DRIVING = "driving"
+    STOPPED = "stopped"
+    """A transient stop; ``reason`` says why."""
+    GOAL = "goal"
+    COLLISION = "collision"
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    goal: tuple[float, float]
+    """Goal [m]."""
+    goal_radius: float = 0.5
+    """Estimated planar distance that counts as reached [m]."""
+    obs_spec: ObservationSpec = field(default_factory=ObservationSpec)
+    sensor_timeout_s: float = 0.5
+    """Compass, encoders, range or driver state older than this -> stop [s]."""
+    gps_timeout_s: float = 15.0
+    """GPS older than this -> stop [s]; until then the estimator coasts on odometry."""
+    driver_lost_s: float = 0.5
+    """No driver heartbeat for this long -> stop [s]."""
+
+
+@dataclass
+class Sensors:
+    """The latest decoded value of each input and the cycle it arrived in (None = never)."""
+
+    wheels: NDArray[np.float64] | None = None
+    wheels_k: int | None = None
+    heading: float | None = None
+    heading_k: int | None = None
+    gps: tuple[float, float] | None = None
+    gps_k: int | None = None
+    altitude: float | None = None
+    ranges: tuple[float, float] | None = None
+    bumper: bool = False
+    range_k: int | None = None
+    driver_state: DriverState | None = None
+    driver_faults: dict[str, int] = field(default_factory=dict)
+    driver_state_k: int | None = None
+    driver_nmt: NmtState | None = None
+    driver_hb_k: int | None = None
+
+
+@dataclass
+class Counters:
+    frames: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    """Frames refused, by reason (E2E status or decode error)."""
+    decisions: int = 0
+    stops: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class CycleOutput:
+    frames: list[tuple[int, bytes]]
+    """(CAN id, payload) to send, in order."""
+    telemetry: dict[str, Any]
+
+
+class OnboardController:
+    """One rover's onboard logic (see the module docstring)."""
+
+    def __init__(
+        self, policy: Policy, key: bytes, config: LoopConfig, estimator: EstimatorParams | None = None
+    ) -> None:
+        self.policy = policy
+        self.config = config
+        self.estimator = PoseEstimator(estimator or EstimatorParams())
+        self.slope = SlopeEstimator()
+        self.commands = WheelCommandEncoder(key=key)
+        self.frames_out = FrameEncoder()
+        self.checker = FrameChecker()
+        self.sensors = Sensors()
+        self.counters = Counters()
+        self.status = Status.STARTING
+        self.reason = "waiting for GPS and compass"
+        self.action: int | None = None
+        self.q_values: NDArray[np.float32] | None = None
+        self.observation: NDArray[np.float32] | None = None
+        self.energy = 0.0
+        self.path_length = 0.0
+        self._ledger_point: NDArray[np.float64] | None = None
+        self._last_k: int | None = None
+        self._new: set[str] = set()
+
+    # ---- input -----------------------------------------------------------------------------
+    def receive(self, frame_id: int, data: bytes, k: int) -> None:
+        """One received frame, in cycle k; bad frames are counted, never raised."""
+        self.counters.frames += 1
+        if frame_id in PROTECTED and frame_id != FrameId.WHEEL_COMMAND:
+            status = self.checker.check(frame_id, data)
+            if status not in USABLE:
+                self._reject(status.value)
+                return
+        handled = {
+            FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE,
+            FrameId.RANGE, FrameId.DRIVER_STATE, heartbeat_id(NodeId.DRIVER),
+        }  # fmt: skip
+        if frame_id not in handled:
+            return
+        try:
+            sig = decode(frame_id, data)
+        except DecodeError:
+            self._reject("malformed")
+            return
+        s = self.sensors
+        if frame_id == FrameId.MOTOR_STATUS:
+            s.wheels = np.array([sig["SpeedFL"], sig["SpeedFR"], sig["SpeedRL"], sig["SpeedRR"]])
+            s.wheels_k = k
+            self._new.add("wheels")
+        elif frame_id == FrameId.COMPASS:
+            s.heading, s.heading_k = wrap(float(sig["Heading"])), k
+            self._new.add("heading")
+        elif frame_id == FrameId.GPS_POSITION:
+            if int(sig["Fix"]) == 1:
+                s.gps, s.gps_k = (float(sig["PosX"]), float(sig["PosY"])), k
+                self._new.add("gps")
+        elif frame_id == FrameId.GPS_ALTITUDE:
+            s.altitude = float(sig["Altitude"])
+            self._new.add("altitude")
+        elif frame_id == FrameId.RANGE:
+            s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
+            s.bumper, s.range_k = bool(sig["Bumper"]), k
+        elif frame_id == FrameId.DRIVER_STATE:
+            s.driver_state = DriverState(int(sig["State"]))
+            s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
+            s.driver_state_k = k
+        else:
+            s.driver_nmt, s.driver_hb_k = NmtState(int(sig["NmtState"])), k
+
+    def _reject(self, reason: str) -> None:
+        self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
+
+    # ---- one cycle -------------------------------------------------------------------------
+    def cycle(self, k: int) -> CycleOutput:
+        """Run cycle k (answering SYNC(k)); returns the frames to send and the telemetry."""
+        s = self.sensors
+        dt = CONTROL_DT if self._last_k is None else max(k - self._last_k, 1) * CONTROL_DT
+        self._last_k = k
+        self._estimate(dt)
+        out: list[tuple[int, bytes]] = []
+        if s.driver_nmt == NmtState.PRE_OPERATIONAL or (s.driver_nmt == NmtState.BOOT_UP):
+            cmd = {"NmtCommand": int(NmtCommand.START), "NmtNodeId": int(NodeId.DRIVER)}
+            out.append((FrameId.NMT_COMMAND, self.frames_out.encode(FrameId.NMT_COMMAND, cmd)))
+        mode, left, right = self._decide(k)
+        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, k)))
+        if k % HEARTBEAT_EVERY == 0:
+            hb = heartbeat_id(NodeId.CONTROLLER)
+            out.append((hb, self.frames_out.encode(hb, {"NmtState": int(NmtState.OPERATIONAL)})))
+        return CycleOutput(out, self._telemetry(k, mode, left, right))
+
+    def _estimate(self, dt: float) -> None:
+        s, est = self.sensors, self.estimator
+        new, self._new = self._new, set()
+        if not est.initialised:
+            if s.gps is not None and s.heading is not None:
+                est.reset(s.gps[0], s.gps[1], s.heading, position_sigma=0.1, heading_sigma=0.05)
+            else:
+                return
+        else:
+            est.predict(dt, s.wheels)
+            if "wheels" in new and s.wheels is not None:
+                est.update_odometry(s.wheels)
+            if "heading" in new and s.heading is not None:
+                est.update_compass(s.heading)
+            if "gps" in new and s.gps is not None:
+                est.update_gps(*s.gps)
+        if "gps" in new and s.gps is not None:
+            z = s.altitude if s.altitude is not None else 0.0
+            self.slope.update(s.gps[0], s.gps[1], z)
+            self._ledger(float(est.x[0]), float(est.x[1]), z)
+
+    def _ledger(self, x: float, y: float, z: float) -> None:
+        p = np.array([x, y, z])
+        if self._ledger_point is None:
+            self._ledger_point = p
+            return
+        if math.hypot(*(p[:2] - self._ledger_point[:2])) >= LEDGER_MIN_STEP_M:
+            self.energy += segment_energy(self._ledger_point, p)
+            self.path_length += float(np.linalg.norm(p - self._ledger_point))
+            self._ledger_point = p
+
+    def _stale(self, since: int | None, k: int, limit_s: float) -> bool:
+        return since is None or (k - since) * CONTROL_DT > limit_s
+
+    def _stop_reason(self, k: int) -> str | None:
+        """Why the rover must not drive now (None: it may)."""
+        cfg, s = self.config, self.sensors
+        if self._stale(s.driver_hb_k, k, cfg.driver_lost_s):
+            return "motor driver heartbeat lost"
+        if s.driver_state == DriverState.FAULT:
+            faults = [n.removeprefix("Fault").lower() for n, v in s.driver_faults.items() if v]
+            return f"motor driver fault ({', '.join(faults) or 'unspecified'})"
+        for name, since, limit in (
+            ("compass", s.heading_k, cfg.sensor_timeout_s),
+            ("wheel encoders", s.wheels_k, cfg.sensor_timeout_s),
+            ("range sensors", s.range_k, cfg.sensor_timeout_s),
+            ("driver state", s.driver_state_k, cfg.sensor_timeout_s),
+            ("GPS", s.gps_k, cfg.gps_timeout_s),
+        ):
+            if self._stale(since, k, limit):
+                return f"no valid {name} data for {limit:g} s"
+        return None
+
+    def _set_status(self, status: Status, reason: str) -> None:
+        changed = status is not self.status or reason != self.reason
+        if changed and status in (Status.STOPPED, Status.GOAL, Status.COLLISION):
+            self.counters.stops[reason] = self.counters.stops.get(reason, 0) + 1
+        self.status, self.reason = status, reason
+
+    def _decide(self, k: int) -> tuple[DriveMode, float, float]:
+        cfg, s = self.config, self.sensors
+        if self.status in (Status.GOAL, Status.COLLISION):
+            return DriveMode.STOP, 0.0, 0.0
+        if s.bumper:
+            self._set_status(Status.COLLISION, "bumper contact")
+            return DriveMode.STOP, 0.0, 0.0
+        if self.estimator.initialised:
+            x, y = float(self.estimator.x[0]), float(self.estimator.x[1])
+            if math.hypot(cfg.goal[0] - x, cfg.goal[1] - y) < cfg.goal_radius:
+                self._set_status(Status.GOAL, "goal reached")
+                return DriveMode.STOP, 0.0, 0.0
+        reason = self._stop_reason(k)
+        if reason is not None:
+            if self.status is Status.STARTING:
+                self.reason = reason  # not a stop: it has not started yet
+            else:
+                self._set_status(Status.STOPPED, reason)
+            self.action = None
+            if s.driver_state == DriverState.FAULT and self._may_reset_fault(k):
+                return DriveMode.FAULT_RESET, 0.0, 0.0
+            return DriveMode.STOP, 0.0, 0.0
+        if not self.estimator.initialised:
+            return DriveMode.STOP, 0.0, 0.0
+        self._set_status(Status.DRIVING, "driving")
+        if self.action is None or k % DECISION_DIVIDER == 0:
+            self._decide_action()
+        assert self.action is not None
+        wheels = ACTION_TABLE[self.action]
+        return DriveMode.ENABLE, float((wheels[0] + wheels[2]) / 2), float((wheels[1] + wheels[3]) / 2)
+
+    def _may_reset_fault(self, k: int) -> bool:
+        """A watchdog fault alone (the driver missed our commands: a restart, a bus outage) is
+        reset at once; any other fault at most once a second, so a persisting one stays visible."""
+        active = {n for n, v in self.sensors.driver_faults.items() if v}
+        return active <= {"FaultWatchdog"} or k % 50 == 0
+
+    def _decide_action(self) -> None:
+        s, est = self.sensors, self.estimator
+        assert s.ranges is not None
+        obs = build_observation(
+            (float(est.x[0]), float(est.x[1])), self.config.goal, s.ranges, float(est.x[2]), self.slope.slope,
+            self.config.obs_spec,
+        )  # fmt: skip
+        action, q = self.policy.act(obs)
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
+        self.observation, self.action, self.q_values = obs, action, q
+        self.counters.decisions += 1
+
+    # ---- telemetry -------------------------------------------------------------------------
+    def _telemetry(self, k: int, mode: DriveMode, left: float, right: float) -> dict[str, Any]:
+        est, s = self.estimator, self.sensors
+        pose = None
+        if est.initialised:
+            x, y, heading, speed = (float(v) for v in est.x)
+            pose = {"x": x, "y": y, "heading": heading, "speed": speed, "covariance": est.P[:3, :3].tolist()}
+        goal = self.config.goal
+        return {
+            "cycle": k,
+            "t": k * CONTROL_DT,
+            "status": self.status.value,
+            "reason": self.reason,
+            "pose": pose,
+            "goal_distance": None if pose is None else math.hypot(goal[0] - pose["x"], goal[1] - pose["y"]),
+            "sensors": {
+                "gps": s.gps,
+                "altitude": s.altitude,
+                "heading": s.heading,
+                "ranges": s.ranges,
+                "bumper": s.bumper,
+                "wheels": None if s.wheels is None else s.wheels.tolist(),
+                "proximity": None if s.ranges is None else proximity(list(s.ranges)).tolist(),
+            },
+            "state": None if self.observation is None else self.observation.tolist(),
+            "policy": {
+                "action": self.action,
+                "action_name": None if self.action is None else ACTION_NAMES[self.action],
+                "q_values": None if self.q_values is None else [float(v) for v in self.q_values],
+            },
+            "command": {"mode": mode.name.lower(), "left": left, "right": right},
+            "energy": {"estimated": self.energy, "path_length": self.path_length},
+            "rejected": dict(self.counters.rejected),
+        }

@@ -1,0 +1,179 @@
+"""The onboard loop on a real bus: fixed-rate cycles triggered by SYNC or by the controller's timer.
+
+* ``sync`` (default): every SYNC(k) frame from the bus starts cycle k at once; the answer is on
+  the bus before the next frame is read. Lockstep simulation and a real CANopen SYNC master
+  both drive the loop this way.
+* ``timer``: the runner keeps its own period (``rate_hz``) with absolute deadlines
+  (start + n * period, so errors do not accumulate), reads the bus until each deadline, then
+  runs a cycle; the freshness index is the latest SYNC cycle seen. A cycle that ends past the
+  next deadline is an overrun: it is counted and the loop skips to the next future period
+  (no burst of catch-up cycles).
+
+Every cycle records its start error against the ideal start [s], its compute time [s] and, in
+sync mode, the latency from receiving SYNC to the wheel command handed to the bus. The clock
+and the sleep are passed in; telemetry goes to a sink that must not block
+(:class:`controller.telemetry.Telemetry` queues and drops).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+import numpy as np
+
+from controller.loop import CycleOutput, OnboardController, Status
+from protocol.codec import DecodeError, FrameId, decode
+from protocol.timing import CONTROL_HZ
+
+STOP_HOLD_CYCLES = 25
+"""After the goal or a collision the loop keeps commanding stop this many cycles, then ends."""
+
+
+class TelemetrySink(Protocol):
+    def publish(self, telemetry: dict[str, Any]) -> None: ...
+
+
+@dataclass
+class LoopStats:
+    """Timing of every cycle the runner ran [s]."""
+
+    start_error: list[float] = field(default_factory=list)
+    compute: list[float] = field(default_factory=list)
+    latency: list[float] = field(default_factory=list)
+    overruns: int = 0
+    cycles: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        def stats(v: list[float]) -> dict[str, float] | None:
+            if not v:
+                return None
+            a = np.abs(np.asarray(v)) * 1e3
+            return {
+                "p50_ms": float(np.median(a)),
+                "p99_ms": float(np.percentile(a, 99)),
+                "max_ms": float(a.max()),
+            }
+
+        return {
+            "cycles": self.cycles,
+            "overruns": self.overruns,
+            "start_error": stats(self.start_error),
+            "compute": stats(self.compute),
+            "sync_to_command": stats(self.latency),
+        }
+
+
+class ControllerRunner:
+    def __init__(
+        self,
+        controller: OnboardController,
+        bus: can.BusABC,
+        telemetry: TelemetrySink | None = None,
+        mode: str = "sync",
+        rate_hz: float = CONTROL_HZ,
+        clock: Callable[[], float] = time.perf_counter,
+        on_cycle: Callable[[CycleOutput], None] | None = None,
+    ) -> None:
+        if mode not in ("sync", "timer"):
+            raise ValueError(f"mode must be 'sync' or 'timer', got {mode!r}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
+        self.controller = controller
+        self.bus = bus
+        self.telemetry = telemetry
+        self.mode = mode
+        self.period = 1.0 / rate_hz
+        self.clock = clock
+        self.on_cycle = on_cycle
+        self.stats = LoopStats()
+        self.sync_k: int | None = None
+        self._held = 0
+        self._last_sync_t: float | None = None
+
+    def _handle(self, msg: can.Message) -> bool:
+        """Feed one frame to the controller; True if it was a SYNC."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return False
+        data = bytes(msg.data)
+        if msg.arbitration_id == FrameId.SYNC:
+            try:
+                self.sync_k = int(decode(FrameId.SYNC, data)["Cycle"])
+            except DecodeError:
+                self.controller._reject("malformed")
+                return False
+            return True
+        self.controller.receive(msg.arbitration_id, data, self.sync_k if self.sync_k is not None else 0)
+        return False
+
+    def _run_cycle(self, k: int, t_trigger: float) -> bool:
+        """One cycle; False when the run is over (goal or collision held long enough)."""
+        t0 = self.clock()
+        out = self.controller.cycle(k)
+        for frame_id, data in out.frames:
+            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        t1 = self.clock()
+        self.stats.compute.append(t1 - t0)
+        if self.mode == "sync":
+            self.stats.latency.append(t1 - t_trigger)
+        self.stats.cycles += 1
+        out.telemetry["loop"] = {"compute_s": t1 - t0, "overruns": self.stats.overruns}
+        if self.telemetry is not None:
+            self.telemetry.publish(out.telemetry)
+        if self.on_cycle is not None:
+            self.on_cycle(out)
+        if self.controller.status in (Status.GOAL, Status.COLLISION):
+            self._held += 1
+            return self._held < STOP_HOLD_CYCLES
+        return True
+
+    def run(self, max_cycles: int | None = None, max_seconds: float | None = None) -> LoopStats:
+        """Run until the goal or a collision (plus STOP_HOLD_CYCLES), max_cycles or max_seconds."""
+        start = self.clock()
+        deadline = math.inf if max_seconds is None else start + max_seconds
+        if self.mode == "sync":
+            self._run_sync(max_cycles, deadline)
+        else:
+            self._run_timer(max_cycles, deadline, start)
+        return self.stats
+
+    def _run_sync(self, max_cycles: int | None, deadline: float) -> None:
+        while (max_cycles is None or self.stats.cycles < max_cycles) and self.clock() < deadline:
+            msg = self.bus.recv(min(0.5, max(deadline - self.clock(), 0.0)))
+            if msg is None:
+                continue
+            t = self.clock()
+            if self._handle(msg):
+                assert self.sync_k is not None
+                if self._last_sync_t is not None:
+                    self.stats.start_error.append(t - self._last_sync_t - self.period)
+                self._last_sync_t = t
+                if not self._run_cycle(self.sync_k, t):
+                    return
+
+    def _run_timer(self, max_cycles: int | None, deadline: float, start: float) -> None:
+        n = 1
+        own_k = 0
+        while (max_cycles is None or self.stats.cycles < max_cycles) and self.clock() < deadline:
+            due = start + n * self.period
+            while (now := self.clock()) < due:
+                msg = self.bus.recv(due - now)
+                if msg is not None:
+                    self._handle(msg)
+            t = self.clock()
+            self.stats.start_error.append(t - due)
+            k = self.sync_k if self.sync_k is not None else own_k
+            if not self._run_cycle(k, t):
+                return
+            own_k += 1
+            end = self.clock()
+            next_due = start + (n + 1) * self.period
+            if end > next_due:  # overran: skip the periods already missed
+                self.stats.overruns += 1
+                n = math.floor((end - start) / self.period) + 1
+            else:
+                n += 1

@@ -1,0 +1,145 @@
+"""Telemetry on Zenoh: what the controller publishes each cycle, and the one way to connect.
+
+Keys (``<robot>`` defaults to "rover1"); every payload is a UTF-8 JSON object:
+
+| key                          | fields (units)                                                       |
+|------------------------------|----------------------------------------------------------------------|
+| econav/<robot>/status        | cycle, t [s], status, reason, goal_distance [m]                      |
+| econav/<robot>/pose          | x, y [m], heading [rad], speed [m/s], covariance (3x3 of x, y, heading) |
+| econav/<robot>/sensors       | gps (x, y) [m], altitude [m], heading [rad], ranges (l, r) [m],     |
+|                              | bumper, wheels (FL, FR, RL, RR) [rad/s], proximity [-]               |
+| econav/<robot>/state         | the Eq 11 state vector (8 values in [0, 1], controller.state.OBS_NAMES) |
+| econav/<robot>/policy        | action, action_name, q_values (6)                                    |
+| econav/<robot>/command       | mode, left, right [rad/s]                                            |
+| econav/<robot>/energy        | estimated [u] (ECEM over the estimated path), path_length [m]        |
+| econav/<robot>/loop          | compute_s [s], overruns                                              |
+
+Connection (DESIGN.md): peer mode, multicast and gossip scouting off, explicit endpoints. The
+controller *listens* on ``tcp/127.0.0.1:7447`` by default; viewers (``econav telemetry``) and
+recorders *connect* to it. Nothing else is ever reached.
+
+Zenoh must never delay the loop: :meth:`Telemetry.publish` puts the cycle's dict on a bounded
+queue and returns; a background thread serialises and publishes; a full queue drops the
+oldest cycle and counts it. If Zenoh cannot be opened the controller runs without telemetry
+and says so.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import threading
+from collections.abc import Callable
+from typing import Any, Final
+
+log = logging.getLogger("econav.telemetry")
+
+DEFAULT_ENDPOINT: Final[str] = "tcp/127.0.0.1:7447"
+DEFAULT_ROBOT: Final[str] = "rover1"
+TOPICS: Final[tuple[str, ...]] = ("status", "pose", "sensors", "state", "policy", "command", "energy", "loop")
+QUEUE_CYCLES: Final[int] = 100
+"""Cycles of telemetry the queue holds (2 s at 50 Hz) before it drops the oldest."""
+
+
+def key(robot: str, topic: str) -> str:
+    return f"econav/{robot}/{topic}"
+
+
+def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None) -> Any:
+    """A peer configuration with scouting off and only the given loopback endpoints."""
+    import zenoh
+
+    for ep in (listen or []) + (connect or []):
+        if not ep.startswith(("tcp/127.0.0.1:", "tcp/localhost:", "tcp/[::1]:")):
+            raise ValueError(f"zenoh endpoint {ep!r} is not a loopback TCP endpoint")
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen or []))
+    c.insert_json5("connect/endpoints", json.dumps(connect or []))
+    return c
+
+
+def split(telemetry: dict[str, Any]) -> dict[str, dict[str, Any] | list[float] | None]:
+    """One cycle's telemetry dict -> payload per topic."""
+    return {
+        "status": {k: telemetry.get(k) for k in ("cycle", "t", "status", "reason", "goal_distance")},
+        "pose": telemetry.get("pose"),
+        "sensors": telemetry.get("sensors"),
+        "state": telemetry.get("state"),
+        "policy": telemetry.get("policy"),
+        "command": telemetry.get("command"),
+        "energy": telemetry.get("energy"),
+        "loop": telemetry.get("loop"),
+    }
+
+
+class Telemetry:
+    """Non-blocking publisher (see the module docstring)."""
+
+    def __init__(self, robot: str = DEFAULT_ROBOT, listen: str = DEFAULT_ENDPOINT, every: int = 1) -> None:
+        import zenoh
+
+        self.robot = robot
+        self.every = max(1, every)
+        self.dropped = 0
+        self.published = 0
+        self._queue: queue.Queue[dict[str, Any] | None] = queue.Queue(maxsize=QUEUE_CYCLES)
+        self.session = zenoh.open(zenoh_config(listen=[listen]))
+        self._pubs = {t: self.session.declare_publisher(key(robot, t)) for t in TOPICS}
+        self._n = 0
+        self._thread = threading.Thread(target=self._worker, name="econav-telemetry", daemon=True)
+        self._thread.start()
+
+    def publish(self, telemetry: dict[str, Any]) -> None:
+        self._n += 1
+        if self._n % self.every:
+            return
+        try:
+            self._queue.put_nowait(telemetry)
+        except queue.Full:
+            self.dropped += 1
+            try:
+                self._queue.get_nowait()
+                self._queue.put_nowait(telemetry)
+            except (queue.Empty, queue.Full):
+                pass
+
+    def _worker(self) -> None:
+        while (item := self._queue.get()) is not None:
+            try:
+                for topic, payload in split(item).items():
+                    self._pubs[topic].put(json.dumps(payload))
+                self.published += 1
+            except Exception as e:  # a broken session must not kill the controller
+                log.warning("telemetry publish failed: %s", e)
+
+    def close(self) -> None:
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=1.0)
+        self._thread.join(timeout=2.0)
+        self.session.close()
+
+
+def subscribe(robot: str, connect: str, callback: Callable[[str, dict[str, Any]], None]) -> tuple[Any, Any]:
+    """Connect to a controller's telemetry; callback(topic, payload) per sample.
+
+    Returns (session, subscriber); close the session when done."""
+    import zenoh
+
+    session = zenoh.open(zenoh_config(connect=[connect]))
+    prefix = f"econav/{robot}/"
+
+    def on_sample(sample: Any) -> None:
+        k = str(sample.key_expr)
+        try:
+            payload = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        callback(k.removeprefix(prefix), payload)
+
+    sub = session.declare_subscriber(f"econav/{robot}/**", on_sample)
+    return session, sub

@@ -1,0 +1,133 @@
+"""``econav run``: the onboard controller on the CAN bus (base install: no torch, no pybullet)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+
+from econav.commands.canbus import add_can_arguments, open_bus
+
+HELP = "run the onboard controller: Kalman fusion, ONNX policy, signed wheel commands, Zenoh telemetry"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, metavar="FILE.onnx", help="a policy exported by econav export")
+    p.add_argument(
+        "--goal",
+        nargs=2,
+        type=float,
+        metavar=("X", "Y"),
+        help="goal [m]; default and only choice: the policy's",
+    )
+    p.add_argument(
+        "--mode", choices=("sync", "timer"), default="sync", help="cycle on SYNC frames or own timer"
+    )
+    p.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="timer mode loop rate")
+    p.add_argument("--max-seconds", type=float, help="stop after this much wall time")
+    p.add_argument("--max-cycles", type=int, help="stop after this many cycles")
+    p.add_argument(
+        "--telemetry", default="tcp/127.0.0.1:7447", metavar="ENDPOINT", help="zenoh listen endpoint"
+    )
+    p.add_argument("--no-telemetry", action="store_true", help="run without Zenoh")
+    p.add_argument("--robot", default="rover1", help="robot id in the telemetry keys")
+    p.add_argument("--summary", metavar="FILE.json", help="write the run summary here too")
+    add_can_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import logging
+    import math
+    import signal
+
+    from controller.loop import LoopConfig, OnboardController
+    from controller.policy import OnnxPolicy, PolicyError
+    from controller.runner import ControllerRunner
+    from econav.cli import CommandError
+    from protocol.secoc import key_from_env
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    logging.getLogger("can").setLevel(logging.ERROR)
+    log = logging.getLogger("econav.run")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise CommandError(f"--rate must be a finite number > 0, got {args.rate}")
+    for flag in ("max_seconds", "max_cycles"):
+        v = getattr(args, flag)
+        if v is not None and not v > 0:
+            raise CommandError(f"--{flag.replace('_', '-')} must be > 0, got {v}")
+    try:
+        policy = OnnxPolicy(args.policy)
+    except PolicyError as e:
+        raise CommandError(f"refusing to drive: {e}") from e
+    meta = policy.metadata
+    goal = meta.world.goal
+    if args.goal is not None:
+        wanted = (args.goal[0], args.goal[1])
+        if not all(math.isfinite(v) for v in wanted):
+            raise CommandError(f"--goal must be finite, got {wanted}")
+        if not meta.goal_conditioned and math.dist(wanted, goal) > 1e-6:
+            raise CommandError(
+                f"--goal {wanted[0]:g} {wanted[1]:g}: this policy was trained for the goal {goal} of "
+                f"the {meta.world.kind} world (seed {meta.world.seed}); the paper's state holds no goal "
+                "position, so it cannot drive anywhere else (omit --goal)"
+            )
+        goal = wanted
+    config = LoopConfig(goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec)
+    try:
+        key = key_from_env()
+    except ValueError as e:
+        raise CommandError(str(e)) from e
+    controller = OnboardController(policy, key, config)
+    telemetry = None
+    if not args.no_telemetry:
+        try:
+            from controller.telemetry import Telemetry
+
+            telemetry = Telemetry(args.robot, args.telemetry)
+        except Exception as e:  # Zenoh absent or the port taken: drive anyway, say so
+            log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
+    bus = open_bus(args)
+    runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
+    stopping = {"signal": None}
+
+    def stop(signum: int, _frame: object) -> None:
+        stopping["signal"] = signum
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    log.info("driving %s policy to %s (%s mode)", meta.world.kind, goal, args.mode)
+    try:
+        runner.run(args.max_cycles, args.max_seconds)
+    except KeyboardInterrupt:
+        log.info("interrupted; commanding stop")
+    finally:
+        import can
+
+        from protocol.codec import DriveMode, FrameId
+
+        k = (runner.sync_k or 0) + 1
+        data = controller.commands.encode_command(DriveMode.STOP, 0.0, 0.0, k)
+        with contextlib.suppress(can.CanError):
+            bus.send(can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False))
+        bus.shutdown()
+        if telemetry is not None:
+            telemetry.close()
+    summary = {
+        "status": controller.status.value,
+        "reason": controller.reason,
+        "goal": goal,
+        "energy_estimated": controller.energy,
+        "path_length_estimated": controller.path_length,
+        "decisions": controller.counters.decisions,
+        "stops": controller.counters.stops,
+        "rejected_frames": controller.counters.rejected,
+        "estimator": vars(controller.estimator.counts),
+        "loop": runner.stats.summary(),
+        "telemetry_dropped": telemetry.dropped if telemetry else None,
+    }
+    text = json.dumps(summary, indent=2)
+    print(text)
+    if args.summary:
+        with open(args.summary, "w") as f:
+            f.write(text + "\n")
+    return 0

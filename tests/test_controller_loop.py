@@ -1,0 +1,193 @@
+"""The onboard cycle against hand-made frames: bring-up, driving, every stop and its reason."""
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.actions import V_MAX
+from controller.loop import LoopConfig, OnboardController, Status
+from protocol.codec import (
+    DriveMode,
+    DriverState,
+    FrameEncoder,
+    FrameId,
+    NmtState,
+    NodeId,
+    decode,
+    heartbeat_id,
+)
+from protocol.secoc import DEVELOPMENT_KEY
+
+GOAL = (5.0, 0.0)
+
+
+class FixedPolicy:
+    def __init__(self, action=0):
+        self.action = action
+        self.states = []
+
+    def act(self, state):
+        self.states.append(state)
+        return self.action, np.arange(6, dtype=np.float32)
+
+
+class Rover:
+    """Sensor and driver frames of a rover at (x, y) heading psi, fed to a controller cycle by cycle."""
+
+    def __init__(self, controller, x=0.0, y=0.0, psi=0.0):
+        self.c = controller
+        self.enc = FrameEncoder()
+        self.x, self.y, self.psi = x, y, psi
+        self.k = 0
+        self.driver_state = DriverState.ENABLED
+        self.faults = {}
+        self.nmt = NmtState.OPERATIONAL
+        self.bumper = 0
+        self.silent = set()
+        self.grade = 0.0
+
+    def send(self, fid, signals):
+        if fid not in self.silent:
+            self.c.receive(fid, self.enc.encode(fid, signals), self.k)
+
+    def step(self, speed=0.0):
+        self.x += speed * math.cos(self.psi) * 0.02
+        w = speed / 0.11
+        self.send(FrameId.MOTOR_STATUS, {"SpeedFL": w, "SpeedFR": w, "SpeedRL": w, "SpeedRR": w})
+        self.send(FrameId.COMPASS, {"Heading": self.psi % (2 * math.pi)})
+        self.send(FrameId.RANGE, {"Bumper": self.bumper, "RangeLeft": 2.0, "RangeRight": 2.0})
+        if self.k % 10 == 0:
+            self.send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": self.x, "PosY": self.y})
+            self.send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": self.grade * self.x})
+        if self.k % 5 == 0:
+            names = ("Watchdog", "Overcurrent", "Undervoltage", "NotOperational", "Authentication")
+            faults = {f"Fault{n}": self.faults.get(n, 0) for n in names}
+            self.send(FrameId.DRIVER_STATE, {"State": int(self.driver_state), **faults, "BusVoltage": 12.0,
+                                             "Current": 1.0, "CommandAge": 20})  # fmt: skip
+            self.send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(self.nmt)})
+        out = self.c.cycle(self.k)
+        self.k += 1
+        return out
+
+
+def command(out):
+    (data,) = [d for fid, d in out.frames if fid == FrameId.WHEEL_COMMAND]
+    sig = decode(FrameId.WHEEL_COMMAND, data)
+    return DriveMode(int(sig["Mode"])), sig["LeftSpeed"], sig["RightSpeed"]
+
+
+def make(action=0, **cfg):
+    policy = FixedPolicy(action)
+    c = OnboardController(policy, DEVELOPMENT_KEY, LoopConfig(goal=GOAL, **cfg))
+    return c, policy, Rover(c)
+
+
+def test_drives_with_the_policy_every_decision_period():
+    c, policy, rover = make(action=0)
+    outs = [rover.step(0.3) for _ in range(50)]
+    assert c.status is Status.DRIVING
+    assert command(outs[-1]) == (DriveMode.ENABLE, pytest.approx(V_MAX), pytest.approx(V_MAX))
+    assert c.counters.decisions == len(policy.states) == pytest.approx(10, abs=1)  # every 5th cycle
+    heartbeats = [fid for o in outs for fid, _ in o.frames if fid == heartbeat_id(NodeId.CONTROLLER)]
+    assert len(heartbeats) == 10
+    assert policy.states[-1].shape == (8,) and np.all((policy.states[-1] >= 0) & (policy.states[-1] <= 1))
+
+
+@pytest.mark.parametrize("action", range(6))
+def test_commanded_speeds_never_exceed_the_action_table(action):
+    _, _, rover = make(action=action)
+    for _ in range(20):
+        _, left, right = command(rover.step(0.0))
+        assert abs(left) <= V_MAX + 0.01 and abs(right) <= V_MAX + 0.01
+
+
+def test_nmt_start_while_the_driver_is_pre_operational():
+    _, _, rover = make()
+    rover.nmt = NmtState.PRE_OPERATIONAL
+    out = [rover.step() for _ in range(6)][-1]
+    assert FrameId.NMT_COMMAND in [fid for fid, _ in out.frames]
+    nmt = decode(FrameId.NMT_COMMAND, dict(out.frames)[FrameId.NMT_COMMAND])
+    assert nmt == {"NmtCommand": 1, "NmtNodeId": NodeId.DRIVER}
+
+
+def test_bumper_latches_a_collision_stop():
+    c, _, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    rover.bumper = 1
+    rover.step(0.3)
+    rover.bumper = 0
+    outs = [rover.step(0.0) for _ in range(20)]
+    assert c.status is Status.COLLISION and c.reason == "bumper contact"
+    assert all(command(o)[0] is DriveMode.STOP for o in outs)
+
+
+def test_stale_compass_stops_and_recovers():
+    c, _, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    rover.silent.add(FrameId.COMPASS)
+    outs = [rover.step(0.3) for _ in range(30)]
+    assert c.status is Status.STOPPED and c.reason == "no valid compass data for 0.5 s"
+    assert command(outs[-1])[0] is DriveMode.STOP
+    rover.silent.clear()
+    [rover.step(0.3) for _ in range(5)]
+    assert c.status is Status.DRIVING
+    assert c.counters.stops == {"no valid compass data for 0.5 s": 1}
+
+
+def test_gps_outage_coasts_until_the_gps_timeout():
+    c, _, rover = make(gps_timeout_s=2.0)
+    [rover.step(0.3) for _ in range(20)]
+    rover.silent.update({FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE})
+    [rover.step(0.3) for _ in range(80)]  # 1.6 s: still driving on odometry
+    assert c.status is Status.DRIVING
+    assert abs(c.estimator.x[0] - rover.x) < 0.2
+    [rover.step(0.3) for _ in range(30)]
+    assert c.status is Status.STOPPED and c.reason == "no valid GPS data for 2 s"
+
+
+def test_driver_fault_stops_and_a_watchdog_fault_is_reset():
+    c, _, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    rover.driver_state, rover.faults = DriverState.FAULT, {"Watchdog": 1}
+    outs = [rover.step(0.0) for _ in range(5)]
+    assert c.status is Status.STOPPED and c.reason == "motor driver fault (watchdog)"
+    assert command(outs[-1])[0] is DriveMode.FAULT_RESET
+    rover.driver_state, rover.faults = DriverState.DISABLED, {}
+    [rover.step(0.0) for _ in range(5)]
+    assert c.status is Status.DRIVING
+
+
+def test_lost_driver_heartbeat_stops():
+    c, _, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    rover.silent.add(heartbeat_id(NodeId.DRIVER))
+    [rover.step(0.3) for _ in range(40)]
+    assert c.status is Status.STOPPED and c.reason == "motor driver heartbeat lost"
+
+
+def test_goal_reached_stops_for_good():
+    c, _, rover = make(goal_radius=0.5)
+    rover.x = 4.8
+    outs = [rover.step(0.0) for _ in range(15)]
+    assert c.status is Status.GOAL and command(outs[-1])[0] is DriveMode.STOP
+
+
+def test_corrupted_frames_are_counted_not_used():
+    c, _, rover = make()
+    [rover.step(0.3) for _ in range(10)]
+    bad = bytearray(rover.enc.encode(FrameId.COMPASS, {"Heading": 3.0}))
+    bad[2] ^= 0xFF
+    c.receive(FrameId.COMPASS, bytes(bad), rover.k)
+    c.receive(FrameId.RANGE, b"\x00", rover.k)
+    assert c.counters.rejected == {"bad_crc": 1, "bad_length": 1}
+    assert abs(c.sensors.heading) < 0.1  # the corrupted heading was not taken
+
+
+def test_energy_ledger_charges_a_climb():
+    c, _, rover = make()
+    rover.grade = 0.1
+    for _ in range(200):
+        rover.step(0.5)
+    assert c.path_length > 1.5
+    assert c.energy == pytest.approx(c.path_length * math.atan(0.1) / (math.pi / 4) * 25.0, rel=0.3)

@@ -91,7 +91,10 @@ def test_shaping_with_a_given_potential_and_discount():
     assert reward_terms(cfg, **kw, reached=False, failed=False)["r_prog"] == pytest.approx(
         2.0 * (0.9 * -3.0 + 4.0)
     )
-    # a terminal state has potential 0, whatever the field says there
-    assert reward_terms(cfg, **kw, reached=False, failed=True)["r_prog"] == pytest.approx(2.0 * 4.0)
+    # the goal has potential 0; a failure keeps its own (no payout of the remaining potential)
+    assert reward_terms(cfg, **kw, reached=True, failed=False)["r_prog"] == pytest.approx(2.0 * 4.0)
+    assert reward_terms(cfg, **kw, reached=False, failed=True)["r_prog"] == pytest.approx(
+        2.0 * (0.9 * -3.0 + 4.0)
+    )
     with pytest.raises(ValueError, match="progress_potential"):
         reward_terms(RewardConfig(progress_potential="bogus"), **kw, reached=False, failed=False)

@@ -146,6 +146,9 @@ def reward_terms(
     if cfg.progress_weight and previous_goal_dist is not None:
         phi = -goal_dist if potential is None else potential
         phi_prev = -previous_goal_dist if previous_potential is None else previous_potential
-        phi = 0.0 if reached or failed else phi  # Phi of a terminal state is 0
+        # Phi of the goal is 0 (the field is 0 there anyway). A failure keeps the Phi of where it
+        # happened: zeroing it would pay out the whole remaining potential at the crash, which
+        # with shaping_gamma = 1 != gamma makes crashing early the best move (measured: forest)
+        phi = 0.0 if reached else phi
         terms["r_prog"] = cfg.progress_weight * (cfg.shaping_gamma * phi - phi_prev)
     return terms

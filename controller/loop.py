@@ -56,9 +56,13 @@ from protocol.timing import CONTROL_DT, DECISION_DIVIDER
 
 HEARTBEAT_EVERY = 5
 """Cycles between controller heartbeats (10 Hz)."""
-LEDGER_MIN_STEP_M = 0.2
-"""The energy ledger adds a segment once the estimate moved this far in the plane [m]: shorter
-steps would turn GPS altitude noise into uphill energy."""
+LEDGER_MIN_STEP_M = 1.0
+"""The energy ledger adds a segment once the estimate moved this far in the plane [m]. ECEM
+charges 0.55 u/m per degree of climb, so GPS altitude noise over short steps reads as climbing:
+with raw 0.03 m altitude noise and 0.2 m steps a level drive read 1.6 u/m."""
+ALTITUDE_SMOOTHING = 0.1
+"""Exponential smoothing factor of the GPS altitude per fix (time constant ~2 s at 5 Hz); a
+steady climb only delays the altitude, which leaves the climb's height intact."""
 
 
 class Policy(Protocol):
@@ -152,6 +156,7 @@ class OnboardController:
         self.energy = 0.0
         self.path_length = 0.0
         self._ledger_point: NDArray[np.float64] | None = None
+        self._z: float | None = None
         self._last_k: int | None = None
         self._new: set[str] = set()
 
@@ -239,8 +244,9 @@ class OnboardController:
                 est.update_gps(*s.gps)
         if "gps" in new and s.gps is not None:
             z = s.altitude if s.altitude is not None else 0.0
-            self.slope.update(s.gps[0], s.gps[1], z)
-            self._ledger(float(est.x[0]), float(est.x[1]), z)
+            self.slope.update(s.gps[0], s.gps[1], z)  # as in training: raw fixes
+            self._z = z if self._z is None else self._z + ALTITUDE_SMOOTHING * (z - self._z)
+            self._ledger(float(est.x[0]), float(est.x[1]), self._z)
 
     def _ledger(self, x: float, y: float, z: float) -> None:
         p = np.array([x, y, z])

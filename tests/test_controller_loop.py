@@ -46,6 +46,8 @@ class Rover:
         self.bumper = 0
         self.silent = set()
         self.grade = 0.0
+        self.z_noise = 0.0
+        self.rng = np.random.default_rng(0)
 
     def send(self, fid, signals):
         if fid not in self.silent:
@@ -59,7 +61,8 @@ class Rover:
         self.send(FrameId.RANGE, {"Bumper": self.bumper, "RangeLeft": 2.0, "RangeRight": 2.0})
         if self.k % 10 == 0:
             self.send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": self.x, "PosY": self.y})
-            self.send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": self.grade * self.x})
+            z = self.grade * self.x + (self.rng.normal(0, self.z_noise) if self.z_noise else 0.0)
+            self.send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": z})
         if self.k % 5 == 0:
             names = ("Watchdog", "Overcurrent", "Undervoltage", "NotOperational", "Authentication")
             faults = {f"Fault{n}": self.faults.get(n, 0) for n in names}
@@ -187,7 +190,16 @@ def test_corrupted_frames_are_counted_not_used():
 def test_energy_ledger_charges_a_climb():
     c, _, rover = make()
     rover.grade = 0.1
-    for _ in range(200):
+    for _ in range(500):
         rover.step(0.5)
-    assert c.path_length > 1.5
+    assert c.path_length > 4.0
     assert c.energy == pytest.approx(c.path_length * math.atan(0.1) / (math.pi / 4) * 25.0, rel=0.3)
+
+
+def test_altitude_noise_does_not_read_as_climbing():
+    c, _, rover = make()
+    rover.z_noise = 0.03  # the GPS's altitude noise (firmware_sim.sensors.SensorNoise.gps_z)
+    for _ in range(500):
+        rover.step(0.5)
+    assert c.path_length > 4.0
+    assert c.energy / c.path_length < 0.3  # u/m on level ground (raw fixes over 0.2 m: 1.6)

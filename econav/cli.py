@@ -25,6 +25,8 @@ COMMANDS: dict[str, str] = {
     "export": "econav.commands.export",
     "validate": "econav.commands.validate",
     "run": "econav.commands.run",
+    "demo": "econav.commands.demo",
+    "sil": "econav.commands.sil",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 

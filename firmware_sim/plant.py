@@ -165,7 +165,9 @@ class RoverPlant:
             bc.changeDynamics(self.robot_id, link, lateralFriction=p.wheel_friction)
             bc.setCollisionFilterGroupMask(self.robot_id, link, ROVER_GROUP, ROVER_MASK)
         for link in self._wheel_joints:  # the axle is each wheel link's y axis
-            bc.changeDynamics(self.robot_id, link, anisotropicFriction=[1.0, p.wheel_axial_friction_scale, 1.0])
+            bc.changeDynamics(
+                self.robot_id, link, anisotropicFriction=[1.0, p.wheel_axial_friction_scale, 1.0]
+            )
         self.command(np.zeros(4))
         self.steps = 0
 

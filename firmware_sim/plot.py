@@ -21,6 +21,8 @@ class Overlay:
     label: str
     color: str = "white"
     style: str = "-"
+    energy: NDArray[np.float64] | None = None
+    """Optional cumulative energy at each point [u]: the route is then coloured by it."""
 
 
 def draw_world(
@@ -43,7 +45,16 @@ def draw_world(
     for ob in world.obstacles:
         ax.add_patch(Circle((ob.x, ob.y), ob.radius, facecolor="#5a3a1a", edgecolor="k", linewidth=0.5))
     for r in routes:
-        ax.plot(r.points[:, 0], r.points[:, 1], r.style, color=r.color, linewidth=1.8, label=r.label)
+        if r.energy is None or len(r.points) < 2:
+            ax.plot(r.points[:, 0], r.points[:, 1], r.style, color=r.color, linewidth=1.8, label=r.label)
+            continue
+        from matplotlib.collections import LineCollection
+
+        segs = np.stack([r.points[:-1, :2], r.points[1:, :2]], axis=1)
+        lc = LineCollection(segs, cmap="plasma", linewidths=2.6, label=r.label)
+        lc.set_array(np.asarray(r.energy[1:], dtype=float))
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, label=f"{r.label}: energy so far [u]", shrink=0.85, pad=0.01)
     ax.plot(*world.start, "o", color="lime", markeredgecolor="k", markersize=9, label="start")
     ax.plot(*world.goal, "*", color="red", markeredgecolor="k", markersize=14, label="goal")
     ax.set_xlim(x0, x1)

@@ -89,12 +89,18 @@ class RoverSim:
         noise: SensorNoise | None = None,
         driver_params: DriverParams | None = None,
         wall_clock: Callable[[], float] = time.monotonic,
+        on_truth: Callable[[int, RoverTruth], None] | None = None,
+        gps_outage: tuple[float, float] | None = None,
     ) -> None:
         self.bus = bus
         self.world = world
         self.lockstep = lockstep
         self.lockstep_timeout_s = lockstep_timeout_s
         self.wall_clock = wall_clock
+        self.on_truth = on_truth
+        self.gps_outage = gps_outage
+        """(t0, t1) [s] of cycle time in which the GPS node sends nothing (a fault scenario)."""
+        """Called with (k, truth) at the start of every cycle: the ground truth for SIL reports."""
         self.plant = RoverPlant(world)
         self.plant.step(24)  # settle on the ground
         self.sensors = SensorSuite(self.plant, noise or SensorNoise(), np.random.default_rng(seed))
@@ -120,6 +126,8 @@ class RoverSim:
     def step(self) -> None:
         """Run cycle k: publish, read the bus, run the firmware, advance the plant."""
         truth = self.plant.truth()  # one read serves the sensor frames and the driver: no physics between
+        if self.on_truth is not None:
+            self.on_truth(self.k, truth)
         self._publish(truth)
         self._receive()
         setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
@@ -193,7 +201,8 @@ class RoverSim:
             FrameId.RANGE,
             {"Bumper": int(self.sensors.bumper()), "RangeLeft": ranges[0], "RangeRight": ranges[1]},
         )
-        if k % GPS_EVERY == 0:
+        out = self.gps_outage is not None and self.gps_outage[0] <= self.t < self.gps_outage[1]
+        if k % GPS_EVERY == 0 and not out:
             fix = self.sensors.gps(truth)
             self._send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": fix.x, "PosY": fix.y})
             self._send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": fix.z})

@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--telemetry", default="tcp/127.0.0.1:7447", metavar="ENDPOINT", help="zenoh listen endpoint"
     )
+    p.add_argument(
+        "--telemetry-connect", metavar="ENDPOINT", help="connect to a listening recorder instead of listening"
+    )
     p.add_argument("--no-telemetry", action="store_true", help="run without Zenoh")
     p.add_argument("--robot", default="rover1", help="robot id in the telemetry keys")
     p.add_argument("--summary", metavar="FILE.json", help="write the run summary here too")
@@ -83,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
         try:
             from controller.telemetry import Telemetry
 
-            telemetry = Telemetry(args.robot, args.telemetry)
+            if args.telemetry_connect:
+                telemetry = Telemetry(args.robot, listen=None, connect=args.telemetry_connect)
+            else:
+                telemetry = Telemetry(args.robot, listen=args.telemetry)
         except Exception as e:  # Zenoh absent or the port taken: drive anyway, say so
             log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
     bus = open_bus(args)
@@ -95,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    log.info("driving %s policy to %s (%s mode)", meta.world.kind, goal, args.mode)
+    log.info("ready: %s policy, goal %s, %s mode", meta.world.kind, goal, args.mode)
     try:
         runner.run(args.max_cycles, args.max_seconds)
     except KeyboardInterrupt:

@@ -7,6 +7,12 @@ import argparse
 from econav.commands.canbus import add_can_arguments, open_bus
 from econav.commands.terrain import add_world_arguments, load_world
 
+TRUTH_COLUMNS = (
+    "cycle", "t", "x", "y", "z", "yaw", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr", "bumper", "freewheel",
+)  # fmt: skip
+"""Columns of ``econav sim --truth`` [-, s, m, m, m, rad, rad/s x 4, 0/1, count]; ``freewheel``
+counts the cycles so far that got no accepted command."""
+
 HELP = "run the simulated Pioneer 3-AT (PyBullet plant, motor driver and sensor firmware) on the CAN bus"
 
 
@@ -34,16 +40,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--status-every", type=float, default=5.0, metavar="S", help="status line period [s] (0 = off)"
     )
+    p.add_argument(
+        "--truth",
+        metavar="FILE.csv",
+        help="record the plant's true pose every cycle (cycle, t, x, y, z, yaw, ...)",
+    )
+    p.add_argument(
+        "--summary", metavar="FILE.json", help="write the sim's and the driver's counters here at exit"
+    )
+    p.add_argument(
+        "--gps-outage", nargs=2, type=float, metavar=("T0", "T1"), help="no GPS frames from T0 to T1 s"
+    )
+    p.add_argument("--compass-noise-scale", type=float, default=1.0, metavar="X", help="compass noise x X")
     add_can_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     import logging
     import signal
+    import time
+    from dataclasses import replace
 
     from econav.cli import CommandError
+    from firmware_sim.canhub import RAW_MODE_DELAY_S
+    from firmware_sim.plant import RoverTruth
     from firmware_sim.rover_sim import RoverSim
+    from firmware_sim.sensors import SensorNoise
     from protocol.secoc import key_from_env
+    from protocol.timing import CONTROL_DT
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)
@@ -67,7 +91,39 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # a TERM stops the sim like Ctrl-C: the bus and plant close cleanly
 
     signal.signal(signal.SIGTERM, _terminate)
+    truth_file, on_truth = None, None
+    if args.truth:
+        import csv
+
+        try:
+            truth_file = open(args.truth, "w", newline="")  # noqa: SIM115 - closed in the finally below
+        except OSError as e:
+            raise CommandError(f"--truth {args.truth}: {e.strerror}") from e
+        writer = csv.writer(truth_file)
+        writer.writerow(TRUTH_COLUMNS)
+
+        def on_truth(k: int, t: RoverTruth) -> None:
+            p, w = t.position, t.wheel_speeds
+            writer.writerow(
+                [
+                    k,
+                    f"{k * CONTROL_DT:.2f}",
+                    *(f"{v:.4f}" for v in (*p, t.yaw, *w)),
+                    int(sim.sensors.bumper()),
+                    sim.counters.freewheel_cycles,
+                ]
+            )
+            if k % 50 == 0:
+                truth_file.flush()  # a killed sim loses at most a second
+
+    if not (math.isfinite(args.compass_noise_scale) and args.compass_noise_scale >= 0):
+        raise CommandError(f"--compass-noise-scale must be >= 0, got {args.compass_noise_scale}")
+    if args.gps_outage is not None and not 0 <= args.gps_outage[0] < args.gps_outage[1]:
+        raise CommandError(f"--gps-outage needs 0 <= T0 < T1, got {args.gps_outage}")
+    noise = SensorNoise()
+    noise = replace(noise, compass=noise.compass * args.compass_noise_scale)
     bus = open_bus(args)
+    time.sleep(2 * RAW_MODE_DELAY_S)  # a hub forwards to a new client after this: miss nothing
     sim = RoverSim(
         bus,
         world,
@@ -75,12 +131,34 @@ def run(args: argparse.Namespace) -> int:
         seed=args.noise_seed,
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout,
+        on_truth=on_truth,
+        noise=noise,
+        gps_outage=tuple(args.gps_outage) if args.gps_outage else None,
     )
     wall = sim.wall_clock()
     try:
         sim.run(args.max_cycles, args.max_seconds, args.status_every or None, status=print)
     finally:
         print(sim.status_line(max(sim.wall_clock() - wall, 1e-9)))
+        if args.summary:
+            import json
+            from dataclasses import asdict
+
+            d = sim.driver
+            report = {
+                "sim": asdict(sim.counters),
+                "driver": {
+                    "state": d.state.name.lower(),
+                    "nmt": d.nmt.name.lower(),
+                    "commands": dict(d.gate.counts),
+                    "watchdog_trips": d.watchdog_trips,
+                    "faults": {k: bool(v) for k, v in d.faults.items()},
+                },
+            }
+            with open(args.summary, "w") as f:
+                json.dump(report, f, indent=2)
         sim.close()
         bus.shutdown()
+        if truth_file is not None:
+            truth_file.close()
     return 0

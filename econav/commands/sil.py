@@ -1,0 +1,62 @@
+"""``econav sil``: run a software-in-the-loop scenario file and check what it expects."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+HELP = "run a SIL scenario (TOML: world, policy, mode, faults, expectations) in separate processes"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", metavar="SCENARIO.toml")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/sil-<name>-<time>)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def print_summary(s: dict[str, Any], out: Path) -> None:
+    def fmt(v: Any, spec: str = ".2f") -> str:
+        return "-" if v is None else format(v, spec)
+
+    loop = s.get("loop") or {}
+    compute = loop.get("compute") or {}
+    print(f"\n{s['scenario']}: {s['outcome']} ({s['reason']}) after {s['sim_time_s']:.1f} s of sim time")
+    print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
+          f"oracle minimum {s['oracle_min_energy_u']:.2f} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
+    print(f"  path {s['path_length_m']:.2f} m, ends {s['true_goal_distance_m']:.2f} m from the goal; "
+          f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s")  # fmt: skip
+    print(f"  loop: {loop.get('cycles', 0)} cycles, {loop.get('overruns', 0)} overruns, compute p50 "
+          f"{fmt(compute.get('p50_ms'))} ms p99 {fmt(compute.get('p99_ms'))} ms")  # fmt: skip
+    driver = s.get("driver") or {}
+    rejected = {k: v for k, v in (driver.get("commands") or {}).items() if k != "accepted" and v}
+    print(f"  rejected frames: controller {s.get('controller_rejected_frames') or {}}, driver {rejected}")
+    for c in s["checks"]:
+        print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']}: {c['detail']}")
+    print(f"  run folder {out}: {', '.join(s['files'])}")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from controller.policy import PolicyError
+    from econav.cli import CommandError
+    from econav.sil import ScenarioError, load_scenario, run_scenario
+
+    try:
+        scn = load_scenario(args.scenario)
+    except (ScenarioError, TypeError) as e:
+        raise CommandError(str(e)) from e
+    if not scn.policy_path.exists():
+        raise CommandError(f"{args.scenario}: no policy {scn.policy_path}")
+    out = Path(args.out or f"runs/sil-{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    try:
+        summary = run_scenario(scn, out, progress=None if args.json else print)
+    except PolicyError as e:
+        raise CommandError(f"refusing to drive: {e}") from e
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print_summary(summary, out)
+    return 0 if summary["passed"] else 1

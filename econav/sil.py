@@ -1,0 +1,540 @@
+"""Software-in-the-loop runs: the loopback CAN hub, the simulated rover and the onboard
+controller as three processes, with a telemetry recorder and optional faults.
+
+:func:`run_scenario` starts, in order: the Zenoh recorder (listening, so the controller's first
+cycle is recorded), ``econav bus`` (with its traffic log and hub faults), ``econav run`` (the
+controller, which connects to the bus and waits for SYNC), then ``econav sim`` (which starts
+the clock once it is on the bus). It waits for the controller to stop (goal, collision, or its
+time limit), stops the sim and the hub, and writes the run folder:
+
+| file              | what                                                               |
+|-------------------|--------------------------------------------------------------------|
+| can.log           | every CAN frame the hub forwarded (python-can .log, `cantools decode`) |
+| telemetry.mcap    | the controller's Zenoh telemetry, one JSON channel per key (Foxglove) |
+| truth.csv         | the plant's true pose every cycle (`econav sim --truth`)            |
+| controller.json   | the controller's own summary (`econav run --summary`)               |
+| sim.json          | the sim's and the motor driver's counters (`econav sim --summary`)  |
+| path.png          | terrain, obstacles, the oracle's route, the driven route coloured by energy |
+| summary.json      | the outcome, energies, path, oracle, loop figures, rejected frames  |
+| *.out             | each process's own output                                          |
+
+Every process it starts is stopped before it returns, also on Ctrl-C, and what was recorded
+up to then is kept and summarised.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from econav.commands.sim import TRUTH_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+POLICIES = ROOT / "policies"
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults a scenario injects (all off by default)."""
+
+    drop: float = 0.0
+    """Probability the hub drops a frame [-]."""
+    delay_ms: float = 0.0
+    """Extra delay the hub adds to every frame [ms]."""
+    corrupt: float = 0.0
+    """Probability the hub flips a bit in a frame [-]."""
+    gps_outage: tuple[float, float] | None = None
+    """(t0, t1) [s] without GPS frames."""
+    compass_noise_scale: float = 1.0
+    """Compass noise multiplier [-]."""
+    rogue: bool = False
+    """A rogue client sends forged and replayed wheel commands 50 times a second."""
+    kill_controller_at: float | None = None
+    """Wall time after the start at which the controller process is killed (SIGKILL) [s]."""
+    zenoh: bool = True
+    """False: no telemetry side at all (the controller runs with --no-telemetry)."""
+
+
+@dataclass(frozen=True)
+class Expect:
+    """What a scenario asserts (None = not checked)."""
+
+    outcome: str | None = "goal"
+    """The controller's final status: "goal", "collision", "stopped", "driving" (still going)."""
+    max_wheel_speed: float = 6.4 * 1.05
+    """No wheel may ever turn faster than this [rad/s]: the driver's 6.4 rad/s clamp plus 5 % of
+    tracking overshoot (downhill, a wheel held at 6.0 measures up to 6.5)."""
+    max_energy_ratio: float | None = None
+    """True energy / oracle minimum at most this."""
+    min_rejected: dict[str, int] = field(default_factory=dict)
+    """Driver counters of rejected commands at least these (e.g. {"mac": 50})."""
+    stop_within_s: float | None = None
+    """After the controller is killed, every wheel below 0.3 rad/s within this [s of sim time]."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "demo"
+    world: str = "desert"
+    world_seed: int | None = None
+    policy: str | None = None
+    """ONNX policy file (default: policies/<world>.onnx)."""
+    realtime: bool = False
+    """False: lockstep (as fast as the processes go, deterministic); True: the sim paces 50 Hz."""
+    max_seconds: float = 120.0
+    """Wall-time limit of the drive [s]."""
+    noise_seed: int = 0
+    faults: Faults = field(default_factory=Faults)
+    expect: Expect = field(default_factory=Expect)
+
+    @property
+    def policy_path(self) -> Path:
+        return Path(self.policy) if self.policy else POLICIES / f"{self.world}.onnx"
+
+
+class ScenarioError(ValueError):
+    """A scenario file is unreadable or names unknown settings."""
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML: top-level Scenario fields, [faults] and [expect] tables."""
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except OSError as e:
+        raise ScenarioError(f"{path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: {e}") from None
+    parts: dict[str, Any] = {}
+    for name, cls in (("faults", Faults), ("expect", Expect)):
+        table = raw.pop(name, {})
+        unknown = set(table) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ScenarioError(f"{path}: unknown [{name}] settings: {', '.join(sorted(unknown))}")
+        if "gps_outage" in table:
+            table["gps_outage"] = tuple(table["gps_outage"])
+        parts[name] = cls(**table)
+    unknown = set(raw) - {f.name for f in fields(Scenario)}
+    if unknown:
+        raise ScenarioError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
+    raw.setdefault("name", Path(path).stem)
+    return Scenario(**raw, **parts)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, proc: subprocess.Popen[bytes], timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[3]} exited early (rc {proc.returncode})")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
+
+
+def _wait_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"the controller exited early: {path.read_text(errors='replace')[-800:]}")
+        time.sleep(0.05)
+    raise TimeoutError(f"no {text!r} in {path}")
+
+
+class Processes:
+    """Child processes that are all stopped (TERM, then KILL) when the block ends."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._files: list[Any] = []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        log = open(self.out / f"{name}.out", "wb")  # noqa: SIM115 - closed in stop_all
+        self._files.append(log)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        p = subprocess.Popen(
+            [sys.executable, "-m", "econav", *args], stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+        self.procs[name] = p
+        return p
+
+    def stop(self, name: str, timeout: float = 10.0) -> None:
+        p = self.procs.get(name)
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+        for f in self._files:
+            f.close()
+
+
+class Recorder:
+    """Zenoh telemetry -> MCAP (one JSON channel per key) and the latest value per topic."""
+
+    def __init__(self, path: Path, robot: str, listen: str) -> None:
+        from mcap.writer import Writer
+
+        from controller.telemetry import TOPICS, key, subscribe
+
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library="econav")
+        schema = self._writer.register_schema(
+            "econav.Telemetry", "jsonschema", b'{"type": ["object", "array", "null"]}'
+        )
+        self._channels = {t: self._writer.register_channel(key(robot, t), "json", schema) for t in TOPICS}
+        self._lock = threading.Lock()
+        self.latest: dict[str, Any] = {}
+        self.samples = 0
+        self._closed = False
+        self._session, self._sub = subscribe(robot, self._on, listen=listen)
+
+    def _on(self, topic: str, payload: Any) -> None:
+        now = time.time_ns()
+        with self._lock:
+            if self._closed or topic not in self._channels:
+                return
+            self.latest[topic] = payload
+            self._writer.add_message(self._channels[topic], now, json.dumps(payload).encode(), now)
+            self.samples += 1
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+        self._session.close()
+        with self._lock:
+            self._writer.finish()
+            self._file.close()
+
+
+def _rogue(port: int, stop: threading.Event) -> dict[str, int]:
+    """Forge and replay wheel commands against the driver until ``stop``."""
+    import can
+
+    from protocol.codec import DriveMode, FrameId, WheelCommandEncoder, decode
+
+    sent = {"forged": 0, "replayed": 0}
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    forger = WheelCommandEncoder(key=b"\x13" * 16)  # the wrong key: every MAC is bad
+    last: bytes | None = None
+    try:
+        while not stop.is_set():
+            m = bus.recv(0.05)
+            if m is None:
+                continue
+            if m.arbitration_id == FrameId.WHEEL_COMMAND:
+                last = bytes(m.data)  # a genuine command: replay it later
+            elif m.arbitration_id == FrameId.SYNC:
+                k = int(decode(FrameId.SYNC, bytes(m.data))["Cycle"])
+                frames = [forger.encode_command(DriveMode.ENABLE, 6.0, -6.0, k)]
+                sent["forged"] += 1
+                if last is not None:
+                    frames.append(last)
+                    sent["replayed"] += 1
+                for data in frames:
+                    bus.send(
+                        can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False)
+                    )
+    finally:
+        bus.shutdown()
+    return sent
+
+
+def read_truth(path: Path) -> np.ndarray:
+    """truth.csv -> (N, 12) array (columns of econav sim --truth); empty if none."""
+    n = len(TRUTH_COLUMNS)
+    if not path.exists():
+        return np.zeros((0, n))
+    with path.open(newline="") as f:
+        rows = [r for r in csv.reader(f)][1:]
+    good = []
+    for r in rows:
+        try:
+            good.append([float(v) for v in r] if len(r) == n else None)
+        except ValueError:  # a line cut by a kill
+            good.append(None)
+    kept = [r for r in good if r is not None]
+    return np.array(kept) if kept else np.zeros((0, n))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def run_scenario(
+    scn: Scenario, out: Path, progress: Callable[[str], None] | None = print, progress_every_s: float = 1.0
+) -> dict[str, Any]:
+    """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json)."""
+    from controller.policy import OnnxPolicy
+
+    out.mkdir(parents=True, exist_ok=True)
+    OnnxPolicy(scn.policy_path)  # refuse a bad policy before starting anything (PolicyError)
+    can_port, z_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{z_port}"
+    f = scn.faults
+    procs = Processes(out)
+    recorder: Recorder | None = None
+    rogue_stop = threading.Event()
+    rogue_result: dict[str, int] = {}
+    interrupted = False
+    started = time.monotonic()
+    killed_at: float | None = None
+    try:
+        if f.zenoh:
+            recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
+        hub_args = ["bus", "--port", str(can_port), "--log", str(out / "can.log"), "--status-every", "0"]
+        hub_args += ["--max-seconds", str(scn.max_seconds + 60)]
+        for flag, value in (("--drop", f.drop), ("--delay", f.delay_ms), ("--corrupt", f.corrupt)):
+            if value:
+                hub_args += [flag, str(value)]
+        if f.drop or f.corrupt:
+            hub_args += ["--seed", str(scn.noise_seed)]
+        _wait_port(can_port, procs.start("bus", hub_args))
+        can_args = ["--can-interface", "socketcand", "--can-host", "127.0.0.1", "--can-port", str(can_port)]
+        can_args += ["--can-channel", "vcan0"]
+        ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
+        ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
+        ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
+        ctl = procs.start("controller", ctl_args)
+        _wait_line(out / "controller.out", "ready:", ctl)
+        sim_args = [
+            "sim",
+            "--world",
+            scn.world,
+            "--truth",
+            str(out / "truth.csv"),
+            "--summary",
+            str(out / "sim.json"),
+        ]
+        if scn.world_seed is not None:
+            sim_args += ["--seed", str(scn.world_seed)]
+        sim_args += ["--noise-seed", str(scn.noise_seed), "--max-seconds", str(scn.max_seconds + 30)]
+        sim_args += ["--status-every", "0", "--realtime" if scn.realtime else "--lockstep", *can_args]
+        if f.gps_outage:
+            sim_args += ["--gps-outage", str(f.gps_outage[0]), str(f.gps_outage[1])]
+        if f.compass_noise_scale != 1.0:
+            sim_args += ["--compass-noise-scale", str(f.compass_noise_scale)]
+        sim = procs.start("sim", sim_args)
+        rogue_thread = None
+        if f.rogue:
+            rogue_thread = threading.Thread(
+                target=lambda: rogue_result.update(_rogue(can_port, rogue_stop)), name="rogue", daemon=True
+            )
+            rogue_thread.start()
+        next_progress = time.monotonic() + progress_every_s
+        while ctl.poll() is None:
+            if sim.poll() is not None:
+                break
+            now = time.monotonic()
+            if (
+                f.kill_controller_at is not None
+                and killed_at is None
+                and now - started >= f.kill_controller_at
+            ):
+                ctl.kill()
+                killed_at = now
+                break
+            if progress and now >= next_progress and recorder is not None:
+                progress(_progress_line(recorder.latest))
+                next_progress += progress_every_s
+            time.sleep(0.05)
+        if killed_at is not None:
+            # lockstep freewheels a cycle per lockstep timeout without a controller: give the
+            # watchdog (0.2 s) and the brakes 1 s of sim time
+            time.sleep(0.1 * 60 if not scn.realtime else 1.5)
+        if ctl.poll() is None and killed_at is None:
+            ctl.wait(timeout=scn.max_seconds + 30)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        rogue_stop.set()
+        procs.stop("controller")
+        procs.stop("sim")
+        procs.stop("bus")
+        procs.stop_all()
+        if recorder is not None:
+            recorder.close()
+    summary = summarise(scn, out, interrupted, killed_at is not None, rogue_result, recorder)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _progress_line(latest: dict[str, Any]) -> str:
+    status = latest.get("status") or {}
+    energy = latest.get("energy") or {}
+    loop = latest.get("loop") or {}
+    d = status.get("goal_distance")
+    return (
+        f"t {status.get('t') or 0:6.1f} s  {status.get('status', '?'):<9} "
+        f"goal in {d if d is not None else float('nan'):5.1f} m  "
+        f"energy {energy.get('estimated', 0.0):6.2f} u  compute {1e3 * (loop.get('compute_s') or 0):.2f} ms  "
+        f"overruns {loop.get('overruns', 0)}"
+    )
+
+
+def summarise(
+    scn: Scenario, out: Path, interrupted: bool, controller_killed: bool, rogue: dict[str, int], recorder: Any
+) -> dict[str, Any]:
+    """The run's summary from what the processes recorded; checks scn.expect."""
+    from controller.energy import path_energy
+    from firmware_sim.plot import Overlay, draw_world
+    from firmware_sim.worldgen import make_world
+    from training.oracle import plan
+
+    world = make_world(scn.world, scn.world_seed)
+    truth = read_truth(out / "truth.csv")
+    ctl = _read_json(out / "controller.json")
+    sim = _read_json(out / "sim.json")
+    oracle = plan(world).min_energy
+    points = truth[:, 2:5] if len(truth) else np.zeros((0, 3))
+    true_energy = path_energy(points) if len(points) > 1 else 0.0
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+    wheels = np.abs(truth[:, 6:10]) if len(truth) else np.zeros((0, 4))
+    goal_dist = math.dist(points[-1, :2], world.goal) if len(points) else float("nan")
+    summary: dict[str, Any] = {
+        "scenario": scn.name,
+        "world": scn.world,
+        "policy": str(scn.policy_path),
+        "mode": "realtime" if scn.realtime else "lockstep",
+        "interrupted": interrupted,
+        "controller_killed": controller_killed,
+        "outcome": ctl.get("status", "unknown (no controller summary)"),
+        "reason": ctl.get("reason"),
+        "true_goal_distance_m": goal_dist,
+        "energy_true_u": true_energy,
+        "energy_estimated_u": ctl.get("energy_estimated"),
+        "path_length_m": length,
+        "sim_time_s": float(truth[-1, 1]) if len(truth) else 0.0,
+        "oracle_min_energy_u": oracle.energy,
+        "energy_ratio": true_energy / oracle.energy if oracle.energy > 0 else None,
+        "max_wheel_speed_rad_s": float(wheels.max()) if len(wheels) else 0.0,
+        "loop": ctl.get("loop"),
+        "controller_rejected_frames": ctl.get("rejected_frames"),
+        "controller_stops": ctl.get("stops"),
+        "driver": sim.get("driver"),
+        "sim": sim.get("sim"),
+        "rogue_sent": rogue or None,
+        "telemetry_samples": recorder.samples if recorder is not None else None,
+        "files": [],
+    }
+    if len(points) > 1:
+        cum = np.concatenate([[0.0], np.cumsum(_segment_energies(points))])
+        draw_world(
+            world,
+            out / "path.png",
+            [
+                Overlay(oracle.points, "oracle min-energy", "white", "--"),
+                Overlay(points, "driven", energy=cum),
+            ],
+            f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u (oracle {oracle.energy:.2f} u)",
+        )
+    summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
+    summary["checks"] = check(scn.expect, summary, truth)
+    summary["passed"] = all(c["ok"] for c in summary["checks"])
+    return summary
+
+
+def _segment_energies(points: np.ndarray) -> np.ndarray:
+    from controller.energy import segment_energies
+
+    return segment_energies(points).energy
+
+
+def check(expect: Expect, s: dict[str, Any], truth: np.ndarray) -> list[dict[str, Any]]:
+    """scn.expect against the summary: a list of {name, ok, detail}."""
+    out = []
+
+    def add(name: str, ok: bool, detail: str) -> None:
+        out.append({"name": name, "ok": bool(ok), "detail": detail})
+
+    if expect.outcome is not None:
+        add(
+            "outcome",
+            s["outcome"] == expect.outcome,
+            f"{s['outcome']} ({s['reason']}); expected {expect.outcome}",
+        )
+    add(
+        "speed_limit",
+        s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
+        f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
+    )
+    if expect.max_energy_ratio is not None and s["energy_ratio"] is not None:
+        add(
+            "energy",
+            s["energy_ratio"] <= expect.max_energy_ratio,
+            f"x{s['energy_ratio']:.2f} the oracle's minimum",
+        )
+    counts = ((s.get("driver") or {}).get("commands")) or {}
+    for k, least in expect.min_rejected.items():
+        add(
+            f"rejected_{k}",
+            counts.get(k, 0) >= least,
+            f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
+        )
+    if expect.stop_within_s is not None:
+        ok, detail = _stopped_after_last_command(truth, expect.stop_within_s)
+        add("watchdog_stop", ok, detail)
+    add("recorded", "can.log" in s["files"] and "truth.csv" in s["files"], "CAN log and truth recorded")
+    return out
+
+
+def _stopped_after_last_command(truth: np.ndarray, within_s: float) -> tuple[bool, str]:
+    """After the controller's last command (the first cycle from which the sim freewheels to the
+    end), all wheels below 0.3 rad/s within ``within_s`` of sim time, and stay there."""
+    if len(truth) < 2:
+        return False, "no truth recorded"
+    freewheel = truth[:, 11]
+    grew = np.diff(freewheel) > 0  # cycle i freewheeled (no command accepted)
+    if not grew[-1]:
+        return False, "the sim still received commands at the end"
+    i = len(grew) - 1
+    while i > 0 and grew[i - 1]:
+        i -= 1
+    t_last = truth[i, 1]
+    slow = np.abs(truth[i:, 6:10]).max(axis=1) < 0.3
+    if not slow[-1]:
+        return False, f"wheels still turning {truth[-1, 1] - t_last:.2f} s after the last command"
+    j = len(slow) - 1
+    while j > 0 and slow[j - 1]:
+        j -= 1
+    t_stop = truth[i + j, 1]
+    return (
+        t_stop - t_last <= within_s,
+        f"stopped {t_stop - t_last:.2f} s after the last command (limit {within_s} s)",
+    )

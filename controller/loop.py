@@ -12,9 +12,9 @@ is t = k * CONTROL_DT. Each cycle:
    and say why; reaching the goal (estimated) -> stop for good;
 3. every DECISION_DIVIDER cycles the Eq 11 state is built by :func:`controller.state.build_observation`
    (the code training used) from the estimate, and the policy picks an action;
-4. a signed WHEEL_COMMAND answers the cycle (every cycle, so the driver's watchdog stays fed),
-   with the action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster),
-   plus NMT START while the driver is pre-operational and a heartbeat every 5 cycles;
+4. a heartbeat every 5 cycles, NMT START while the driver is pre-operational, and last a signed
+   WHEEL_COMMAND answering the cycle (every cycle, so the driver's watchdog stays fed) with the
+   action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster);
 5. the ECEM ledger (:mod:`controller.energy`) adds the estimated path's energy.
 
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
@@ -216,14 +216,16 @@ class OnboardController:
         self._last_k = k
         self._estimate(dt)
         out: list[tuple[int, bytes]] = []
-        if s.driver_nmt == NmtState.PRE_OPERATIONAL or (s.driver_nmt == NmtState.BOOT_UP):
-            cmd = {"NmtCommand": int(NmtCommand.START), "NmtNodeId": int(NodeId.DRIVER)}
-            out.append((FrameId.NMT_COMMAND, self.frames_out.encode(FrameId.NMT_COMMAND, cmd)))
-        mode, left, right = self._decide(k)
-        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, k)))
         if k % HEARTBEAT_EVERY == 0:
             hb = heartbeat_id(NodeId.CONTROLLER)
             out.append((hb, self.frames_out.encode(hb, {"NmtState": int(NmtState.OPERATIONAL)})))
+        if s.driver_nmt in (NmtState.PRE_OPERATIONAL, NmtState.BOOT_UP):
+            cmd = {"NmtCommand": int(NmtCommand.START), "NmtNodeId": int(NodeId.DRIVER)}
+            out.append((FrameId.NMT_COMMAND, self.frames_out.encode(FrameId.NMT_COMMAND, cmd)))
+        mode, left, right = self._decide(k)
+        # the wheel command goes last: a lockstep sim moves on when it arrives, so nothing of
+        # this cycle can interleave with the next one on the bus
+        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, k)))
         return CycleOutput(out, self._telemetry(k, mode, left, right))
 
     def _estimate(self, dt: float) -> None:

@@ -15,8 +15,9 @@ Keys (``<robot>`` defaults to "rover1"); every payload is a UTF-8 JSON object:
 | econav/<robot>/loop          | compute_s [s], overruns                                              |
 
 Connection (DESIGN.md): peer mode, multicast and gossip scouting off, explicit endpoints. The
-controller *listens* on ``tcp/127.0.0.1:7447`` by default; viewers (``econav telemetry``) and
-recorders *connect* to it. Nothing else is ever reached.
+controller *listens* on ``tcp/127.0.0.1:7447`` by default and viewers (``econav telemetry``)
+*connect* to it; a recorder that must miss nothing (``econav demo``) listens first and the
+controller connects to it (``econav run --telemetry-connect``). Nothing else is ever reached.
 
 Zenoh must never delay the loop: :meth:`Telemetry.publish` puts the cycle's dict on a bounded
 queue and returns; a background thread serialises and publishes; a full queue drops the
@@ -80,7 +81,13 @@ def split(telemetry: dict[str, Any]) -> dict[str, dict[str, Any] | list[float] |
 class Telemetry:
     """Non-blocking publisher (see the module docstring)."""
 
-    def __init__(self, robot: str = DEFAULT_ROBOT, listen: str = DEFAULT_ENDPOINT, every: int = 1) -> None:
+    def __init__(
+        self,
+        robot: str = DEFAULT_ROBOT,
+        listen: str | None = DEFAULT_ENDPOINT,
+        connect: str | None = None,
+        every: int = 1,
+    ) -> None:
         import zenoh
 
         self.robot = robot
@@ -88,7 +95,7 @@ class Telemetry:
         self.dropped = 0
         self.published = 0
         self._queue: queue.Queue[dict[str, Any] | None] = queue.Queue(maxsize=QUEUE_CYCLES)
-        self.session = zenoh.open(zenoh_config(listen=[listen]))
+        self.session = zenoh.open(zenoh_config([listen] if listen else None, [connect] if connect else None))
         self._pubs = {t: self.session.declare_publisher(key(robot, t)) for t in TOPICS}
         self._n = 0
         self._thread = threading.Thread(target=self._worker, name="econav-telemetry", daemon=True)
@@ -124,13 +131,18 @@ class Telemetry:
         self.session.close()
 
 
-def subscribe(robot: str, connect: str, callback: Callable[[str, dict[str, Any]], None]) -> tuple[Any, Any]:
+def subscribe(
+    robot: str,
+    callback: Callable[[str, dict[str, Any]], None],
+    connect: str | None = None,
+    listen: str | None = None,
+) -> tuple[Any, Any]:
     """Connect to a controller's telemetry; callback(topic, payload) per sample.
 
     Returns (session, subscriber); close the session when done."""
     import zenoh
 
-    session = zenoh.open(zenoh_config(connect=[connect]))
+    session = zenoh.open(zenoh_config([listen] if listen else None, [connect] if connect else None))
     prefix = f"econav/{robot}/"
 
     def on_sample(sample: Any) -> None:

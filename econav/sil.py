@@ -75,8 +75,9 @@ class Faults:
 class Expect:
     """What a scenario asserts (None = not checked)."""
 
-    outcome: str | None = "goal"
-    """The controller's final status: "goal", "collision", "stopped", "driving" (still going)."""
+    outcome: str | list[str] | None = "goal"
+    """The controller's final status, or a list of acceptable ones: "goal", "collision",
+    "stopped", "driving" (still going at the time limit)."""
     max_wheel_speed: float = 6.4 * 1.05
     """No wheel may ever turn faster than this [rad/s]: the driver's 6.4 rad/s clamp plus 5 % of
     tracking overshoot (downhill, a wheel held at 6.0 measures up to 6.5)."""
@@ -100,6 +101,9 @@ class Scenario:
     max_seconds: float = 120.0
     """Wall-time limit of the drive [s]."""
     noise_seed: int = 0
+    lockstep_timeout_s: float = 0.5
+    """Lockstep: the sim freewheels a cycle after this long without a command [s] (generous, so a
+    busy machine never changes the traffic)."""
     faults: Faults = field(default_factory=Faults)
     expect: Expect = field(default_factory=Expect)
 
@@ -346,6 +350,7 @@ def run_scenario(
             sim_args += ["--seed", str(scn.world_seed)]
         sim_args += ["--noise-seed", str(scn.noise_seed), "--max-seconds", str(scn.max_seconds + 30)]
         sim_args += ["--status-every", "0", "--realtime" if scn.realtime else "--lockstep", *can_args]
+        sim_args += ["--lockstep-timeout", str(scn.lockstep_timeout_s)]
         if f.gps_outage:
             sim_args += ["--gps-outage", str(f.gps_outage[0]), str(f.gps_outage[1])]
         if f.compass_noise_scale != 1.0:
@@ -377,7 +382,7 @@ def run_scenario(
         if killed_at is not None:
             # lockstep freewheels a cycle per lockstep timeout without a controller: give the
             # watchdog (0.2 s) and the brakes 1 s of sim time
-            time.sleep(0.1 * 60 if not scn.realtime else 1.5)
+            time.sleep(scn.lockstep_timeout_s * 60 if not scn.realtime else 1.5)
         if ctl.poll() is None and killed_at is None:
             ctl.wait(timeout=scn.max_seconds + 30)
     except KeyboardInterrupt:

@@ -14,7 +14,8 @@ and with a checkpoint:
 
 7. ``checkpoint`` the metadata's training config is the checkpoint's;
 8. ``q_values``   onnxruntime vs torch on ``states`` states drawn uniformly over the observation
-                  box [0, 1]^8: max abs error <= Q_TOLERANCE and argmax agreement 100 %;
+                  box [0, 1]^8: max abs error <= Q_TOLERANCE * max(1, max |Q|) and argmax
+                  agreement 100 %;
 9. ``closed_loop`` ``episodes`` episodes in the training env, both networks deciding every
                   step: identical actions throughout.
 
@@ -35,7 +36,10 @@ from controller.policy import OPSET, OnnxPolicy, PolicyError
 from controller.state import OBS_SIZE
 
 Q_TOLERANCE: Final[float] = 1e-5
-"""Largest accepted |Q_onnx - Q_torch| (float32 networks; observed ~1e-6)."""
+"""Largest accepted |Q_onnx - Q_torch| per unit of Q scale: the limit is Q_TOLERANCE * max(1,
+max |Q|). Float32 round-off grows with the values: on the shipped desert policy (|Q| up to 8.8)
+torch float32 and torch float64 already differ by 1.07e-5, and onnxruntime and torch float32
+by 2.07e-5 at every graph optimisation level; a fixed 1e-5 would fail a correct export."""
 
 
 @dataclass
@@ -157,11 +161,13 @@ def _check_against_checkpoint(
     q_torch = torch_q_values(net, x)
     q_onnx = policy.session.run(None, {"state": x})[0]
     err = float(np.max(np.abs(q_onnx - q_torch)))
+    limit = Q_TOLERANCE * max(1.0, float(np.max(np.abs(q_torch))))
     agree = float(np.mean(q_onnx.argmax(1) == q_torch.argmax(1)))
     report.add(
         "q_values",
-        err <= Q_TOLERANCE and agree == 1.0,
-        f"{states} states: max |dQ| {err:.2e} (limit {Q_TOLERANCE:.0e}), argmax agreement {agree:.2%}",
+        err <= limit and agree == 1.0,
+        f"{states} states: max |dQ| {err:.2e} (limit {Q_TOLERANCE:.0e} x max|Q| = {limit:.1e}), "
+        f"argmax agreement {agree:.2%}",
     )
     if episodes <= 0:
         return

@@ -102,8 +102,10 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     log.info("ready: %s policy, goal %s, %s mode", meta.world.kind, goal, args.mode)
+    finished = False
     try:
         runner.run(args.max_cycles, args.max_seconds)
+        finished = controller.status.value in ("goal", "collision")  # already commanded stop
     except KeyboardInterrupt:
         log.info("interrupted; commanding stop")
     finally:
@@ -111,10 +113,11 @@ def run(args: argparse.Namespace) -> int:
 
         from protocol.codec import DriveMode, FrameId
 
-        k = (runner.sync_k or 0) + 1
-        data = controller.commands.encode_command(DriveMode.STOP, 0.0, 0.0, k)
-        with contextlib.suppress(can.CanError):
-            bus.send(can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False))
+        if not finished:  # a last stop, answering the next SYNC
+            k = (runner.sync_k or 0) + 1
+            data = controller.commands.encode_command(DriveMode.STOP, 0.0, 0.0, k)
+            with contextlib.suppress(can.CanError):
+                bus.send(can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False))
         bus.shutdown()
         if telemetry is not None:
             telemetry.close()

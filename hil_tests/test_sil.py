@@ -1,0 +1,49 @@
+"""Software-in-the-loop: every scenario in hil_tests/scenarios runs hub, sim and controller as
+separate processes with the shipped policy and must meet its [expect] table; two lockstep runs
+of one scenario put the same frames on the bus in the same order."""
+
+import hashlib
+import re
+from pathlib import Path
+
+import pytest
+
+from econav.sil import load_scenario, run_scenario
+
+SCENARIOS = sorted((Path(__file__).parent / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_scenario(path, tmp_path):
+    scn = load_scenario(path)
+    summary = run_scenario(scn, tmp_path, progress=None)
+    failed = [c for c in summary["checks"] if not c["ok"]]
+    assert not failed, (failed, summary["outcome"], summary["reason"])
+    for name in ("can.log", "truth.csv", "controller.json" if not scn.faults.kill_controller_at else "sim.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    if scn.faults.zenoh and not scn.faults.kill_controller_at:
+        assert (tmp_path / "telemetry.mcap").stat().st_size > 0 and summary["telemetry_samples"] > 100
+    assert summary["interrupted"] is False
+
+
+LINE = re.compile(r"^\(\d+\.\d+\) (\S+) ([0-9A-F]+)#([0-9A-F]*)")
+
+
+def traffic(log: Path) -> list[str]:
+    """The frames of a python-can .log without host timestamps, through the controller's last command."""
+    frames = [f"{m[2]}#{m[3]}" for line in log.read_text().splitlines() if (m := LINE.match(line))]
+    last = max(i for i, f in enumerate(frames) if f.startswith("100#"))
+    return frames[: last + 1]
+
+
+def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
+    scn = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("nominal")])
+    runs = []
+    for name in ("a", "b"):
+        summary = run_scenario(scn, tmp_path / name, progress=None)
+        frames = traffic(tmp_path / name / "can.log")
+        keep = ("outcome", "reason", "energy_true_u", "energy_estimated_u", "path_length_m", "sim_time_s")
+        runs.append((hashlib.sha256("\n".join(frames).encode()).hexdigest(), len(frames),
+                     {k: summary[k] for k in keep}, summary["driver"]))  # fmt: skip
+    assert runs[0][1] > 1000
+    assert runs[0] == runs[1]

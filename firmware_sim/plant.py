@@ -13,11 +13,10 @@ import tempfile
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 from numpy.typing import NDArray
-from pybullet_utils.bullet_client import BulletClient
 
 from controller.state import RANGE_MAX, RANGE_MIN
+from firmware_sim._bullet import BulletClient, pybullet, stdout_to_stderr
 from firmware_sim.rover import PIONEER_3AT, RoverParams
 from firmware_sim.urdf import WHEEL_LINKS, pioneer_urdf
 from firmware_sim.world import World
@@ -86,7 +85,8 @@ class RoverPlant:
         self.rover = rover
         self.dt = dt
         self.steps = 0
-        self._bc = BulletClient(connection_mode=pybullet.DIRECT)
+        with stdout_to_stderr():
+            self._bc = BulletClient(connection_mode=pybullet.DIRECT)
         bc = self._bc
         bc.setGravity(0, 0, -9.81)
         # collisionFilterMode 0: a pair collides when (groupA & maskB) and (groupB & maskA)

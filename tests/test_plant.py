@@ -146,3 +146,10 @@ def test_static_world_has_no_contacts_with_itself():
         plant.step(5)
         for ob in plant.obstacle_ids:
             assert plant._bc.getContactPoints(bodyA=plant.terrain_id, bodyB=ob) == ()
+
+
+def test_pybullet_prints_nothing_on_stdout(capfd):
+    # its C code prints "argv[0]=" on connecting: that would corrupt `econav evaluate --json`
+    with RoverPlant(ramp_world(0.0)):
+        pass
+    assert capfd.readouterr().out == ""

@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "run": "econav.commands.run",
     "demo": "econav.commands.demo",
     "sil": "econav.commands.sil",
+    "experiments": "econav.commands.experiments",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 
@@ -39,6 +40,9 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "train",
     "tqdm": "train",
     "onnx": "train",
+    "stable_baselines3": "train",
+    "mcap": "sim",
+    "ray": "cluster",
 }
 """Third-party module -> the econav extra that installs it."""
 

@@ -56,7 +56,9 @@ class Faults:
     drop: float = 0.0
     """Probability the hub drops a frame [-]."""
     delay_ms: float = 0.0
-    """Extra delay the hub adds to every frame [ms]."""
+    """Extra delay the hub adds to every frame [ms] (in bursts if delay_bursts is set)."""
+    delay_bursts: tuple[float, float] | None = None
+    """(every_s, length_s): the delay applies for length_s at the start of every every_s."""
     corrupt: float = 0.0
     """Probability the hub flips a bit in a frame [-]."""
     gps_outage: tuple[float, float] | None = None
@@ -131,8 +133,9 @@ def load_scenario(path: str | Path) -> Scenario:
         unknown = set(table) - {f.name for f in fields(cls)}
         if unknown:
             raise ScenarioError(f"{path}: unknown [{name}] settings: {', '.join(sorted(unknown))}")
-        if "gps_outage" in table:
-            table["gps_outage"] = tuple(table["gps_outage"])
+        for k in ("gps_outage", "delay_bursts"):
+            if k in table:
+                table[k] = tuple(table[k])
         parts[name] = cls(**table)
     unknown = set(raw) - {f.name for f in fields(Scenario)}
     if unknown:
@@ -327,6 +330,8 @@ def run_scenario(
         for flag, value in (("--drop", f.drop), ("--delay", f.delay_ms), ("--corrupt", f.corrupt)):
             if value:
                 hub_args += [flag, str(value)]
+        if f.delay_bursts:
+            hub_args += ["--delay-bursts", str(f.delay_bursts[0]), str(f.delay_bursts[1])]
         if f.drop or f.corrupt:
             hub_args += ["--seed", str(scn.noise_seed)]
         _wait_port(can_port, procs.start("bus", hub_args))

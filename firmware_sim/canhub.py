@@ -56,6 +56,10 @@ class Faults:
     """Extra delivery delay [ms]."""
     corrupt: float = 0.0
     """Probability one random bit of the payload is flipped [0..1]."""
+    burst_every_s: float = 0.0
+    """With > 0 the delay applies only in bursts: the first ``burst_s`` of every ``burst_every_s``
+    seconds of the hub's clock, counted from its start [s]."""
+    burst_s: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -65,6 +69,10 @@ class Faults:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
         if not self.delay_ms >= 0.0:
             raise ValueError(f"delay must be >= 0 ms, got {self.delay_ms}")
+        if self.burst_every_s < 0 or self.burst_s < 0 or self.burst_s > self.burst_every_s:
+            raise ValueError(
+                f"delay bursts need 0 <= length <= period, got {self.burst_s} in {self.burst_every_s}"
+            )
 
 
 @dataclass
@@ -151,6 +159,7 @@ class CanHub:
             raise ValueError(f"the hub binds loopback only, not {self.host!r}")
         self._clients: set[_Client] = set()
         self._rng = random.Random(self.faults.seed)
+        self._t0 = self.clock()
         self._logger: can.Listener | None = None
         self._server: asyncio.Server | None = None
         self._stopped = asyncio.Event()
@@ -288,7 +297,8 @@ class CanHub:
             data = bytes(mutable)
             self.stats.corrupted += 1
         stamp = self.clock()
-        if f.delay_ms:
+        bursting = not f.burst_every_s or (stamp - self._t0) % f.burst_every_s < f.burst_s
+        if f.delay_ms and bursting:
             loop = asyncio.get_running_loop()
             loop.call_later(f.delay_ms / 1000.0, self._deliver, sender, can_id, extended, data, stamp)
         else:

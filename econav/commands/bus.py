@@ -17,6 +17,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame with probability P"
     )
+    p.add_argument(
+        "--delay-bursts",
+        nargs=2,
+        type=float,
+        metavar=("EVERY_S", "LENGTH_S"),
+        help="apply --delay only for LENGTH_S at the start of every EVERY_S seconds",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
     p.add_argument("--max-seconds", type=float, help="stop by itself after this long")
     p.add_argument(
@@ -33,7 +40,15 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
-        faults = Faults(drop=args.drop, delay_ms=args.delay, corrupt=args.corrupt, seed=args.seed)
+        every, length = args.delay_bursts or (0.0, 0.0)
+        faults = Faults(
+            drop=args.drop,
+            delay_ms=args.delay,
+            corrupt=args.corrupt,
+            burst_every_s=every,
+            burst_s=length,
+            seed=args.seed,
+        )
     except ValueError as e:
         raise CommandError(str(e)) from e
     import math

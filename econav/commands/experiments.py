@@ -1,0 +1,35 @@
+"""``econav experiments``: run an experiment grid and write the paper's tables and figures."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run a grid of algorithms x worlds x seeds (skipping finished cells) and write tables and figures"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", metavar="EXPERIMENT.toml", help="e.g. configs/experiments/smoke.toml")
+    p.add_argument("--jobs", type=int, default=1, help="cells run in parallel local processes")
+    p.add_argument("--ray-address", metavar="ADDR", help="hand cells to a Ray cluster (extra [cluster])")
+    p.add_argument("--results", default="results", metavar="DIR", help="results root (default results/)")
+    p.add_argument(
+        "--report-only", action="store_true", help="only rebuild tables and figures from done cells"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from econav.cli import CommandError
+    from training.experiments import ExperimentError, load_experiment, report, run_experiment
+
+    if args.jobs < 1:
+        raise CommandError(f"--jobs must be >= 1, got {args.jobs}")
+    try:
+        exp = load_experiment(args.config, root=args.results)
+    except ExperimentError as e:
+        raise CommandError(str(e)) from e
+    if args.report_only:
+        report(exp)
+    else:
+        run_experiment(exp, jobs=args.jobs, ray_address=args.ray_address)
+    print(f"wrote {exp.out}/tables.md, tables.json and the figures")
+    return 0

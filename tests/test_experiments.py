@@ -1,0 +1,53 @@
+"""The experiment runner on the smoke grid: cells, skipping, tables and figures; PPO trains."""
+
+import json
+
+import pytest
+
+from econav.cli import main
+from training.experiments import ExperimentError, load_experiment, run_experiment
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    exp = load_experiment("configs/experiments/smoke.toml", root=root)
+    run_experiment(exp, log=lambda _: None)
+    return exp
+
+
+def test_every_cell_is_trained_evaluated_and_tabulated(smoke):
+    for w, a, s in smoke.cells():
+        d = smoke.cell_dir(w, a, s)
+        ev = json.loads((d / "eval.json").read_text())
+        assert ev["episodes"] == 1 and ev["algo"] == a and len(ev["path"]) > 1
+        assert (d / ("ppo.zip" if a == "ppo" else "checkpoint.pt")).exists()
+        assert (d / "metrics.csv").read_text().startswith("episode,step,return")
+    tables = json.loads((smoke.out / "tables.json").read_text())
+    assert set(tables["desert"]["rows"]) == {"dqn", "ad-dueling", "ppo"}
+    assert tables["desert"]["oracle_min_energy"] == pytest.approx(5.493, abs=1e-3)
+    md = (smoke.out / "tables.md").read_text()
+    assert "| ad-dueling | 1 |" in md and "| oracle min-energy |" in md
+    for fig in ("fig5_paths_desert.png", "fig6_rewards_desert.png"):
+        assert (smoke.out / fig).stat().st_size > 10_000
+
+
+def test_finished_cells_are_skipped(smoke):
+    stamps = {c: (smoke.cell_dir(*c) / "eval.json").stat().st_mtime_ns for c in smoke.cells()}
+    lines = []
+    run_experiment(smoke, log=lines.append)
+    assert lines[0] == "smoke: 3 cells, 3 done, 0 to run"
+    assert stamps == {c: (smoke.cell_dir(*c) / "eval.json").stat().st_mtime_ns for c in smoke.cells()}
+
+
+def test_bad_experiment_files_are_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('algos = ["rainbow"]\nworlds = ["desert"]\nseeds = [0]\nsteps = 10\n')
+    with pytest.raises(ExperimentError, match="unknown algos"):
+        load_experiment(bad)
+    bad.write_text('algos = ["dqn"]\nworlds = ["moon"]\nseeds = [0]\nsteps = 10\n')
+    assert main(["experiments", str(bad)]) == 2
+    assert "unknown worlds" in capsys.readouterr().err
+    bad.write_text('algos = ["dqn"]\nworlds = ["desert"]\nseeds = [0]\n')
+    with pytest.raises(ExperimentError, match="missing settings: steps"):
+        load_experiment(bad)

@@ -1,0 +1,373 @@
+"""The experiment grid (algorithms x worlds x seeds) and the paper's tables and figures from it.
+
+An experiment file (TOML):
+
+    name = "paper"                  # results/<name>/
+    algos = ["dqn", "ddqn", "dueling", "attn-dueling", "per-dueling", "ad-dueling", "ppo"]
+    worlds = ["desert", "forest", "rocky"]
+    seeds = [0, 1, 2]
+    steps = 80000                   # env steps per cell
+    eval_episodes = 20              # greedy episodes per cell, from the default start
+    [config]                        # DQNConfig fields for every cell (PPO takes env and reward)
+    file = "configs/ship.toml"      # optional base file, then the keys below override it
+    [config.world.forest]           # per-world overrides (same shape)
+    file = "configs/ship-obstacles.toml"
+
+Each cell trains in results/<name>/cells/<world>/<algo>/s<seed>/ (resumable: an interrupted
+cell continues), then writes eval.json there; a cell with an eval.json is done and skipped.
+Cells run in local processes (``jobs`` at a time); with a Ray address they go to the cluster
+(extra ``[cluster]``). :func:`report` then writes, from whatever cells are done:
+
+* tables.md / tables.json: per world (paper Tables 3-5) average energy, path length and success
+  rate per algorithm (mean over seeds), AD-Dueling's energy improvement over each in %, and the
+  oracle's minimum and shortest routes beside them;
+* fig5_paths_<world>.png: each algorithm's greedy path over the terrain (seed 0, episode 0);
+* fig6_rewards_<world>.png: episode return against env steps per algorithm (mean over seeds,
+  smoothed over 20 episodes).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.dqn import ALGOS, METRICS
+
+ALL_ALGOS = (*ALGOS, "ppo")
+
+
+class ExperimentError(ValueError):
+    """An experiment file is unreadable or inconsistent."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    algos: tuple[str, ...]
+    worlds: tuple[str, ...]
+    seeds: tuple[int, ...]
+    steps: int
+    eval_episodes: int
+    config: dict[str, Any] = field(default_factory=dict)
+    world_config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    root: Path = Path("results")
+
+    @property
+    def out(self) -> Path:
+        return self.root / self.name
+
+    def cells(self) -> list[tuple[str, str, int]]:
+        return [(w, a, s) for w in self.worlds for a in self.algos for s in self.seeds]
+
+    def cell_dir(self, world: str, algo: str, seed: int) -> Path:
+        return self.out / "cells" / world / algo / f"s{seed}"
+
+    def cell_config(self, world: str) -> dict[str, Any]:
+        merged = {**self.config}
+        for k, v in self.world_config.get(world, {}).items():
+            merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+        return merged
+
+
+def _load_config_table(table: dict[str, Any], base: Path) -> dict[str, Any]:
+    table = dict(table)
+    out: dict[str, Any] = {}
+    if "file" in table:
+        path = (
+            (base / table.pop("file")).resolve()
+            if not Path(table["file"]).is_absolute()
+            else Path(table.pop("file"))
+        )
+        try:
+            with path.open("rb") as f:
+                out = tomllib.load(f)
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ExperimentError(f"config file {path}: {e}") from None
+    for k, v in table.items():
+        out[k] = {**out.get(k, {}), **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_experiment(path: str | Path, root: str | Path = "results", base: str | Path = ".") -> Experiment:
+    """Read and check an experiment file (paths in it are relative to ``base``)."""
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except OSError as e:
+        raise ExperimentError(f"{path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ExperimentError(f"{path}: {e}") from None
+    known = {"name", "algos", "worlds", "seeds", "steps", "eval_episodes", "config"}
+    unknown = set(raw) - known
+    if unknown:
+        raise ExperimentError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
+    missing = {"algos", "worlds", "seeds", "steps"} - set(raw)
+    if missing:
+        raise ExperimentError(f"{path}: missing settings: {', '.join(sorted(missing))}")
+    bad = [a for a in raw["algos"] if a not in ALL_ALGOS]
+    if bad:
+        raise ExperimentError(f"{path}: unknown algos {bad}; choose from {', '.join(ALL_ALGOS)}")
+    bad = [w for w in raw["worlds"] if w not in ("desert", "forest", "rocky")]
+    if bad:
+        raise ExperimentError(f"{path}: unknown worlds {bad}")
+    if not (isinstance(raw["steps"], int) and raw["steps"] > 0):
+        raise ExperimentError(f"{path}: steps must be a positive integer")
+    cfg = dict(raw.get("config", {}))
+    per_world = cfg.pop("world", {})
+    base = Path(base)
+    return Experiment(
+        name=str(raw.get("name", Path(path).stem)),
+        algos=tuple(raw["algos"]),
+        worlds=tuple(raw["worlds"]),
+        seeds=tuple(int(s) for s in raw["seeds"]),
+        steps=int(raw["steps"]),
+        eval_episodes=int(raw.get("eval_episodes", 20)),
+        config=_load_config_table(cfg, base),
+        world_config={w: _load_config_table(t, base) for w, t in per_world.items()},
+        root=Path(root),
+    )
+
+
+def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any]:
+    """Train and evaluate one cell (resuming a started one); returns its eval.json content."""
+    from training.env import EconavEnv, EnvConfig
+    from training.evaluate import evaluate
+
+    d = exp.cell_dir(world, algo, seed)
+    done = d / "eval.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    d.mkdir(parents=True, exist_ok=True)
+    cfg = exp.cell_config(world)
+    if algo == "ppo":
+        from training.ppo import PPOConfig, ppo_policy, train_ppo
+
+        pcfg = PPOConfig(world=world, seed=seed, total_steps=exp.steps, env=cfg.get("env", {}),
+                         reward=cfg.get("reward", {}), gamma=cfg.get("gamma", 0.99))  # fmt: skip
+        summary = train_ppo(pcfg, d)
+        policy = ppo_policy(d / "ppo.zip")
+        env_cfg = pcfg.env
+    else:
+        from training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
+
+        dcfg = DQNConfig(**{**cfg, "algo": algo, "world": world, "seed": seed, "total_steps": exp.steps})
+        summary = train(dcfg, d, progress=False)
+        _, net = policy_from_checkpoint(d / "checkpoint.pt")
+        policy = lambda obs: greedy_action(net, obs)  # noqa: E731
+        env_cfg = dcfg.env
+    eval_env = {k: v for k, v in env_cfg.items() if k != "random_start_prob"}  # default start only
+    result = evaluate(policy, world, exp.eval_episodes, seed=10_000, env_config=EnvConfig(**eval_env))
+    path = _greedy_path(policy, world, EnvConfig(**eval_env))
+    report = {
+        "world": world,
+        "algo": algo,
+        "seed": seed,
+        "train": summary | {"config": None},
+        **result.to_dict(),
+    }
+    report["path"] = path
+    done.write_text(json.dumps(report, indent=2))
+    del EconavEnv
+    return report
+
+
+def _greedy_path(policy: Callable[[Any], int], world: str, env_cfg: Any) -> list[list[float]]:
+    from training.env import EconavEnv
+
+    env = EconavEnv(world, config=env_cfg)
+    try:
+        obs, info = env.reset(seed=10_000)
+        points = [list(info["position"])]
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(policy(obs))
+            points.append(list(info["position"]))
+            done = term or trunc
+    finally:
+        env.close()
+    return points
+
+
+def _cell_job(args: tuple[Experiment, str, str, int]) -> tuple[str, str, int, dict[str, Any]]:
+    exp, w, a, s = args
+    return w, a, s, run_cell(exp, w, a, s)
+
+
+def run_experiment(
+    exp: Experiment, jobs: int = 1, ray_address: str | None = None, log: Callable[[str], None] = print
+) -> None:
+    """Run every cell not done yet, ``jobs`` at a time (or on a Ray cluster), then the report."""
+    todo = [c for c in exp.cells() if not (exp.cell_dir(*c) / "eval.json").exists()]
+    log(f"{exp.name}: {len(exp.cells())} cells, {len(exp.cells()) - len(todo)} done, {len(todo)} to run")
+    if ray_address:
+        import ray  # extra [cluster]
+
+        ray.init(address=ray_address)
+        remote = ray.remote(num_cpus=1)(_cell_job)
+        futures = [remote.remote((exp, *c)) for c in todo]
+        for w, a, s, r in ray.get(futures):
+            log(_cell_line(w, a, s, r))
+    elif jobs <= 1:
+        for c in todo:
+            log(_cell_line(*_cell_job((exp, *c))))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(_cell_job, (exp, *c)) for c in todo]
+            for fut in as_completed(futures):
+                log(_cell_line(*fut.result()))
+    report(exp)
+
+
+def _cell_line(w: str, a: str, s: int, r: dict[str, Any]) -> str:
+    return (f"  {w:<7} {a:<13} seed {s}: success {r['success_rate']:.0%}, energy {r['energy_mean']:.2f} u, "
+            f"{r['train']['wall_s'] / 60:.1f} min")  # fmt: skip
+
+
+def _done_cells(exp: Experiment) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    cells: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for w, a, s in exp.cells():
+        p = exp.cell_dir(w, a, s) / "eval.json"
+        if p.exists():
+            cells.setdefault((w, a), []).append(json.loads(p.read_text()))
+    return cells
+
+
+def _nanmean(values: list[float]) -> float:
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.mean(v)) if v else float("nan")
+
+
+def report(exp: Experiment) -> dict[str, Any]:
+    """Tables and figures from the finished cells (see the module docstring)."""
+    from firmware_sim.worldgen import make_world
+    from training.oracle import plan
+
+    cells = _done_cells(exp)
+    tables: dict[str, Any] = {}
+    lines = [f"# {exp.name}: paper Tables 3-5 analogue", ""]
+    lines.append(
+        f"{exp.steps:,} env steps per cell, seeds {list(exp.seeds)}, {exp.eval_episodes} greedy evaluation "
+        "episodes per cell from the default start. Energy and path length: mean over the successful "
+        "episodes, then over seeds. Improvement = (E_algo - E_AD) / E_algo."
+    )
+    header = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
+    header += ("AD-Dueling improvement", "train [min]")
+    for w in exp.worlds:
+        oracle = plan(make_world(w))
+        rows = {}
+        for a in exp.algos:
+            got = cells.get((w, a), [])
+            if got:
+                rows[a] = {
+                    "seeds": len(got),
+                    "energy": _nanmean([c["energy_mean"] for c in got]),
+                    "path_length": _nanmean([c["path_length_mean"] for c in got]),
+                    "success_rate": float(np.mean([c["success_rate"] for c in got])),
+                    "collision_rate": float(np.mean([c["collision_rate"] for c in got])),
+                    "train_min": float(np.mean([c["train"]["wall_s"] for c in got]) / 60),
+                }
+        ad = rows.get("ad-dueling", {}).get("energy", float("nan"))
+        for r in rows.values():
+            finite = not math.isnan(r["energy"]) and not math.isnan(ad)
+            r["ad_improvement_pct"] = (r["energy"] - ad) / r["energy"] * 100 if finite else None
+        tables[w] = {
+            "rows": rows,
+            "oracle_min_energy": oracle.min_energy.energy,
+            "oracle_min_energy_length": oracle.min_energy.length,
+            "oracle_shortest_energy": oracle.shortest.energy,
+            "oracle_shortest_length": oracle.shortest.length,
+        }
+        lines += ["", f"## {w}", "", _md(header), _md(["---"] * len(header))]
+        for a, r in rows.items():
+            imp = (
+                "-"
+                if a == "ad-dueling" or r["ad_improvement_pct"] is None
+                else f"{r['ad_improvement_pct']:+.1f} %"
+            )
+            row = [a, r["seeds"], f"{r['energy']:.2f}", f"{r['path_length']:.2f}", f"{r['success_rate']:.0%}"]
+            lines.append(_md([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
+        t = tables[w]
+        for label, e, length in (
+            ("oracle min-energy", t["oracle_min_energy"], t["oracle_min_energy_length"]),
+            ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),
+        ):
+            lines.append(_md([label, "-", f"{e:.2f}", f"{length:.2f}", "-", "-", "-", "-"]))
+        _fig5(exp, w, cells)
+        _fig6(exp, w)
+    exp.out.mkdir(parents=True, exist_ok=True)
+    (exp.out / "tables.md").write_text("\n".join(lines) + "\n")
+    (exp.out / "tables.json").write_text(json.dumps(tables, indent=2))
+    return tables
+
+
+def _md(cells: Any) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+COLORS = {"dqn": "#1f77b4", "ddqn": "#ff7f0e", "dueling": "#2ca02c", "attn-dueling": "#9467bd",
+          "per-dueling": "#8c564b", "ad-dueling": "#d62728", "ppo": "#e377c2"}  # fmt: skip
+
+
+def _fig5(exp: Experiment, world: str, cells: dict[tuple[str, str], list[dict[str, Any]]]) -> None:
+    from firmware_sim.plot import Overlay, draw_world
+    from firmware_sim.worldgen import make_world
+    from training.oracle import plan
+
+    w = make_world(world)
+    overlays = [Overlay(plan(w).min_energy.points, "oracle", "white", "--")]
+    for a in exp.algos:
+        got = sorted(cells.get((world, a), []), key=lambda c: c["seed"])
+        if got and got[0].get("path"):
+            overlays.append(Overlay(np.array(got[0]["path"]), a, COLORS.get(a, "k")))
+    draw_world(
+        w, exp.out / f"fig5_paths_{world}.png", overlays, f"{world}: greedy paths (seed {exp.seeds[0]})"
+    )
+
+
+def _fig6(exp: Experiment, world: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    grid = np.linspace(0, exp.steps, 101)
+    for a in exp.algos:
+        curves = []
+        for s in exp.seeds:
+            p = exp.cell_dir(world, a, s) / METRICS
+            if not p.exists():
+                continue
+            with p.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f)]
+            if len(rows) < 2:
+                continue
+            steps = np.array([float(r["step"]) for r in rows])
+            ret = np.array([float(r["return"]) for r in rows])
+            k = min(20, len(ret))
+            smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
+            curves.append(np.interp(grid, steps[k - 1 :], smooth, left=np.nan, right=np.nan))
+        if curves and np.isfinite(np.array(curves)).any():
+            ax.plot(
+                grid,
+                np.nanmean(np.array(curves), axis=0),
+                color=COLORS.get(a, "k"),
+                label=f"{a} ({len(curves)})",
+            )
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("episode return (20-episode mean)")
+    ax.set_title(f"{world}: reward curves (mean over seeds)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(exp.out / f"fig6_rewards_{world}.png", dpi=110)
+    plt.close(fig)

@@ -194,3 +194,17 @@ def test_exploring_starts_are_drivable_and_away_from_the_goal():
     env.close()
     with pytest.raises(ValueError, match="random_start_prob"):
         EnvConfig(random_start_prob=1.5)
+
+
+def test_route_starts_lie_on_the_oracle_route_heading_along_it():
+    from training.oracle import plan
+
+    env = EconavEnv("desert", config=EnvConfig(route_start_prob=1.0))
+    route = plan(env.world).min_energy.points[:, :2]
+    for seed in range(5):
+        _, info = env.reset(seed=seed)
+        x, y, _ = info["position"]
+        assert np.min(np.hypot(route[:, 0] - x, route[:, 1] - y)) < 0.35  # jitter 0.2 per axis, settling
+    env.close()
+    with pytest.raises(ValueError, match="must be <= 1"):
+        EnvConfig(random_start_prob=0.6, route_start_prob=0.6)

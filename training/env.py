@@ -100,9 +100,17 @@ class EnvConfig:
     RANDOM_START_MIN_GOAL_DIST from it and 1 m from the edge) with a uniform heading. The goal's
     value then reaches the whole map instead of creeping back along one route."""
 
+    route_start_prob: float = 0.0
+    """Training aid (Backplay, Resnick et al. 2018), never used in evaluation: the share of resets
+    that start at a uniformly drawn point of the oracle's minimum-energy route (jittered by up to
+    0.2 m) heading along the route (+-0.3 rad). Drawn after random_start_prob's share."""
+
     def __post_init__(self) -> None:
-        if not 0.0 <= self.random_start_prob <= 1.0:
-            raise ValueError(f"random_start_prob must be in [0, 1], got {self.random_start_prob}")
+        for name in ("random_start_prob", "route_start_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.random_start_prob + self.route_start_prob > 1.0:
+            raise ValueError("random_start_prob + route_start_prob must be <= 1")
 
 
 class EconavEnv(gym.Env[NDArray[np.float32], int]):
@@ -138,6 +146,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._fix = GpsFix(0.0, 0.0, 0.0)
         self._steps = 0
         self._start_cells: NDArray[np.float64] | None = None
+        self._route_points: NDArray[np.float64] | None = None
         self._cost_to_go = None
         if self.reward_config.progress_weight and self.reward_config.progress_potential == "oracle":
             from training.oracle import cost_to_go
@@ -152,10 +161,18 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         cfg, rng = self.config, self.np_random
         x, y = self.world.start
         yaw = self.world.start_yaw
-        if cfg.random_start_prob > 0 and rng.random() < cfg.random_start_prob:
+        u = rng.random() if cfg.random_start_prob or cfg.route_start_prob else 1.0
+        if u < cfg.random_start_prob:
             cells = self._random_start_cells()
             x, y = cells[int(rng.integers(len(cells)))]
             yaw = float(rng.uniform(-math.pi, math.pi))
+        elif u < cfg.random_start_prob + cfg.route_start_prob:
+            route = self._route()
+            i = int(rng.integers(len(route) - 1))
+            (x, y), (nx_, ny_) = route[i], route[min(i + 3, len(route) - 1)]
+            x += float(rng.uniform(-0.2, 0.2))
+            y += float(rng.uniform(-0.2, 0.2))
+            yaw = math.atan2(ny_ - route[i][1], nx_ - route[i][0]) + float(rng.uniform(-0.3, 0.3))
         elif cfg.start_jitter_m > 0:
             x += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
             y += float(rng.uniform(-cfg.start_jitter_m, cfg.start_jitter_m))
@@ -240,6 +257,15 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         if self._cost_to_go is None:
             return None
         return -self._cost_to_go.at(float(position[0]), float(position[1]))
+
+    def _route(self) -> NDArray[np.float64]:
+        if self._route_points is None:
+            from training.oracle import plan
+
+            pts = plan(self.world).min_energy.points[:, :2]
+            far = np.hypot(pts[:, 0] - self.goal[0], pts[:, 1] - self.goal[1]) >= RANDOM_START_MIN_GOAL_DIST
+            self._route_points = pts[far] if far.sum() >= 2 else pts
+        return self._route_points
 
     def _random_start_cells(self) -> NDArray[np.float64]:
         if self._start_cells is None:

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
+from protocol.timing import CONTROL_DT
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = ROOT / "policies"
@@ -88,7 +89,9 @@ class Expect:
     min_rejected: dict[str, int] = field(default_factory=dict)
     """Driver counters of rejected commands at least these (e.g. {"mac": 50})."""
     stop_within_s: float | None = None
-    """After the controller is killed, every wheel below 0.3 rad/s within this [s of sim time]."""
+    """After the last command on the bus, every wheel below 0.3 rad/s within this [s of sim time]."""
+    watchdog_within_s: float | None = None
+    """After the last command on the bus, the driver reports FaultWatchdog within this [s of sim time]."""
 
 
 @dataclass(frozen=True)
@@ -475,7 +478,7 @@ def summarise(
             f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u (oracle {oracle.energy:.2f} u)",
         )
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
-    summary["checks"] = check(scn.expect, summary, truth)
+    summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
 
@@ -486,7 +489,30 @@ def _segment_energies(points: np.ndarray) -> np.ndarray:
     return segment_energies(points).energy
 
 
-def check(expect: Expect, s: dict[str, Any], truth: np.ndarray) -> list[dict[str, Any]]:
+def _watchdog_trip_cycles(log: Path) -> int | None:
+    """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
+    FaultWatchdog after it (None: not raised)."""
+    from protocol.codec import FrameId, decode
+
+    frames = []
+    for line in log.read_text().splitlines() if log.exists() else []:
+        parts = line.split()
+        if len(parts) >= 3 and "#" in parts[2]:
+            ident, data = parts[2].split("#", 1)
+            frames.append((int(ident, 16), bytes.fromhex(data)))
+    last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
+    if last is None:
+        return None
+    syncs = 0
+    for fid, data in frames[last + 1 :]:
+        if fid == FrameId.SYNC:
+            syncs += 1
+        elif fid == FrameId.DRIVER_STATE and decode(fid, data)["FaultWatchdog"]:
+            return syncs
+    return None
+
+
+def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
     """scn.expect against the summary: a list of {name, ok, detail}."""
     out = []
 
@@ -494,10 +520,11 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray) -> list[dict[str
         out.append({"name": name, "ok": bool(ok), "detail": detail})
 
     if expect.outcome is not None:
+        allowed = [expect.outcome] if isinstance(expect.outcome, str) else list(expect.outcome)
         add(
             "outcome",
-            s["outcome"] == expect.outcome,
-            f"{s['outcome']} ({s['reason']}); expected {expect.outcome}",
+            s["outcome"] in allowed,
+            f"{s['outcome']} ({s['reason']}); expected {' or '.join(allowed)}",
         )
     add(
         "speed_limit",
@@ -517,6 +544,12 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray) -> list[dict[str
             counts.get(k, 0) >= least,
             f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
         )
+    if expect.watchdog_within_s is not None:
+        cycles = _watchdog_trip_cycles(out_dir / "can.log")
+        t = None if cycles is None else cycles * CONTROL_DT
+        add("watchdog_trip", t is not None and t <= expect.watchdog_within_s,
+            f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last command "
+            f"(limit {expect.watchdog_within_s} s)")  # fmt: skip
     if expect.stop_within_s is not None:
         ok, detail = _stopped_after_last_command(truth, expect.stop_within_s)
         add("watchdog_stop", ok, detail)

@@ -1,0 +1,168 @@
+"""Onboard loop timing: period error and compute time at 50 Hz and 200 Hz, the other core loaded.
+
+    python benchmarks/controller_loop.py [--seconds 60] [--policy policies/desert.onnx]
+
+The controller (the shipped policy through the validating loader, the EKF, the ECEM ledger)
+runs in timer mode pinned to core 0 on python-can's in-process ``virtual`` bus, fed by a thread
+that plays a rover's sensor and driver frames at 50 Hz; a busy process spins on core 1. Per
+rate it prints the start error against the ideal start (p50, p99, max), the compute time per
+cycle, and the overruns. Target (controller issue): p99 period error <= 1 ms and no overruns
+at 50 Hz.
+
+    python benchmarks/controller_loop.py --sync-log runs/.../can.log
+
+instead reads a recorded real-time SIL run's CAN log and prints the end-to-end latency from each
+SYNC to the wheel command answering it, as the hub timestamped both (target p99 <= 2 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
+    if hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) > 1:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[1]})
+    x = 0
+    while not stop.is_set():  # type: ignore[attr-defined]
+        x += 1
+
+
+def feeder(bus_channel: str, stop: threading.Event) -> None:
+    import can
+
+    from protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
+
+    bus = can.Bus(interface="virtual", channel=bus_channel)
+    enc = FrameEncoder()
+    k, x = 0, -7.0
+    t0 = time.perf_counter()
+    try:
+        while not stop.is_set():
+            x += 0.6 * 0.02
+            frames = [
+                (FrameId.MOTOR_STATUS, {"SpeedFL": 5.5, "SpeedFR": 5.5, "SpeedRL": 5.5, "SpeedRR": 5.5}),
+                (FrameId.COMPASS, {"Heading": 0.27}),
+                (FrameId.RANGE, {"Bumper": 0, "RangeLeft": 2.0, "RangeRight": 2.0}),
+            ]
+            if k % 10 == 0:
+                frames += [(FrameId.GPS_POSITION, {"Fix": 1, "PosX": x, "PosY": -3.0}),
+                           (FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": 0.3})]  # fmt: skip
+            if k % 5 == 0:
+                frames += [
+                    (
+                        FrameId.DRIVER_STATE,
+                        {
+                            "State": 3,
+                            "FaultWatchdog": 0,
+                            "FaultOvercurrent": 0,
+                            "FaultUndervoltage": 0,
+                            "FaultNotOperational": 0,
+                            "FaultAuthentication": 0,
+                            "BusVoltage": 12.0,
+                            "Current": 1.0,
+                            "CommandAge": 20,
+                        },
+                    ),
+                    (heartbeat_id(NodeId.DRIVER), {"NmtState": int(NmtState.OPERATIONAL)}),
+                ]
+            for fid, sig in frames:
+                bus.send(can.Message(arbitration_id=fid, data=enc.encode(fid, sig), is_extended_id=False))
+            k += 1
+            delay = t0 + k * 0.02 - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        bus.shutdown()
+
+
+def loop_timing(policy_path: str, rate: float, seconds: float) -> dict[str, object]:
+    import can
+
+    from controller.loop import LoopConfig, OnboardController
+    from controller.policy import OnnxPolicy
+    from controller.runner import ControllerRunner
+    from protocol.secoc import DEVELOPMENT_KEY
+
+    policy = OnnxPolicy(policy_path)
+    m = policy.metadata
+    controller = OnboardController(
+        policy, DEVELOPMENT_KEY, LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec)
+    )
+    channel = f"bench-{rate}"
+    stop = threading.Event()
+    feed = threading.Thread(target=feeder, args=(channel, stop), daemon=True)
+    bus = can.Bus(interface="virtual", channel=channel)
+    feed.start()
+    try:
+        runner = ControllerRunner(controller, bus, mode="timer", rate_hz=rate)
+        stats = runner.run(max_seconds=seconds)
+    finally:
+        stop.set()
+        feed.join()
+        bus.shutdown()
+    return stats.summary() | {"decisions": controller.counters.decisions}
+
+
+def sync_latency(log: Path) -> None:
+    from protocol.codec import FrameId
+
+    t_sync: float | None = None
+    lat = []
+    for line in log.read_text().splitlines():
+        parts = line.split()
+        if len(parts) < 3 or "#" not in parts[2]:
+            continue
+        t = float(parts[0].strip("()"))
+        fid = int(parts[2].split("#")[0], 16)
+        if fid == FrameId.SYNC:
+            t_sync = t
+        elif fid == FrameId.WHEEL_COMMAND and t_sync is not None:
+            lat.append(t - t_sync)
+            t_sync = None
+    a = np.array(lat) * 1e3
+    print(f"{log}: {len(a)} SYNC -> wheel command pairs")
+    print(f"  p50 {np.median(a):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--policy", default="policies/desert.onnx")
+    p.add_argument("--rates", type=float, nargs="+", default=[50.0, 200.0])
+    p.add_argument("--sync-log", type=Path, help="report SYNC -> command latency of a recorded CAN log")
+    args = p.parse_args()
+    if args.sync_log:
+        sync_latency(args.sync_log)
+        return
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    stop = mp.Event()
+    load = mp.Process(target=spin, args=(stop,), daemon=True)
+    load.start()
+    try:
+        print(f"{'rate':>6} {'cycles':>7} {'overruns':>8} {'start err p50/p99/max [ms]':>28} "
+              f"{'compute p50/p99/max [ms]':>26}")  # fmt: skip
+        for rate in args.rates:
+            s = loop_timing(args.policy, rate, args.seconds)
+            e, c = s["start_error"], s["compute"]
+            assert isinstance(e, dict) and isinstance(c, dict)
+            print(f"{rate:>6.0f} {s['cycles']:>7} {s['overruns']:>8} "
+                  f"{e['p50_ms']:>8.3f} {e['p99_ms']:>8.3f} {e['max_ms']:>9.3f} "
+                  f"{c['p50_ms']:>8.3f} {c['p99_ms']:>8.3f} {c['max_ms']:>8.3f}")  # fmt: skip
+            assert not math.isnan(e["p99_ms"])
+    finally:
+        stop.set()
+        load.join()
+
+
+if __name__ == "__main__":
+    main()

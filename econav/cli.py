@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "demo": "econav.commands.demo",
     "sil": "econav.commands.sil",
     "experiments": "econav.commands.experiments",
+    "telemetry": "econav.commands.telemetry",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 

@@ -81,9 +81,12 @@ class Expect:
     outcome: str | list[str] | None = "goal"
     """The controller's final status, or a list of acceptable ones: "goal", "collision",
     "stopped", "driving" (still going at the time limit)."""
-    max_wheel_speed: float = 6.4 * 1.05
-    """No wheel may ever turn faster than this [rad/s]: the driver's 6.4 rad/s clamp plus 5 % of
-    tracking overshoot (downhill, a wheel held at 6.0 measures up to 6.5)."""
+    max_wheel_speed: float = 6.4 * 1.1
+    """No wheel may ever turn faster than this [rad/s]: the driver's 6.4 rad/s clamp plus 10 %.
+    The 2 N m motors cannot hold a wheel at its setpoint down a dune: a wheel commanded 6.0
+    measured up to 6.75 rad/s after a stop-and-restart on a descent (delay50 scenario)."""
+    max_commanded_speed: float = 6.0
+    """No wheel command on the bus may ask for more than this [rad/s] (the action table's v_max)."""
     max_energy_ratio: float | None = None
     """True energy / oracle minimum at most this."""
     min_rejected: dict[str, int] = field(default_factory=dict)
@@ -489,17 +492,37 @@ def _segment_energies(points: np.ndarray) -> np.ndarray:
     return segment_energies(points).energy
 
 
-def _watchdog_trip_cycles(log: Path) -> int | None:
-    """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
-    FaultWatchdog after it (None: not raised)."""
-    from protocol.codec import FrameId, decode
-
+def _frames(log: Path) -> list[tuple[int, bytes]]:
     frames = []
     for line in log.read_text().splitlines() if log.exists() else []:
         parts = line.split()
         if len(parts) >= 3 and "#" in parts[2]:
             ident, data = parts[2].split("#", 1)
             frames.append((int(ident, 16), bytes.fromhex(data)))
+    return frames
+
+
+def _max_commanded(log: Path) -> float:
+    """The largest |LeftSpeed| or |RightSpeed| of any wheel command in the log [rad/s]."""
+    from protocol.codec import DecodeError, FrameId, decode
+
+    best = 0.0
+    for fid, data in _frames(log):
+        if fid == FrameId.WHEEL_COMMAND:
+            try:
+                sig = decode(fid, data)
+            except DecodeError:
+                continue  # a corrupted frame: the driver refused it too
+            best = max(best, abs(sig["LeftSpeed"]), abs(sig["RightSpeed"]))
+    return best
+
+
+def _watchdog_trip_cycles(log: Path) -> int | None:
+    """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
+    FaultWatchdog after it (None: not raised)."""
+    from protocol.codec import FrameId, decode
+
+    frames = _frames(log)
     last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
     if last is None:
         return None
@@ -530,6 +553,12 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
         "speed_limit",
         s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
         f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
+    )
+    commanded = _max_commanded(out_dir / "can.log")
+    add(
+        "commanded_speed",
+        commanded <= expect.max_commanded_speed + 0.005,
+        f"largest wheel command on the bus {commanded:.2f} rad/s (limit {expect.max_commanded_speed})",
     )
     if expect.max_energy_ratio is not None and s["energy_ratio"] is not None:
         add(

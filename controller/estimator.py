@@ -1,10 +1,11 @@
 """Pose estimation: an extended Kalman filter (filterpy) fusing wheel odometry, compass and GPS.
 
-State x = [p_x, p_y, psi, v]: planar position [m], heading [rad] (CCW from +x), forward speed [m/s].
+State x = [p_x, p_y, psi, v, omega]: planar position [m], heading [rad] (CCW from +x), forward
+speed [m/s], yaw rate [rad/s].
 
     predict (every cycle, dt):  p_x += v cos(psi) dt,  p_y += v sin(psi) dt,  psi += omega dt
-                                omega = yaw rate from the wheel encoders (an input), v a random walk
-    odometry (every cycle):     z = r * mean(wheel speeds)        H = [0 0 0 1]
+                                v and omega random walks
+    odometry (every cycle):     z = (r mean(wheel speeds), r (w_R - w_L) / track / skid_factor)
     compass (every cycle):      z = psi (residual wrapped to (-pi, pi])
     GPS (5 Hz):                 z = (p_x, p_y)
 
@@ -12,8 +13,11 @@ Each measurement is gated by its Mahalanobis distance d^2 = y^T S^-1 y against t
 quantile GATE_P of its dimension: a GPS jump or a compass spike is counted and dropped, not
 fused. Without GPS the filter only predicts and the position covariance grows.
 
-Skid steering scrubs: the encoder yaw rate r (w_R - w_L) / track overstates the true rate by a
-factor of about SKID_FACTOR, which the prediction divides out; the compass corrects the rest.
+Skid steering scrubs, and not linearly: the encoder yaw rate r (w_R - w_L) / track overstates
+the plant's true rate about 2x spinning in place and 7x on a slow turn. So the encoder yaw rate
+is only a loose measurement of omega (yaw_odometry_sigma), and the compass, fused every cycle,
+sets the rate. A first version used the encoder rate as the prediction's input and read the
+heading 2x worse than the raw compass in SIL (0.071 vs 0.035 rad RMSE).
 """
 
 from __future__ import annotations
@@ -48,8 +52,8 @@ class EstimatorParams:
     """Wheel radius [m] (Pioneer 3-AT)."""
     track: float = 0.394
     """Distance between left and right wheel centres [m]."""
-    skid_factor: float = 1.5
-    """Encoder yaw rate / true yaw rate of the skid-steer base [-]."""
+    skid_factor: float = 2.0
+    """Encoder yaw rate / true yaw rate of the skid-steer base spinning in place [-]."""
     gps_sigma: float = 0.05
     """GPS horizontal noise [m] (firmware_sim.sensors.SensorNoise.gps_xy)."""
     compass_sigma: float = math.radians(2.0)
@@ -58,10 +62,13 @@ class EstimatorParams:
     """Encoder speed noise, after averaging four wheels and wheel slip [m/s]."""
     accel_sigma: float = 2.0
     """Process noise of v: acceleration [m/s^2]."""
-    yaw_rate_sigma: float = 0.5
-    """Process noise of psi: yaw-rate error of the odometry [rad/s]."""
-    slip_sigma: float = 0.2
-    """Process noise of position: lateral slip and speed error of a skid-steer base [m/s]."""
+    yaw_accel_sigma: float = 8.0
+    """Process noise of omega: yaw acceleration [rad/s^2] (a spin starts within ~0.2 s)."""
+    yaw_odometry_sigma: float = 0.8
+    """Noise of the encoder yaw rate as a measurement of omega [rad/s] (mostly the skid error)."""
+    slip_sigma: float = 0.3
+    """Process noise of position: lateral slip and speed error of a skid-steer base [m/s] (SIL
+    position RMSE vs truth: 0.107 m at 0.1, 0.053 at 0.2, 0.045 at 0.3; raw GPS 0.105)."""
 
 
 @dataclass
@@ -81,42 +88,41 @@ class PoseEstimator:
     counts: GateCounts = field(default_factory=GateCounts)
 
     def __post_init__(self) -> None:
-        self.ekf = ExtendedKalmanFilter(dim_x=4, dim_z=2)
+        self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
         self.initialised = False
 
     def reset(
         self, x: float, y: float, psi: float, position_sigma: float = 1.0, heading_sigma: float = 0.5
     ) -> None:
         """Start at a pose with the given uncertainty (e.g. the first GPS fix and compass reading)."""
-        self.ekf.x = np.array([x, y, wrap(psi), 0.0])
-        self.ekf.P = np.diag([position_sigma**2, position_sigma**2, heading_sigma**2, 0.5**2])
+        self.ekf.x = np.array([x, y, wrap(psi), 0.0, 0.0])
+        self.ekf.P = np.diag([position_sigma**2, position_sigma**2, heading_sigma**2, 0.5**2, 0.5**2])
         self.initialised = True
 
     @property
     def x(self) -> NDArray[np.float64]:
-        """[p_x, p_y, psi, v]."""
+        """[p_x, p_y, psi, v, omega]."""
         return self.ekf.x
 
     @property
     def P(self) -> NDArray[np.float64]:  # noqa: N802 - the Kalman filter's usual name
         return self.ekf.P
 
-    def predict(self, dt: float, wheel_speeds: NDArray[np.float64] | None) -> None:
-        """Advance dt [s]; ``wheel_speeds`` (FL, FR, RL, RR) [rad/s] give the yaw rate (None: 0)."""
+    def predict(self, dt: float) -> None:
+        """Advance dt [s]."""
         p = self.params
         x = self.ekf.x
-        omega = 0.0
-        if wheel_speeds is not None:
-            w = np.asarray(wheel_speeds, dtype=np.float64)
-            left, right = (w[0] + w[2]) / 2, (w[1] + w[3]) / 2
-            omega = p.wheel_radius * (right - left) / p.track / p.skid_factor
         c, s = math.cos(x[2]), math.sin(x[2])
-        f = np.eye(4)
+        f = np.eye(5)
         f[0, 2], f[0, 3] = -x[3] * s * dt, c * dt
         f[1, 2], f[1, 3] = x[3] * c * dt, s * dt
-        self.ekf.x = np.array([x[0] + x[3] * c * dt, x[1] + x[3] * s * dt, wrap(x[2] + omega * dt), x[3]])
+        f[2, 4] = dt
+        self.ekf.x = np.array(
+            [x[0] + x[3] * c * dt, x[1] + x[3] * s * dt, wrap(x[2] + x[4] * dt), x[3], x[4]]
+        )
+        q_yaw = p.yaw_accel_sigma * dt
         q = np.diag(
-            [(p.slip_sigma * dt) ** 2] * 2 + [(p.yaw_rate_sigma * dt) ** 2, (p.accel_sigma * dt) ** 2]
+            [(p.slip_sigma * dt) ** 2] * 2 + [(0.5 * q_yaw * dt) ** 2, (p.accel_sigma * dt) ** 2, q_yaw**2]
         )
         self.ekf.P = f @ self.ekf.P @ f.T + q
 
@@ -145,7 +151,7 @@ class PoseEstimator:
 
     def update_gps(self, x: float, y: float) -> bool:
         """Fuse a GPS fix [m]; False if gated out."""
-        h = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+        h = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0]])
         ok = self._update(np.array([x, y]), h, np.eye(2) * self.params.gps_sigma**2, None)
         if ok:
             self.counts.gps_accepted += 1
@@ -155,7 +161,7 @@ class PoseEstimator:
 
     def update_compass(self, psi: float) -> bool:
         """Fuse a compass heading [rad]; False if gated out."""
-        h = np.array([[0, 0, 1.0, 0]])
+        h = np.array([[0, 0, 1.0, 0, 0]])
         ok = self._update(np.array([psi]), h, np.array([[self.params.compass_sigma**2]]), 0)
         if ok:
             self.counts.compass_accepted += 1
@@ -164,10 +170,14 @@ class PoseEstimator:
         return ok
 
     def update_odometry(self, wheel_speeds: NDArray[np.float64]) -> bool:
-        """Fuse the forward speed r * mean(wheel speeds) [m/s]."""
-        v = self.params.wheel_radius * float(np.mean(wheel_speeds))
-        h = np.array([[0, 0, 0, 1.0]])
-        ok = self._update(np.array([v]), h, np.array([[self.params.odometry_sigma**2]]), None)
+        """Fuse the speed r * mean(wheel speeds) [m/s] and the encoder yaw rate [rad/s] (FL, FR, RL, RR)."""
+        p = self.params
+        w = np.asarray(wheel_speeds, dtype=np.float64)
+        v = p.wheel_radius * float(np.mean(w))
+        omega = p.wheel_radius * ((w[1] + w[3]) - (w[0] + w[2])) / 2 / p.track / p.skid_factor
+        h = np.array([[0, 0, 0, 1.0, 0], [0, 0, 0, 0, 1.0]])
+        r = np.diag([p.odometry_sigma**2, p.yaw_odometry_sigma**2])
+        ok = self._update(np.array([v, omega]), h, r, None)
         if not ok:
             self.counts.odometry_rejected += 1
         return ok

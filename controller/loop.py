@@ -237,7 +237,7 @@ class OnboardController:
             else:
                 return
         else:
-            est.predict(dt, s.wheels)
+            est.predict(dt)
             if "wheels" in new and s.wheels is not None:
                 est.update_odometry(s.wheels)
             if "heading" in new and s.heading is not None:
@@ -343,8 +343,9 @@ class OnboardController:
         est, s = self.estimator, self.sensors
         pose = None
         if est.initialised:
-            x, y, heading, speed = (float(v) for v in est.x)
-            pose = {"x": x, "y": y, "heading": heading, "speed": speed, "covariance": est.P[:3, :3].tolist()}
+            x, y, heading, speed, yaw_rate = (float(v) for v in est.x)
+            pose = {"x": x, "y": y, "heading": heading, "speed": speed, "yaw_rate": yaw_rate}
+            pose["covariance"] = est.P[:3, :3].tolist()
         goal = self.config.goal
         return {
             "cycle": k,

@@ -1,11 +1,14 @@
 """Telemetry on Zenoh: what the controller publishes each cycle, and the one way to connect.
 
-Keys (``<robot>`` defaults to "rover1"); every payload is a UTF-8 JSON object:
+Keys (``<robot>`` defaults to "rover1"); every payload is a UTF-8 JSON object with the cycle
+index ``cycle`` (t = cycle * 20 ms) and the fields below (``state`` and a missing value: under
+``value``):
 
 | key                          | fields (units)                                                       |
 |------------------------------|----------------------------------------------------------------------|
 | econav/<robot>/status        | cycle, t [s], status, reason, goal_distance [m]                      |
-| econav/<robot>/pose          | x, y [m], heading [rad], speed [m/s], covariance (3x3 of x, y, heading) |
+| econav/<robot>/pose          | x, y [m], heading [rad], speed [m/s], yaw_rate [rad/s],             |
+|                              | covariance (3x3 of x, y, heading)                                    |
 | econav/<robot>/sensors       | gps (x, y) [m], altitude [m], heading [rad], ranges (l, r) [m],     |
 |                              | bumper, wheels (FL, FR, RL, RR) [rad/s], proximity [-]               |
 | econav/<robot>/state         | the Eq 11 state vector (8 values in [0, 1], controller.state.OBS_NAMES) |
@@ -64,9 +67,9 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     return c
 
 
-def split(telemetry: dict[str, Any]) -> dict[str, dict[str, Any] | list[float] | None]:
-    """One cycle's telemetry dict -> payload per topic."""
-    return {
+def split(telemetry: dict[str, Any]) -> dict[str, Any]:
+    """One cycle's telemetry dict -> payload per topic; every object payload carries ``cycle``."""
+    parts = {
         "status": {k: telemetry.get(k) for k in ("cycle", "t", "status", "reason", "goal_distance")},
         "pose": telemetry.get("pose"),
         "sensors": telemetry.get("sensors"),
@@ -75,6 +78,10 @@ def split(telemetry: dict[str, Any]) -> dict[str, dict[str, Any] | list[float] |
         "command": telemetry.get("command"),
         "energy": telemetry.get("energy"),
         "loop": telemetry.get("loop"),
+    }
+    k = telemetry.get("cycle")
+    return {
+        t: ({"cycle": k, **v} if isinstance(v, dict) else {"cycle": k, "value": v}) for t, v in parts.items()
     }
 
 

@@ -232,6 +232,10 @@ class Recorder:
         self._lock = threading.Lock()
         self.latest: dict[str, Any] = {}
         self.samples = 0
+        self.poses: dict[int, tuple[float, float, float]] = {}
+        """cycle -> estimated (x, y, heading)."""
+        self.raw: dict[int, tuple[float, float, float]] = {}
+        """cycle -> raw (GPS x, GPS y, compass heading) the controller held."""
         self._closed = False
         self._session, self._sub = subscribe(robot, self._on, listen=listen)
 
@@ -241,6 +245,10 @@ class Recorder:
             if self._closed or topic not in self._channels:
                 return
             self.latest[topic] = payload
+            if topic == "pose" and payload.get("x") is not None:
+                self.poses[payload["cycle"]] = (payload["x"], payload["y"], payload["heading"])
+            elif topic == "sensors" and payload.get("gps") and payload.get("heading") is not None:
+                self.raw[payload["cycle"]] = (*payload["gps"], payload["heading"])
             self._writer.add_message(self._channels[topic], now, json.dumps(payload).encode(), now)
             self.samples += 1
 
@@ -481,9 +489,41 @@ def summarise(
             f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u (oracle {oracle.energy:.2f} u)",
         )
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
+    if recorder is not None and len(truth):
+        summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def estimator_errors(
+    truth: np.ndarray,
+    poses: dict[int, tuple[float, float, float]],
+    raw: dict[int, tuple[float, float, float]],
+) -> dict[str, Any]:
+    """Position and heading RMSE of the EKF estimate and of the raw sensors against the truth."""
+    by_cycle = {int(r[0]): r for r in truth}
+    est_p, est_h, raw_p, raw_h = [], [], [], []
+    for k, (x, y, h) in poses.items():
+        t = by_cycle.get(k)
+        if t is None or k not in raw:
+            continue
+        gx, gy, ch = raw[k]
+        est_p.append(math.hypot(x - t[2], y - t[3]))
+        raw_p.append(math.hypot(gx - t[2], gy - t[3]))
+        est_h.append(math.remainder(h - t[5], 2 * math.pi))
+        raw_h.append(math.remainder(ch - t[5], 2 * math.pi))
+
+    def rmse(v: list[float]) -> float | None:
+        return float(np.sqrt(np.mean(np.square(v)))) if v else None
+
+    return {
+        "cycles": len(est_p),
+        "position_rmse_m": rmse(est_p),
+        "raw_gps_rmse_m": rmse(raw_p),
+        "heading_rmse_rad": rmse(est_h),
+        "raw_compass_rmse_rad": rmse(raw_h),
+    }
 
 
 def _segment_energies(points: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_s
     gps = (x[0], y[0])
     for k in range(len(x)):
         enc = wheels[k] + rng.normal(0, 0.02, 4)
-        est.predict(DT, enc)
+        est.predict(DT)
         est.update_odometry(enc)
         est.update_compass(wrap(psi[k] + rng.normal(0, math.radians(2.0) * compass_scale)))
         out = gps_outage is not None and gps_outage[0] <= k * DT < gps_outage[1]

@@ -44,11 +44,12 @@ def test_every_topic_reaches_a_subscriber():
         assert set(got) == set(TOPICS)
         assert got["pose"]["x"] == 1.0 and got["status"]["status"] == "driving"
         assert got["policy"]["action_name"] == "forward"
+        assert got["state"] == {"cycle": 5, "value": [0.5] * 8} and got["pose"]["cycle"] == 5
     finally:
         session.close()
         tel.close()
     text = render(got)
-    assert "forward" in text and "1.50 u" in text and "driving" in text
+    assert "forward" in text and "1.50 u" in text and "driving" in text and "0.500 0.500" in text
 
 
 def test_a_stalled_publisher_drops_instead_of_blocking():

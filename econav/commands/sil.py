@@ -31,6 +31,12 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     driver = s.get("driver") or {}
     rejected = {k: v for k, v in (driver.get("commands") or {}).items() if k != "accepted" and v}
     print(f"  rejected frames: controller {s.get('controller_rejected_frames') or {}}, driver {rejected}")
+    est = s.get("estimator")
+    if est and est.get("position_rmse_m") is not None:
+        print(f"  estimator vs truth over {est['cycles']} cycles: "
+              f"position RMSE {est['position_rmse_m']:.3f} m "
+              f"(raw GPS {est['raw_gps_rmse_m']:.3f} m), heading {est['heading_rmse_rad']:.4f} rad "
+              f"(raw compass {est['raw_compass_rmse_rad']:.4f} rad)")  # fmt: skip
     for c in s["checks"]:
         print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']}: {c['detail']}")
     print(f"  run folder {out}: {', '.join(s['files'])}")

@@ -40,6 +40,8 @@ def render(latest: dict[str, object]) -> str:
         f"loop  compute {1e3 * (loop.get('compute_s') or 0.0):.2f} ms  overruns {loop.get('overruns', 0)}",
     ]
     state = latest.get("state")
+    if isinstance(state, dict):
+        state = state.get("value")
     if isinstance(state, list):
         lines.append("state " + " ".join(f"{v:.3f}" for v in state))
     return "\n".join(lines)

@@ -68,6 +68,14 @@ class Experiment:
     def cells(self) -> list[tuple[str, str, int]]:
         return [(w, a, s) for w in self.worlds for a in self.algos for s in self.seeds]
 
+    def only(self, worlds: list[str] | None, algos: list[str] | None) -> list[tuple[str, str, int]]:
+        """The cells of the given worlds and algorithms (None = all); ExperimentError for others."""
+        for name, given, have in (("worlds", worlds, self.worlds), ("algos", algos, self.algos)):
+            bad = sorted(set(given or []) - set(have))
+            if bad:
+                raise ExperimentError(f"{name} {bad} are not in the experiment ({', '.join(have)})")
+        return [c for c in self.cells() if (not worlds or c[0] in worlds) and (not algos or c[1] in algos)]
+
     def cell_dir(self, world: str, algo: str, seed: int) -> Path:
         return self.out / "cells" / world / algo / f"s{seed}"
 
@@ -203,11 +211,17 @@ def _cell_job(args: tuple[Experiment, str, str, int]) -> tuple[str, str, int, di
 
 
 def run_experiment(
-    exp: Experiment, jobs: int = 1, ray_address: str | None = None, log: Callable[[str], None] = print
+    exp: Experiment,
+    jobs: int = 1,
+    ray_address: str | None = None,
+    log: Callable[[str], None] = print,
+    cells: list[tuple[str, str, int]] | None = None,
 ) -> None:
-    """Run every cell not done yet, ``jobs`` at a time (or on a Ray cluster), then the report."""
-    todo = [c for c in exp.cells() if not (exp.cell_dir(*c) / "eval.json").exists()]
-    log(f"{exp.name}: {len(exp.cells())} cells, {len(exp.cells()) - len(todo)} done, {len(todo)} to run")
+    """Run every cell (of ``cells``, default all) not done yet, ``jobs`` at a time (or on a Ray
+    cluster), then the report of all done cells."""
+    chosen = exp.cells() if cells is None else cells
+    todo = [c for c in chosen if not (exp.cell_dir(*c) / "eval.json").exists()]
+    log(f"{exp.name}: {len(chosen)} cells, {len(chosen) - len(todo)} done, {len(todo)} to run")
     if ray_address:
         import ray  # extra [cluster]
 

@@ -27,9 +27,13 @@ def run(args: argparse.Namespace) -> int:
         exp = load_experiment(args.config, root=args.results)
     except ExperimentError as e:
         raise CommandError(str(e)) from e
+    try:
+        only = exp.only(args.worlds, args.algos)
+    except ExperimentError as e:
+        raise CommandError(str(e)) from e
     if args.report_only:
         report(exp)
     else:
-        run_experiment(exp, jobs=args.jobs, ray_address=args.ray_address)
+        run_experiment(exp, jobs=args.jobs, ray_address=args.ray_address, cells=only)
     print(f"wrote {exp.out}/tables.md, tables.json and the figures")
     return 0

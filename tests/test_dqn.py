@@ -109,3 +109,15 @@ def test_a_run_killed_before_its_first_checkpoint_starts_clean(tmp_path):
     assert rows[0][0] == "episode" and sum(r[0] == "episode" for r in rows) == 1
     episodes = [int(r[0]) for r in rows[1:]]
     assert episodes == list(range(1, len(episodes) + 1))
+
+
+def test_a_run_can_be_extended(tmp_path):
+    cfg = DQNConfig(algo="dqn", **FAST)
+    train(cfg, tmp_path, progress=False)
+    longer = DQNConfig(algo="dqn", **{**FAST, "total_steps": 450})
+    summary = train(longer, tmp_path, progress=False)
+    assert summary["steps"] == 450
+    with (tmp_path / "metrics.csv").open() as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps == sorted(steps) and steps[-1] == 450
+    assert policy_from_checkpoint(tmp_path / "checkpoint.pt")[0].total_steps == 450

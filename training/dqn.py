@@ -214,6 +214,9 @@ def train(
 ) -> dict[str, Any]:
     """Train (or resume) a run in ``out_dir``; returns the summary also written to summary.json.
 
+    Resuming with a larger ``total_steps`` extends the run (epsilon and beta then follow the new
+    length); any other difference from the checkpoint's config is refused.
+
     ``stop_after``: stop at the first episode end after this many steps, with a checkpoint, as an
     interruption would (tests use it to check that a resumed run equals an uninterrupted one).
     """
@@ -403,8 +406,10 @@ def _restore(
     path: Path, cfg: DQNConfig, online: nn.Module, target: nn.Module, optimizer: Any, buffer: ReplayBuffer
 ) -> TrainState:
     payload = load_checkpoint(path)
-    if payload["config"] != cfg.to_dict():
-        diff = sorted(k for k in cfg.to_dict() if payload["config"].get(k) != cfg.to_dict()[k])
+    diff = sorted(k for k in cfg.to_dict() if payload["config"].get(k) != cfg.to_dict()[k])
+    if diff == ["total_steps"] and cfg.total_steps >= payload["state"]["step"]:
+        pass  # extending (or shortening to no less than done) a run: the schedules follow the new length
+    elif diff:
         raise CheckpointError(
             f"{path} belongs to another run (differs in: {', '.join(diff)}); use another --out"
         )

@@ -51,3 +51,12 @@ def test_bad_experiment_files_are_refused(tmp_path, capsys):
     bad.write_text('algos = ["dqn"]\nworlds = ["desert"]\nseeds = [0]\n')
     with pytest.raises(ExperimentError, match="missing settings: steps"):
         load_experiment(bad)
+
+
+def test_cells_can_be_selected(smoke, capsys):
+    assert smoke.only(["desert"], ["ppo"]) == [("desert", "ppo", 0)]
+    with pytest.raises(ExperimentError, match="not in the experiment"):
+        smoke.only(["forest"], None)
+    assert main(["experiments", "configs/experiments/smoke.toml", "--results", str(smoke.root),
+                 "--algos", "dqn"]) == 0  # fmt: skip
+    assert "1 cells, 1 done, 0 to run" in capsys.readouterr().out

@@ -12,6 +12,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=1, help="cells run in parallel local processes")
     p.add_argument("--ray-address", metavar="ADDR", help="hand cells to a Ray cluster (extra [cluster])")
     p.add_argument("--results", default="results", metavar="DIR", help="results root (default results/)")
+    p.add_argument("--worlds", nargs="+", metavar="W", help="run only these of the file's worlds")
+    p.add_argument("--algos", nargs="+", metavar="A", help="run only these of the file's algorithms")
     p.add_argument(
         "--report-only", action="store_true", help="only rebuild tables and figures from done cells"
     )

@@ -208,3 +208,21 @@ def test_route_starts_lie_on_the_oracle_route_heading_along_it():
     env.close()
     with pytest.raises(ValueError, match="must be <= 1"):
         EnvConfig(random_start_prob=0.6, route_start_prob=0.6)
+
+
+def test_evaluation_always_starts_at_the_default_start():
+    from training.evaluate import evaluate
+
+    starts = []
+
+    def policy(obs):
+        starts.append(obs.copy())
+        raise StopIteration  # one decision is enough
+
+    cfg = EnvConfig(route_start_prob=0.5, random_start_prob=0.5)
+    for seed in range(3):
+        with pytest.raises(StopIteration):
+            evaluate(policy, "desert", 1, seed=seed, env_config=cfg)
+    assert np.allclose(starts[0][3:5], starts[1][3:5], atol=0.02) and np.allclose(
+        starts[0][3:5], starts[2][3:5], atol=0.02
+    )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,10 +42,15 @@ class EvalResult:
 def evaluate(
     policy: Policy, world: str, episodes: int, seed: int = 0, env_config: EnvConfig | None = None
 ) -> EvalResult:
-    """Run ``episodes`` episodes of ``policy`` on ``world`` (reset seeds seed, seed + 1, ...)."""
+    """Run ``episodes`` episodes of ``policy`` on ``world`` (reset seeds seed, seed + 1, ...).
+
+    Every episode starts from the world's default start: the training aids that start elsewhere
+    (``random_start_prob``, ``route_start_prob``) are switched off here whatever the config says.
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    env = EconavEnv(world, config=env_config)
+    config = replace(env_config or EnvConfig(), random_start_prob=0.0, route_start_prob=0.0)
+    env = EconavEnv(world, config=config)
     outcomes: dict[str, int] = {}
     energy, length, steps = [], [], []
     try:

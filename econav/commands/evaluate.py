@@ -24,7 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    from dataclasses import replace
 
     from econav.cli import CommandError
     from training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
@@ -53,7 +52,11 @@ def run(args: argparse.Namespace) -> int:
         world, env, label = cfg.world, EnvConfig(**cfg.env), cfg.algo
         policy = lambda obs: greedy_action(net, obs)  # noqa: E731
     result = evaluate(
-        policy, args.world or world, args.episodes, args.seed, replace(env, random_start_prob=0.0)
+        policy,
+        args.world or world,
+        args.episodes,
+        args.seed,
+        env,  # evaluate() starts at the default start
     )
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))

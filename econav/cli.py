@@ -52,6 +52,14 @@ class CommandError(Exception):
     """A command refuses its input; the message says why. Exit code 2."""
 
 
+def require_positive(args: argparse.Namespace, *names: str) -> None:
+    """CommandError unless each named option is unset (None) or > 0."""
+    for name in names:
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise CommandError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="econav", description="Energy-aware navigation for a Pioneer 3-AT class rover."

@@ -29,7 +29,7 @@ import csv
 import json
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +39,7 @@ from torch import nn
 
 from controller.actions import N_ACTIONS
 from controller.state import OBS_SIZE
-from training.env import EconavEnv, EnvConfig
+from training.env import EconavEnv, EnvConfig, check_overrides
 from training.networks import make_network
 from training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 from training.reward import RewardConfig
@@ -136,12 +136,7 @@ class DQNConfig:
             raise ValueError(f"reward_scale must be > 0, got {self.reward_scale}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-        unknown = set(self.env) - {f.name for f in fields(EnvConfig)}
-        if unknown:
-            raise ValueError(f"unknown env settings: {', '.join(sorted(unknown))}")
-        unknown = set(self.reward) - {f.name for f in fields(RewardConfig)}
-        if unknown:
-            raise ValueError(f"unknown reward settings: {', '.join(sorted(unknown))}")
+        check_overrides(self.env, self.reward)
 
     @property
     def switches(self) -> dict[str, bool]:

@@ -53,7 +53,7 @@ touches an obstacle ("collision"), the rover tips over ("tipped") or leaves the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -111,6 +111,14 @@ class EnvConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.random_start_prob + self.route_start_prob > 1.0:
             raise ValueError("random_start_prob + route_start_prob must be <= 1")
+
+
+def check_overrides(env: dict[str, Any], reward: dict[str, Any]) -> None:
+    """Refuse override dicts that name fields EnvConfig or RewardConfig do not have."""
+    for what, given, cls in (("env", env, EnvConfig), ("reward", reward, RewardConfig)):
+        unknown = set(given) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown {what} settings: {', '.join(sorted(unknown))}")
 
 
 class EconavEnv(gym.Env[NDArray[np.float32], int]):

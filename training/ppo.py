@@ -14,7 +14,7 @@ import csv
 import json
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from training.dqn import METRIC_COLUMNS, METRICS
-from training.env import EconavEnv, EnvConfig
+from training.env import EconavEnv, EnvConfig, check_overrides
 from training.reward import RewardConfig
 
 MODEL = "ppo.zip"
@@ -56,12 +56,7 @@ class PPOConfig:
         for name in ("total_steps", "n_steps", "batch_size", "checkpoint_every"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        unknown = set(self.env) - {f.name for f in fields(EnvConfig)}
-        if unknown:
-            raise ValueError(f"unknown env settings: {', '.join(sorted(unknown))}")
-        unknown = set(self.reward) - {f.name for f in fields(RewardConfig)}
-        if unknown:
-            raise ValueError(f"unknown reward settings: {', '.join(sorted(unknown))}")
+        check_overrides(self.env, self.reward)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

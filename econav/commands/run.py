@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.loop import LoopConfig, OnboardController
     from controller.policy import OnnxPolicy, PolicyError
     from controller.runner import ControllerRunner
-    from econav.cli import CommandError
+    from econav.cli import CommandError, require_positive
     from protocol.secoc import key_from_env
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -54,10 +54,7 @@ def run(args: argparse.Namespace) -> int:
     log = logging.getLogger("econav.run")
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise CommandError(f"--rate must be a finite number > 0, got {args.rate}")
-    for flag in ("max_seconds", "max_cycles"):
-        v = getattr(args, flag)
-        if v is not None and not v > 0:
-            raise CommandError(f"--{flag.replace('_', '-')} must be > 0, got {v}")
+    require_positive(args, "max_seconds", "max_cycles")
     try:
         policy = OnnxPolicy(args.policy)
     except PolicyError as e:

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    from econav.cli import CommandError
+    from econav.cli import CommandError, require_positive
     from firmware_sim.canhub import RAW_MODE_DELAY_S
     from firmware_sim.plant import RoverTruth
     from firmware_sim.rover_sim import RoverSim
@@ -77,10 +77,7 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--lockstep-timeout must be a finite number > 0, got {args.lockstep_timeout}")
     if not (math.isfinite(args.status_every) and args.status_every >= 0):
         raise CommandError(f"--status-every must be >= 0, got {args.status_every}")
-    for flag in ("max_seconds", "max_cycles"):
-        v = getattr(args, flag)
-        if v is not None and not v > 0:
-            raise CommandError(f"--{flag.replace('_', '-')} must be > 0, got {v}")
+    require_positive(args, "max_seconds", "max_cycles")
     try:
         key = key_from_env()
     except ValueError as e:

@@ -42,10 +42,14 @@ def main() -> None:
             train_s += time.monotonic() - t0
             _, net = policy_from_checkpoint(f"{out}/checkpoint.pt")
             env = EnvConfig(**cfg.env)
-            quick = evaluate(lambda o: greedy_action(net, o), args.world, 20, seed=20_000, env_config=env)
-            line = f"{steps:>7} steps  {train_s / 60:5.1f} min training  20-episode success {quick.success_rate:.0%}"
+
+            def policy(obs, net=net):  # type: ignore[no-untyped-def]
+                return greedy_action(net, obs)
+
+            quick = evaluate(policy, args.world, 20, seed=20_000, env_config=env)
+            line = f"{steps:>7} steps  {train_s / 60:5.1f} min training  20 episodes {quick.success_rate:.0%}"
             if quick.success_rate == 1.0:
-                full = evaluate(lambda o: greedy_action(net, o), args.world, 100, seed=10_000, env_config=env)
+                full = evaluate(policy, args.world, 100, seed=10_000, env_config=env)
                 line += (
                     f"  100-episode success {full.success_rate:.0%}, energy x{full.energy_ratio:.2f} oracle"
                 )

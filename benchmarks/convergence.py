@@ -55,9 +55,7 @@ def main() -> None:
                 )
                 print(line, flush=True)
                 if full.success_rate >= 0.95:
-                    print(
-                        f"converged: {args.world}, {steps} steps, {train_s / 60:.1f} min of training wall time"
-                    )
+                    print(f"converged: {args.world}, {steps} steps, {train_s / 60:.1f} min of training")
                     return
             else:
                 print(line, flush=True)

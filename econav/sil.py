@@ -93,6 +93,10 @@ class Expect:
     """Driver counters of rejected commands at least these (e.g. {"mac": 50})."""
     stop_within_s: float | None = None
     """After the last command on the bus, every wheel below 0.3 rad/s within this [s of sim time]."""
+    max_overruns: int | None = None
+    """The controller's loop overruns at most this many."""
+    max_command_latency_p99_ms: float | None = None
+    """p99 of the controller's SYNC-received to command-sent time at most this [ms]."""
     watchdog_within_s: float | None = None
     """After the last command on the bus, the driver reports FaultWatchdog within this [s of sim time]."""
 
@@ -613,6 +617,19 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             counts.get(k, 0) >= least,
             f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
         )
+    loop = s.get("loop") or {}
+    if expect.max_overruns is not None:
+        n = loop.get("overruns")
+        add(
+            "overruns",
+            n is not None and n <= expect.max_overruns,
+            f"{n} loop overruns (limit {expect.max_overruns})",
+        )
+    if expect.max_command_latency_p99_ms is not None:
+        p99 = (loop.get("sync_to_command") or {}).get("p99_ms")
+        add("command_latency", p99 is not None and p99 <= expect.max_command_latency_p99_ms,
+            f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
+            f"(limit {expect.max_command_latency_p99_ms} ms)")  # fmt: skip
     if expect.watchdog_within_s is not None:
         cycles = _watchdog_trip_cycles(out_dir / "can.log")
         t = None if cycles is None else cycles * CONTROL_DT

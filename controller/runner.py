@@ -9,8 +9,10 @@
   next deadline is an overrun: it is counted and the loop skips to the next future period
   (no burst of catch-up cycles).
 
-Every cycle records its start error against the ideal start [s], its compute time [s] and, in
-sync mode, the latency from receiving SYNC to the wheel command handed to the bus. The clock
+Every cycle records its start error against the ideal start [s] (in sync mode: the SYNC
+interval's error against the period), its compute time [s] and, in sync mode, the latency from
+receiving SYNC to the wheel command handed to the bus; in sync mode an answer later than one
+period after its SYNC counts as an overrun. The clock
 and the sleep are passed in; telemetry goes to a sink that must not block
 (:class:`controller.telemetry.Telemetry` queues and drops).
 """
@@ -120,6 +122,8 @@ class ControllerRunner:
         self.stats.compute.append(t1 - t0)
         if self.mode == "sync":
             self.stats.latency.append(t1 - t_trigger)
+            if t1 - t_trigger > self.period:  # the answer came after the next SYNC was due
+                self.stats.overruns += 1
         self.stats.cycles += 1
         out.telemetry["loop"] = {"compute_s": t1 - t0, "overruns": self.stats.overruns}
         if self.telemetry is not None:

@@ -25,7 +25,8 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
           f"oracle minimum {s['oracle_min_energy_u']:.2f} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
     print(f"  path {s['path_length_m']:.2f} m, ends {s['true_goal_distance_m']:.2f} m from the goal; "
-          f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s")  # fmt: skip
+          f"max wheel {s['max_wheel_speed_rad_s']:.2f} rad/s, "
+          f"max ground speed {s['max_ground_speed_m_s']:.2f} m/s")  # fmt: skip
     print(f"  loop: {loop.get('cycles', 0)} cycles, {loop.get('overruns', 0)} overruns, compute p50 "
           f"{fmt(compute.get('p50_ms'))} ms p99 {fmt(compute.get('p99_ms'))} ms")  # fmt: skip
     driver = s.get("driver") or {}

@@ -19,7 +19,8 @@ def test_scenario(path, tmp_path):
     summary = run_scenario(scn, tmp_path, progress=None)
     failed = [c for c in summary["checks"] if not c["ok"]]
     assert not failed, (failed, summary["outcome"], summary["reason"])
-    for name in ("can.log", "truth.csv", "controller.json" if not scn.faults.kill_controller_at else "sim.json"):
+    recorded = ("can.log", "truth.csv", "sim.json" if scn.faults.kill_controller_at else "controller.json")
+    for name in recorded:
         assert (tmp_path / name).stat().st_size > 0, name
     if scn.faults.zenoh and not scn.faults.kill_controller_at:
         assert (tmp_path / "telemetry.mcap").stat().st_size > 0 and summary["telemetry_samples"] > 100

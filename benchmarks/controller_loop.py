@@ -3,8 +3,9 @@
     python benchmarks/controller_loop.py [--seconds 60] [--policy policies/desert.onnx]
 
 The controller (the shipped policy through the validating loader, the EKF, the ECEM ledger)
-runs in timer mode pinned to core 0 on python-can's in-process ``virtual`` bus, fed by a thread
-that plays a rover's sensor and driver frames at 50 Hz; a busy process spins on core 1. Per
+runs in timer mode pinned to core 0, connected to a loopback ``econav bus`` hub; a feeder
+process plays a rover's sensor and driver frames at 50 Hz through the hub; the hub, the feeder
+and a busy process that spins share core 1. Per
 rate it prints the start error against the ideal start (p50, p99, max), the compute time per
 cycle, and the overruns. Target (controller issue): p99 period error <= 1 ms and no overruns
 at 50 Hz.
@@ -21,32 +22,42 @@ import argparse
 import math
 import multiprocessing as mp
 import os
-import threading
+import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+"""The machine's cores, read before main() pins itself (children inherit the pinning)."""
+
+
+def other_core() -> None:
+    if len(CORES) > 1:
+        os.sched_setaffinity(0, {CORES[-1]})
+
 
 def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
-    if hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) > 1:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[1]})
+    other_core()
     x = 0
     while not stop.is_set():  # type: ignore[attr-defined]
         x += 1
 
 
-def feeder(bus_channel: str, stop: threading.Event) -> None:
+def feeder(port: int, stop: mp.Event) -> None:  # type: ignore[valid-type]
     import can
 
     from protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
 
-    bus = can.Bus(interface="virtual", channel=bus_channel)
+    other_core()
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
     enc = FrameEncoder()
     k, x = 0, -7.0
     t0 = time.perf_counter()
     try:
-        while not stop.is_set():
+        while not stop.is_set():  # type: ignore[attr-defined]
             x += 0.6 * 0.02
             frames = [
                 (FrameId.MOTOR_STATUS, {"SpeedFL": 5.5, "SpeedFR": 5.5, "SpeedRL": 5.5, "SpeedRR": 5.5}),
@@ -90,26 +101,54 @@ def loop_timing(policy_path: str, rate: float, seconds: float) -> dict[str, obje
     from controller.loop import LoopConfig, OnboardController
     from controller.policy import OnnxPolicy
     from controller.runner import ControllerRunner
+    from firmware_sim.canhub import RAW_MODE_DELAY_S
     from protocol.secoc import DEVELOPMENT_KEY
 
     policy = OnnxPolicy(policy_path)
     m = policy.metadata
-    controller = OnboardController(
-        policy, DEVELOPMENT_KEY, LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec)
-    )
-    channel = f"bench-{rate}"
-    stop = threading.Event()
-    feed = threading.Thread(target=feeder, args=(channel, stop), daemon=True)
-    bus = can.Bus(interface="virtual", channel=channel)
-    feed.start()
+    config = LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec, period_s=1.0 / rate)
+    controller = OnboardController(policy, DEVELOPMENT_KEY, config)
+    port = free_port()
+    hub = subprocess.Popen(
+        [sys.executable, "-m", "econav", "bus", "--port", str(port), "--status-every", "0",
+         "--max-seconds", str(seconds + 30)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        preexec_fn=other_core,
+    )  # fmt: skip
+    stop = mp.Event()
+    feed = mp.Process(target=feeder, args=(port, stop), daemon=True)
     try:
-        runner = ControllerRunner(controller, bus, mode="timer", rate_hz=rate)
-        stats = runner.run(max_seconds=seconds)
+        wait_port(port)
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+        time.sleep(2 * RAW_MODE_DELAY_S)
+        feed.start()
+        try:
+            stats = ControllerRunner(controller, bus, mode="timer", rate_hz=rate).run(max_seconds=seconds)
+        finally:
+            bus.shutdown()
     finally:
         stop.set()
-        feed.join()
-        bus.shutdown()
+        if feed.is_alive() or feed.exitcode is None:
+            feed.join(5)
+        hub.terminate()
+        hub.wait(10)
     return stats.summary() | {"decisions": controller.counters.decisions}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"no hub on 127.0.0.1:{port}")
 
 
 def sync_latency(log: Path) -> None:
@@ -143,19 +182,20 @@ def main() -> None:
     if args.sync_log:
         sync_latency(args.sync_log)
         return
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    if len(CORES) > 1:
+        os.sched_setaffinity(0, {CORES[0]})
     stop = mp.Event()
     load = mp.Process(target=spin, args=(stop,), daemon=True)
     load.start()
     try:
-        print(f"{'rate':>6} {'cycles':>7} {'overruns':>8} {'start err p50/p99/max [ms]':>28} "
-              f"{'compute p50/p99/max [ms]':>26}")  # fmt: skip
+        print(f"{'rate':>6} {'cycles':>7} {'overruns':>8} {'period err p50/p99/max [ms]':>28} "
+              f"{'start late p50/p99/max [ms]':>28} {'compute p50/p99/max [ms]':>26}")  # fmt: skip
         for rate in args.rates:
             s = loop_timing(args.policy, rate, args.seconds)
-            e, c = s["start_error"], s["compute"]
-            assert isinstance(e, dict) and isinstance(c, dict)
+            pe, e, c = s["period_error"], s["start_error"], s["compute"]
+            assert isinstance(pe, dict) and isinstance(e, dict) and isinstance(c, dict)
             print(f"{rate:>6.0f} {s['cycles']:>7} {s['overruns']:>8} "
+                  f"{pe['p50_ms']:>8.3f} {pe['p99_ms']:>8.3f} {pe['max_ms']:>9.3f} "
                   f"{e['p50_ms']:>8.3f} {e['p99_ms']:>8.3f} {e['max_ms']:>9.3f} "
                   f"{c['p50_ms']:>8.3f} {c['p99_ms']:>8.3f} {c['max_ms']:>8.3f}")  # fmt: skip
             assert not math.isnan(e["p99_ms"])

@@ -3,16 +3,17 @@
 :class:`OnboardController` is pure logic with no clock and no I/O of its own: the runner
 (:mod:`controller.runner`) hands it each received CAN frame (:meth:`receive`) and calls
 :meth:`cycle` once per 20 ms period with the cycle index k (from SYNC, or its own timer); time
-is t = k * CONTROL_DT. Each cycle:
+is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each cycle:
 
 1. the pose EKF (:mod:`controller.estimator`) predicts over the cycles since the last one with
    the latest wheel speeds and fuses what arrived: odometry, compass, GPS;
 2. safety: a bumper contact, a driver fault, the driver's heartbeat lost, or no valid sensor
    data for ``sensor_timeout_s`` (GPS: ``gps_timeout_s``, the filter coasts until then) -> stop
    and say why; reaching the goal (estimated) -> stop for good;
-3. every DECISION_DIVIDER cycles the Eq 11 state is built by :func:`controller.state.build_observation`
-   (the code training used) from the estimate, and the policy picks an action;
-4. a heartbeat every 5 cycles, NMT START while the driver is pre-operational, and last a signed
+3. every decision period (DECISION_DT, 5 cycles at 50 Hz) the Eq 11 state is built by
+   :func:`controller.state.build_observation` (the code training used) from the estimate, and
+   the policy picks an action;
+4. a heartbeat every 0.1 s, NMT START while the driver is pre-operational, and last a signed
    WHEEL_COMMAND answering the cycle (every cycle, so the driver's watchdog stays fed) with the
    action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster);
 5. the ECEM ledger (:mod:`controller.energy`) adds the estimated path's energy.
@@ -52,10 +53,10 @@ from protocol.codec import (
     heartbeat_id,
 )
 from protocol.e2e import USABLE
-from protocol.timing import CONTROL_DT, DECISION_DIVIDER
+from protocol.timing import CONTROL_DT, DECISION_DT
 
-HEARTBEAT_EVERY = 5
-"""Cycles between controller heartbeats (10 Hz)."""
+HEARTBEAT_S = 0.1
+"""Period of the controller's heartbeat [s] (10 Hz)."""
 LEDGER_MIN_STEP_M = 1.0
 """The energy ledger adds a segment once the estimate moved this far in the plane [m]. ECEM
 charges 0.55 u/m per degree of climb, so GPS altitude noise over short steps reads as climbing:
@@ -87,6 +88,9 @@ class LoopConfig:
     """Goal [m]."""
     goal_radius: float = 0.5
     """Estimated planar distance that counts as reached [m]."""
+    period_s: float = CONTROL_DT
+    """Loop period [s]: the time of one cycle index step (CONTROL_DT under SYNC; 1 / rate on the
+    controller's own timer). Decisions stay every DECISION_DT whatever the rate."""
     obs_spec: ObservationSpec = field(default_factory=ObservationSpec)
     sensor_timeout_s: float = 0.5
     """Compass, encoders, range or driver state older than this -> stop [s]."""
@@ -159,6 +163,10 @@ class OnboardController:
         self._z: float | None = None
         self._last_k: int | None = None
         self._new: set[str] = set()
+        if not config.period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {config.period_s}")
+        self._decision_every = max(1, round(DECISION_DT / config.period_s))
+        self._heartbeat_every = max(1, round(HEARTBEAT_S / config.period_s))
 
     # ---- input -----------------------------------------------------------------------------
     def receive(self, frame_id: int, data: bytes, k: int) -> None:
@@ -209,14 +217,15 @@ class OnboardController:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
 
     # ---- one cycle -------------------------------------------------------------------------
-    def cycle(self, k: int) -> CycleOutput:
+    def cycle(self, k: int, freshness: int | None = None) -> CycleOutput:
         """Run cycle k (answering SYNC(k)); returns the frames to send and the telemetry."""
         s = self.sensors
-        dt = CONTROL_DT if self._last_k is None else max(k - self._last_k, 1) * CONTROL_DT
+        period = self.config.period_s
+        dt = period if self._last_k is None else max(k - self._last_k, 1) * period
         self._last_k = k
         self._estimate(dt)
         out: list[tuple[int, bytes]] = []
-        if k % HEARTBEAT_EVERY == 0:
+        if k % self._heartbeat_every == 0:
             hb = heartbeat_id(NodeId.CONTROLLER)
             out.append((hb, self.frames_out.encode(hb, {"NmtState": int(NmtState.OPERATIONAL)})))
         if s.driver_nmt in (NmtState.PRE_OPERATIONAL, NmtState.BOOT_UP):
@@ -225,7 +234,8 @@ class OnboardController:
         mode, left, right = self._decide(k)
         # the wheel command goes last: a lockstep sim moves on when it arrives, so nothing of
         # this cycle can interleave with the next one on the bus
-        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, k)))
+        fresh = k if freshness is None else freshness  # the SYNC cycle this command answers
+        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, fresh)))
         return CycleOutput(out, self._telemetry(k, mode, left, right))
 
     def _estimate(self, dt: float) -> None:
@@ -261,7 +271,7 @@ class OnboardController:
             self._ledger_point = p
 
     def _stale(self, since: int | None, k: int, limit_s: float) -> bool:
-        return since is None or (k - since) * CONTROL_DT > limit_s
+        return since is None or (k - since) * self.config.period_s > limit_s
 
     def _stop_reason(self, k: int) -> str | None:
         """Why the rover must not drive now (None: it may)."""
@@ -313,7 +323,7 @@ class OnboardController:
         if not self.estimator.initialised:
             return DriveMode.STOP, 0.0, 0.0
         self._set_status(Status.DRIVING, "driving")
-        if self.action is None or k % DECISION_DIVIDER == 0:
+        if self.action is None or k % self._decision_every == 0:
             self._decide_action()
         assert self.action is not None
         wheels = ACTION_TABLE[self.action]
@@ -349,7 +359,7 @@ class OnboardController:
         goal = self.config.goal
         return {
             "cycle": k,
-            "t": k * CONTROL_DT,
+            "t": k * self.config.period_s,
             "status": self.status.value,
             "reason": self.reason,
             "pose": pose,

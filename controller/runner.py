@@ -9,7 +9,8 @@
   next deadline is an overrun: it is counted and the loop skips to the next future period
   (no burst of catch-up cycles).
 
-Every cycle records its start error against the ideal start [s] (in sync mode: the SYNC
+Every cycle records its start time (the summary's period error is each interval between
+starts minus the period), its start error against the ideal start [s] (in sync mode: the SYNC
 interval's error against the period), its compute time [s] and, in sync mode, the latency from
 receiving SYNC to the wheel command handed to the bus; in sync mode an answer later than one
 period after its SYNC counts as an overrun. The clock
@@ -19,6 +20,7 @@ and the sleep are passed in; telemetry goes to a sink that must not block
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -32,6 +34,11 @@ from controller.loop import CycleOutput, OnboardController, Status
 from protocol.codec import DecodeError, FrameId, decode
 from protocol.timing import CONTROL_HZ
 
+SPIN_S = 0.002
+"""Timer mode polls the bus without sleeping for the last SPIN_S before a deadline: a sleeping
+wait wakes up to a few ms late on a loaded machine (p99 start error 3.8 ms at 50 Hz)."""
+GC_EVERY = 250
+"""The collector is off inside the loop; every GC_EVERY cycles the youngest generation is swept."""
 STOP_HOLD_CYCLES = 25
 """After the goal or a collision the loop keeps commanding stop this many cycles, then ends."""
 
@@ -45,6 +52,9 @@ class LoopStats:
     """Timing of every cycle the runner ran [s]."""
 
     start_error: list[float] = field(default_factory=list)
+    starts: list[float] = field(default_factory=list)
+    """Clock time each cycle started [s]."""
+    period: float = 0.02
     compute: list[float] = field(default_factory=list)
     latency: list[float] = field(default_factory=list)
     overruns: int = 0
@@ -61,9 +71,11 @@ class LoopStats:
                 "max_ms": float(a.max()),
             }
 
+        intervals = (np.diff(self.starts) - self.period).tolist() if len(self.starts) > 1 else []
         return {
             "cycles": self.cycles,
             "overruns": self.overruns,
+            "period_error": stats(intervals),
             "start_error": stats(self.start_error),
             "compute": stats(self.compute),
             "sync_to_command": stats(self.latency),
@@ -92,10 +104,15 @@ class ControllerRunner:
         self.period = 1.0 / rate_hz
         self.clock = clock
         self.on_cycle = on_cycle
-        self.stats = LoopStats()
+        self.stats = LoopStats(period=self.period)
         self.sync_k: int | None = None
         self._held = 0
         self._last_sync_t: float | None = None
+        self._own_k = 0
+        if mode == "sync" and abs(controller.config.period_s - self.period) > 1e-9:
+            raise ValueError("in sync mode the controller's period must be the SYNC period (CONTROL_DT)")
+        if mode == "timer" and abs(controller.config.period_s - self.period) > 1e-9:
+            raise ValueError(f"the controller's period_s must be 1 / rate = {self.period} s")
 
     def _handle(self, msg: can.Message) -> bool:
         """Feed one frame to the controller; True if it was a SYNC."""
@@ -109,13 +126,20 @@ class ControllerRunner:
                 self.controller._reject("malformed")
                 return False
             return True
-        self.controller.receive(msg.arbitration_id, data, self.sync_k if self.sync_k is not None else 0)
+        self.controller.receive(msg.arbitration_id, data, self._k_now())
         return False
 
-    def _run_cycle(self, k: int, t_trigger: float) -> bool:
+    def _k_now(self) -> int:
+        """The controller's cycle index for frames arriving now."""
+        if self.mode == "timer":
+            return self._own_k
+        return self.sync_k if self.sync_k is not None else 0
+
+    def _run_cycle(self, k: int, t_trigger: float, freshness: int | None = None) -> bool:
         """One cycle; False when the run is over (goal or collision held long enough)."""
         t0 = self.clock()
-        out = self.controller.cycle(k)
+        self.stats.starts.append(t0)
+        out = self.controller.cycle(k, freshness)
         for frame_id, data in out.frames:
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         t1 = self.clock()
@@ -130,6 +154,8 @@ class ControllerRunner:
             self.telemetry.publish(out.telemetry)
         if self.on_cycle is not None:
             self.on_cycle(out)
+        if self.stats.cycles % GC_EVERY == 0:
+            gc.collect(0)  # the youngest generation only: tens of microseconds
         if self.controller.status in (Status.GOAL, Status.COLLISION):
             self._held += 1
             return self._held < STOP_HOLD_CYCLES
@@ -137,12 +163,19 @@ class ControllerRunner:
 
     def run(self, max_cycles: int | None = None, max_seconds: float | None = None) -> LoopStats:
         """Run until the goal or a collision (plus STOP_HOLD_CYCLES), max_cycles or max_seconds."""
-        start = self.clock()
-        deadline = math.inf if max_seconds is None else start + max_seconds
-        if self.mode == "sync":
-            self._run_sync(max_cycles, deadline)
-        else:
-            self._run_timer(max_cycles, deadline, start)
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again
+        gc.disable()  # no collector pauses inside the loop: the cycle makes no reference cycles
+        try:
+            start = self.clock()
+            deadline = math.inf if max_seconds is None else start + max_seconds
+            if self.mode == "sync":
+                self._run_sync(max_cycles, deadline)
+            else:
+                self._run_timer(max_cycles, deadline, start)
+        finally:
+            gc.enable()
+            gc.unfreeze()
         return self.stats
 
     def _run_sync(self, max_cycles: int | None, deadline: float) -> None:
@@ -161,19 +194,18 @@ class ControllerRunner:
 
     def _run_timer(self, max_cycles: int | None, deadline: float, start: float) -> None:
         n = 1
-        own_k = 0
         while (max_cycles is None or self.stats.cycles < max_cycles) and self.clock() < deadline:
             due = start + n * self.period
-            while (now := self.clock()) < due:
-                msg = self.bus.recv(due - now)
+            while (now := self.clock()) < due:  # sleep in recv, then poll the last SPIN_S
+                wait = due - now - SPIN_S
+                msg = self.bus.recv(wait if wait > 0 else 0.0)
                 if msg is not None:
                     self._handle(msg)
             t = self.clock()
             self.stats.start_error.append(t - due)
-            k = self.sync_k if self.sync_k is not None else own_k
-            if not self._run_cycle(k, t):
+            if not self._run_cycle(self._own_k, t, self.sync_k):
                 return
-            own_k += 1
+            self._own_k += 1
             end = self.clock()
             next_due = start + (n + 1) * self.period
             if end > next_due:  # overran: skip the periods already missed

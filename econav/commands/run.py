@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.runner import ControllerRunner
     from econav.cli import CommandError, require_positive
     from protocol.secoc import key_from_env
+    from protocol.timing import CONTROL_DT
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)
@@ -72,7 +73,10 @@ def run(args: argparse.Namespace) -> int:
                 "position, so it cannot drive anywhere else (omit --goal)"
             )
         goal = wanted
-    config = LoopConfig(goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec)
+    period = 1.0 / args.rate if args.mode == "timer" else CONTROL_DT
+    config = LoopConfig(
+        goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period
+    )
     try:
         key = key_from_env()
     except ValueError as e:

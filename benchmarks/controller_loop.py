@@ -25,6 +25,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
         x += 1
 
 
-def feeder(port: int, stop: mp.Event) -> None:  # type: ignore[valid-type]
+def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: ignore[valid-type]
     import can
 
     from protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
@@ -85,6 +86,8 @@ def feeder(port: int, stop: mp.Event) -> None:  # type: ignore[valid-type]
                     ),
                     (heartbeat_id(NodeId.DRIVER), {"NmtState": int(NmtState.OPERATIONAL)}),
                 ]
+            if sync:  # the clock closes the cycle, as econav sim does
+                frames.append((FrameId.SYNC, {"SyncCounter": k % 256, "Cycle": k}))
             for fid, sig in frames:
                 bus.send(can.Message(arbitration_id=fid, data=enc.encode(fid, sig), is_extended_id=False))
             k += 1
@@ -95,7 +98,8 @@ def feeder(port: int, stop: mp.Event) -> None:  # type: ignore[valid-type]
         bus.shutdown()
 
 
-def loop_timing(policy_path: str, rate: float, seconds: float) -> dict[str, object]:
+def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None = None) -> dict[str, object]:
+    """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs."""
     import can
 
     from controller.loop import LoopConfig, OnboardController
@@ -106,23 +110,26 @@ def loop_timing(policy_path: str, rate: float, seconds: float) -> dict[str, obje
 
     policy = OnnxPolicy(policy_path)
     m = policy.metadata
+    sync = log is not None
     config = LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec, period_s=1.0 / rate)
     controller = OnboardController(policy, DEVELOPMENT_KEY, config)
     port = free_port()
     hub = subprocess.Popen(
         [sys.executable, "-m", "econav", "bus", "--port", str(port), "--status-every", "0",
-         "--max-seconds", str(seconds + 30)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+         "--max-seconds", str(seconds + 30), *(["--log", str(log)] if log else [])],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         preexec_fn=other_core,
     )  # fmt: skip
     stop = mp.Event()
-    feed = mp.Process(target=feeder, args=(port, stop), daemon=True)
+    feed = mp.Process(target=feeder, args=(port, stop, sync), daemon=True)
     try:
         wait_port(port)
         bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
         time.sleep(2 * RAW_MODE_DELAY_S)
         feed.start()
         try:
-            stats = ControllerRunner(controller, bus, mode="timer", rate_hz=rate).run(max_seconds=seconds)
+            runner = ControllerRunner(controller, bus, mode="sync" if sync else "timer", rate_hz=rate)
+            stats = runner.run(max_seconds=seconds)
         finally:
             bus.shutdown()
     finally:
@@ -199,6 +206,16 @@ def main() -> None:
                   f"{e['p50_ms']:>8.3f} {e['p99_ms']:>8.3f} {e['max_ms']:>9.3f} "
                   f"{c['p50_ms']:>8.3f} {c['p99_ms']:>8.3f} {c['max_ms']:>8.3f}")  # fmt: skip
             assert not math.isnan(e["p99_ms"])
+        with tempfile.TemporaryDirectory() as d:
+            log = Path(d) / "sync.log"
+            s = loop_timing(args.policy, 50.0, args.seconds, log)
+            lat = s["sync_to_command"]
+            assert isinstance(lat, dict)
+            print(f"SYNC-triggered at 50 Hz, {s['cycles']} cycles, {s['overruns']} overruns: "
+                  f"SYNC received -> command sent p50 {lat['p50_ms']:.3f} ms, "
+                  f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms")  # fmt: skip
+            print("  on the bus (hub timestamps): ", end="")
+            sync_latency(log)
     finally:
         stop.set()
         load.join()

@@ -5,8 +5,9 @@
 :meth:`cycle` once per 20 ms period with the cycle index k (from SYNC, or its own timer); time
 is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each cycle:
 
-1. the pose EKF (:mod:`controller.estimator`) predicts over the cycles since the last one with
-   the latest wheel speeds and fuses what arrived: odometry, compass, GPS;
+1. the pose EKF (:mod:`controller.estimator`) has fused each measurement as it arrived
+   (:meth:`receive`: the first of a cycle first predicts one period ahead); a cycle without
+   measurements only predicts;
 2. safety: a bumper contact, a driver fault, the driver's heartbeat lost, or no valid sensor
    data for ``sensor_timeout_s`` (GPS: ``gps_timeout_s``, the filter coasts until then) -> stop
    and say why; reaching the goal (estimated) -> stop for good;
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -134,7 +136,15 @@ class Counters:
 class CycleOutput:
     frames: list[tuple[int, bytes]]
     """(CAN id, payload) to send, in order."""
-    telemetry: dict[str, Any]
+    make_telemetry: Callable[[], dict[str, Any]]
+    """Builds the cycle's telemetry; the runner calls it after the frames are on the bus."""
+    _telemetry: dict[str, Any] | None = None
+
+    @property
+    def telemetry(self) -> dict[str, Any]:
+        if self._telemetry is None:
+            self._telemetry = self.make_telemetry()
+        return self._telemetry
 
 
 class OnboardController:
@@ -163,6 +173,7 @@ class OnboardController:
         self._z: float | None = None
         self._last_k: int | None = None
         self._new: set[str] = set()
+        self._predicted = False
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
@@ -192,14 +203,15 @@ class OnboardController:
         if frame_id == FrameId.MOTOR_STATUS:
             s.wheels = np.array([sig["SpeedFL"], sig["SpeedFR"], sig["SpeedRL"], sig["SpeedRR"]])
             s.wheels_k = k
-            self._new.add("wheels")
+            self._fuse("wheels")
         elif frame_id == FrameId.COMPASS:
             s.heading, s.heading_k = wrap(float(sig["Heading"])), k
-            self._new.add("heading")
+            self._fuse("heading")
         elif frame_id == FrameId.GPS_POSITION:
             if int(sig["Fix"]) == 1:
                 s.gps, s.gps_k = (float(sig["PosX"]), float(sig["PosY"])), k
                 self._new.add("gps")
+                self._fuse("gps")
         elif frame_id == FrameId.GPS_ALTITUDE:
             s.altitude = float(sig["Altitude"])
             self._new.add("altitude")
@@ -220,10 +232,9 @@ class OnboardController:
     def cycle(self, k: int, freshness: int | None = None) -> CycleOutput:
         """Run cycle k (answering SYNC(k)); returns the frames to send and the telemetry."""
         s = self.sensors
-        period = self.config.period_s
-        dt = period if self._last_k is None else max(k - self._last_k, 1) * period
+        gap = 1 if self._last_k is None else max(k - self._last_k, 1)
         self._last_k = k
-        self._estimate(dt)
+        self._estimate(gap)
         out: list[tuple[int, bytes]] = []
         if k % self._heartbeat_every == 0:
             hb = heartbeat_id(NodeId.CONTROLLER)
@@ -236,25 +247,38 @@ class OnboardController:
         # this cycle can interleave with the next one on the bus
         fresh = k if freshness is None else freshness  # the SYNC cycle this command answers
         out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, fresh)))
-        return CycleOutput(out, self._telemetry(k, mode, left, right))
+        return CycleOutput(out, lambda: self._telemetry(k, mode, left, right))
 
-    def _estimate(self, dt: float) -> None:
+    def _fuse(self, kind: str) -> None:
+        """Fuse a measurement as it arrives: a lockstep SYNC then finds the estimate ready, and
+        only the decision and the command stand between SYNC and the answer."""
         s, est = self.sensors, self.estimator
-        new, self._new = self._new, set()
         if not est.initialised:
             if s.gps is not None and s.heading is not None:
                 est.reset(s.gps[0], s.gps[1], s.heading, position_sigma=0.1, heading_sigma=0.05)
-            else:
-                return
-        else:
-            est.predict(dt)
-            if "wheels" in new and s.wheels is not None:
-                est.update_odometry(s.wheels)
-            if "heading" in new and s.heading is not None:
-                est.update_compass(s.heading)
-            if "gps" in new and s.gps is not None:
-                est.update_gps(*s.gps)
-        if "gps" in new and s.gps is not None:
+                self._predicted = True
+            return
+        if not self._predicted:  # the first measurement of a new cycle: move the state to it
+            est.predict(self.config.period_s)
+            self._predicted = True
+        if kind == "wheels" and s.wheels is not None:
+            est.update_odometry(s.wheels)
+        elif kind == "heading" and s.heading is not None:
+            est.update_compass(s.heading)
+        elif kind == "gps" and s.gps is not None:
+            est.update_gps(*s.gps)
+
+    def _estimate(self, gap: int) -> None:
+        """End of the cycle's estimation: predict if no measurement came (``gap`` cycles since the
+        last cycle), then the slope and the energy ledger on a new fix."""
+        s, est = self.sensors, self.estimator
+        new, self._new = self._new, set()
+        if est.initialised:
+            missed = gap - 1 if self._predicted else gap
+            if missed > 0:
+                est.predict(missed * self.config.period_s)
+        self._predicted = False
+        if "gps" in new and s.gps is not None and est.initialised:
             z = s.altitude if s.altitude is not None else 0.0
             self.slope.update(s.gps[0], s.gps[1], z)  # as in training: raw fixes
             self._z = z if self._z is None else self._z + ALTITUDE_SMOOTHING * (z - self._z)

@@ -316,8 +316,12 @@ def report(exp: Experiment) -> dict[str, Any]:
             ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),
         ):
             lines.append(_md([label, "-", f"{e:.2f}", f"{length:.2f}", "-", "-", "-", "-"]))
-        _fig5(exp, w, cells)
-        _fig6(exp, w)
+        if rows:  # no figures for a world whose cells have not run
+            _fig5(exp, w, cells)
+            _fig6(exp, w)
+        else:
+            lines.append("")
+            lines.append(f"No cells of the {w} world have run yet.")
     exp.out.mkdir(parents=True, exist_ok=True)
     (exp.out / "tables.md").write_text("\n".join(lines) + "\n")
     (exp.out / "tables.json").write_text(json.dumps(tables, indent=2))

@@ -203,3 +203,13 @@ def test_altitude_noise_does_not_read_as_climbing():
         rover.step(0.5)
     assert c.path_length > 4.0
     assert c.energy / c.path_length < 0.3  # u/m on level ground (raw fixes over 0.2 m: 1.6)
+
+
+def test_a_faster_loop_still_decides_every_decision_period():
+    policy = FixedPolicy(0)
+    c = OnboardController(policy, DEVELOPMENT_KEY, LoopConfig(goal=GOAL, period_s=0.005))  # 200 Hz
+    rover = Rover(c)
+    for _ in range(200):  # 1 s; the fake rover's frames come every cycle, which is only faster
+        rover.step(0.3)
+    assert c.status is Status.DRIVING
+    assert c.counters.decisions == pytest.approx(10, abs=1)  # 0.1 s decisions, as at 50 Hz

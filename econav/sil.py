@@ -64,6 +64,8 @@ class Faults:
     """Probability the hub flips a bit in a frame [-]."""
     gps_outage: tuple[float, float] | None = None
     """(t0, t1) [s] without GPS frames."""
+    driver_outage: tuple[float, float] | None = None
+    """(t0, t1) [s of sim time]: the motor driver is dead, then restarts from boot."""
     compass_noise_scale: float = 1.0
     """Compass noise multiplier [-]."""
     rogue: bool = False
@@ -95,6 +97,8 @@ class Expect:
     """Driver counters of rejected commands at least these (e.g. {"mac": 50})."""
     stop_within_s: float | None = None
     """After the last command on the bus, every wheel below 0.3 rad/s within this [s of sim time]."""
+    stops: list[str] = field(default_factory=list)
+    """Stop reasons the controller must have reported (e.g. "motor driver heartbeat lost")."""
     max_overruns: int | None = None
     """The controller's loop overruns at most this many."""
     max_command_latency_p99_ms: float | None = None
@@ -145,7 +149,7 @@ def load_scenario(path: str | Path) -> Scenario:
         unknown = set(table) - {f.name for f in fields(cls)}
         if unknown:
             raise ScenarioError(f"{path}: unknown [{name}] settings: {', '.join(sorted(unknown))}")
-        for k in ("gps_outage", "delay_bursts"):
+        for k in ("gps_outage", "delay_bursts", "driver_outage"):
             if k in table:
                 table[k] = tuple(table[k])
         parts[name] = cls(**table)
@@ -378,6 +382,8 @@ def run_scenario(
         sim_args += ["--lockstep-timeout", str(scn.lockstep_timeout_s)]
         if f.gps_outage:
             sim_args += ["--gps-outage", str(f.gps_outage[0]), str(f.gps_outage[1])]
+        if f.driver_outage:
+            sim_args += ["--driver-outage", str(f.driver_outage[0]), str(f.driver_outage[1])]
         if f.compass_noise_scale != 1.0:
             sim_args += ["--compass-noise-scale", str(f.compass_noise_scale)]
         sim = procs.start("sim", sim_args)
@@ -629,6 +635,9 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             counts.get(k, 0) >= least,
             f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
         )
+    for reason in expect.stops:
+        seen = (s.get("controller_stops") or {}).get(reason, 0)
+        add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")
     loop = s.get("loop") or {}
     if expect.max_overruns is not None:
         n = loop.get("overruns")

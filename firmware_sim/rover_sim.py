@@ -40,6 +40,7 @@ from protocol.codec import (
     FrameId,
     NmtState,
     NodeId,
+    WheelCommandReceiver,
     decode,
     frame_length,
     heartbeat_id,
@@ -91,6 +92,7 @@ class RoverSim:
         wall_clock: Callable[[], float] = time.monotonic,
         on_truth: Callable[[int, RoverTruth], None] | None = None,
         gps_outage: tuple[float, float] | None = None,
+        driver_outage: tuple[float, float] | None = None,
     ) -> None:
         self.bus = bus
         self.world = world
@@ -100,6 +102,11 @@ class RoverSim:
         self.on_truth = on_truth
         self.gps_outage = gps_outage
         """(t0, t1) [s] of cycle time in which the GPS node sends nothing (a fault scenario)."""
+        self.driver_outage = driver_outage
+        """(t0, t1) [s]: the motor-driver node is dead (sends nothing, hears nothing, motors braked
+        by their shorted windings) and powers up again at t1 from boot, as a killed and restarted
+        driver would."""
+        self._driver_was_dead = False
         """Called with (k, truth) at the start of every cycle: the ground truth for SIL reports."""
         self.plant = RoverPlant(world)
         self.plant.step(24)  # settle on the ground
@@ -128,10 +135,19 @@ class RoverSim:
         truth = self.plant.truth()  # one read serves the sensor frames and the driver: no physics between
         if self.on_truth is not None:
             self.on_truth(self.k, truth)
+        dead = self.driver_dead
+        if self._driver_was_dead and not dead:
+            self._restart_driver()
+        self._driver_was_dead = dead
         self._publish(truth)
         self._receive()
-        setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
-        self.plant.command(setpoints, torque)
+        if dead:
+            # fail-safe: a driver without power shorts the motor windings (dynamic braking);
+            # coasting instead let the rover roll down a dune at 1.6 m/s in the restart scenario
+            self.plant.command(np.zeros(4))
+        else:
+            setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
+            self.plant.command(setpoints, torque)
         steps = math.floor((self.k + 1) * PHYSICS_HZ * CONTROL_DT + 1e-9) - math.floor(
             self.k * PHYSICS_HZ * CONTROL_DT + 1e-9
         )
@@ -183,17 +199,34 @@ class RoverSim:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         self.counters.frames_sent += 1
 
+    @property
+    def driver_dead(self) -> bool:
+        o = self.driver_outage
+        return o is not None and o[0] <= self.t < o[1]
+
+    def _restart_driver(self) -> None:
+        """Power-on of a restarted driver: boot state, a fresh command gate (its RAM is gone; the
+        rejection counts carry over like the NVRAM statistics), a boot-up heartbeat."""
+        counts = dict(self.driver.gate.counts)
+        self.driver.reset(self.t)
+        self.driver.gate = WheelCommandReceiver(self.driver.key)
+        self.driver.gate.counts.update(counts)
+        self._send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(NmtState.BOOT_UP)})
+        log.warning("motor driver restarted at cycle %d", self.k)
+
     def _publish(self, truth: RoverTruth) -> None:
         k, d = self.k, self.driver
         if not self._sent_boot:
             for node in (NodeId.SIM, NodeId.DRIVER, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
                 self._send(heartbeat_id(node), {"NmtState": int(NmtState.BOOT_UP)})
             self._sent_boot = True
+        dead = self.driver_dead
         enc = np.clip(self.sensors.encoders(truth), -20.48, 20.47)
-        self._send(
-            FrameId.MOTOR_STATUS,
-            {"SpeedFL": enc[0], "SpeedFR": enc[1], "SpeedRL": enc[2], "SpeedRR": enc[3]},
-        )
+        if not dead:  # the encoders are read by the driver
+            self._send(
+                FrameId.MOTOR_STATUS,
+                {"SpeedFL": enc[0], "SpeedFR": enc[1], "SpeedRL": enc[2], "SpeedRR": enc[3]},
+            )
         heading = self.sensors.compass(truth) % (2 * math.pi)
         self._send(FrameId.COMPASS, {"Heading": min(heading, 6.2831)})
         ranges = self.sensors.ranges()
@@ -206,20 +239,21 @@ class RoverSim:
             fix = self.sensors.gps(truth)
             self._send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": fix.x, "PosY": fix.y})
             self._send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": fix.z})
-        if d.changed or k % DRIVER_STATE_EVERY == 0:
+        if not dead and (d.changed or k % DRIVER_STATE_EVERY == 0):
             self._send(FrameId.DRIVER_STATE, d.state_signals(self.t))
             d.changed = False
-        if k % DRIVER_HEARTBEAT_EVERY == 0:
+        if not dead and k % DRIVER_HEARTBEAT_EVERY == 0:
             self._send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(d.nmt)})
         if k % SLOW_EVERY == 0:
-            self._send(FrameId.DRIVER_DIAG, d.diag_signals())
+            if not dead:
+                self._send(FrameId.DRIVER_DIAG, d.diag_signals())
             for node in (NodeId.SIM, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
                 self._send(heartbeat_id(node), {"NmtState": int(NmtState.OPERATIONAL)})
         self._send(FrameId.SYNC, {"SyncCounter": k % 256, "Cycle": k})
 
     # ---- bus input -------------------------------------------------------------------------
     def _receive(self) -> None:
-        if not self.lockstep:
+        if not self.lockstep or self.driver_dead:  # a dead driver accepts nothing: do not wait
             while (msg := self.bus.recv(0.0)) is not None:
                 self._handle(msg)
             self._check_controller()
@@ -253,6 +287,8 @@ class RoverSim:
             return None
         fid = msg.arbitration_id
         data = bytes(msg.data)
+        if fid in (FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND) and self.driver_dead:
+            return None  # nobody listens
         if fid == FrameId.WHEEL_COMMAND:
             return self.driver.on_wheel_command(data, self.t, self.k)  # the driver counts verdicts
         if fid == FrameId.NMT_COMMAND:

@@ -52,6 +52,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--gps-outage", nargs=2, type=float, metavar=("T0", "T1"), help="no GPS frames from T0 to T1 s"
     )
     p.add_argument("--compass-noise-scale", type=float, default=1.0, metavar="X", help="compass noise x X")
+    p.add_argument(
+        "--driver-outage",
+        nargs=2,
+        type=float,
+        metavar=("T0", "T1"),
+        help="motor driver dead from T0, restarts at T1 s",
+    )
     add_can_arguments(p)
 
 
@@ -117,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--compass-noise-scale must be >= 0, got {args.compass_noise_scale}")
     if args.gps_outage is not None and not 0 <= args.gps_outage[0] < args.gps_outage[1]:
         raise CommandError(f"--gps-outage needs 0 <= T0 < T1, got {args.gps_outage}")
+    if args.driver_outage is not None and not 0 <= args.driver_outage[0] < args.driver_outage[1]:
+        raise CommandError(f"--driver-outage needs 0 <= T0 < T1, got {args.driver_outage}")
     noise = SensorNoise()
     noise = replace(noise, compass=noise.compass * args.compass_noise_scale)
     bus = open_bus(args)
@@ -131,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         on_truth=on_truth,
         noise=noise,
         gps_outage=tuple(args.gps_outage) if args.gps_outage else None,
+        driver_outage=tuple(args.driver_outage) if args.driver_outage else None,
     )
     wall = sim.wall_clock()
     try:

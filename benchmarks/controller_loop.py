@@ -22,7 +22,6 @@ import argparse
 import math
 import multiprocessing as mp
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -105,6 +104,7 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
     from controller.loop import LoopConfig, OnboardController
     from controller.policy import OnnxPolicy
     from controller.runner import ControllerRunner
+    from econav.sil import free_port, wait_port
     from firmware_sim.canhub import RAW_MODE_DELAY_S
     from protocol.secoc import DEVELOPMENT_KEY
 
@@ -139,23 +139,6 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
         hub.terminate()
         hub.wait(10)
     return stats.summary() | {"decisions": controller.counters.decisions}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_port(port: int, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            return
-        except OSError:
-            time.sleep(0.05)
-    raise TimeoutError(f"no hub on 127.0.0.1:{port}")
 
 
 def sync_latency(log: Path) -> None:

@@ -68,6 +68,13 @@ ALTITUDE_SMOOTHING = 0.1
 steady climb only delays the altitude, which leaves the climb's height intact."""
 
 
+INPUT_FRAMES = frozenset(
+    {FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE, FrameId.RANGE,
+     FrameId.DRIVER_STATE, heartbeat_id(NodeId.DRIVER)}
+)  # fmt: skip
+"""The frames the controller reads; any other frame is counted and ignored."""
+
+
 class Policy(Protocol):
     """What the loop needs of a policy (controller.policy.OnnxPolicy, or a test double)."""
 
@@ -188,11 +195,7 @@ class OnboardController:
             if status not in USABLE:
                 self._reject(status.value)
                 return
-        handled = {
-            FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE,
-            FrameId.RANGE, FrameId.DRIVER_STATE, heartbeat_id(NodeId.DRIVER),
-        }  # fmt: skip
-        if frame_id not in handled:
+        if frame_id not in INPUT_FRAMES:
             return
         try:
             sig = decode(frame_id, data)

@@ -149,11 +149,12 @@ class ControllerRunner:
             if t1 - t_trigger > self.period:  # the answer came after the next SYNC was due
                 self.stats.overruns += 1
         self.stats.cycles += 1
-        out.telemetry["loop"] = {"compute_s": t1 - t0, "overruns": self.stats.overruns}
-        if self.telemetry is not None:
-            self.telemetry.publish(out.telemetry)
-        if self.on_cycle is not None:
-            self.on_cycle(out)
+        if self.telemetry is not None or self.on_cycle is not None:  # else never built
+            out.telemetry["loop"] = {"compute_s": t1 - t0, "overruns": self.stats.overruns}
+            if self.telemetry is not None:
+                self.telemetry.publish(out.telemetry)
+            if self.on_cycle is not None:
+                self.on_cycle(out)
         if self.stats.cycles % GC_EVERY == 0:
             gc.collect(0)  # the youngest generation only: tens of microseconds
         if self.controller.status in (Status.GOAL, Status.COLLISION):

@@ -166,10 +166,11 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _wait_port(port: int, proc: subprocess.Popen[bytes], timeout: float = 20.0) -> None:
+def wait_port(port: int, proc: subprocess.Popen[bytes] | None = None, timeout: float = 20.0) -> None:
+    """Until something listens on 127.0.0.1:port; RuntimeError if ``proc`` exits first."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if proc.poll() is not None:
+        if proc is not None and proc.poll() is not None:
             raise RuntimeError(f"{proc.args[3]} exited early (rc {proc.returncode})")
         with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
             return
@@ -358,7 +359,7 @@ def run_scenario(
             hub_args += ["--delay-bursts", str(f.delay_bursts[0]), str(f.delay_bursts[1])]
         if f.drop or f.corrupt:
             hub_args += ["--seed", str(scn.noise_seed)]
-        _wait_port(can_port, procs.start("bus", hub_args))
+        wait_port(can_port, procs.start("bus", hub_args))
         can_args = ["--can-interface", "socketcand", "--can-host", "127.0.0.1", "--can-port", str(can_port)]
         can_args += ["--can-channel", "vcan0"]
         ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
@@ -553,7 +554,8 @@ def _segment_energies(points: np.ndarray) -> np.ndarray:
     return segment_energies(points).energy
 
 
-def _frames(log: Path) -> list[tuple[int, bytes]]:
+def read_frames(log: Path) -> list[tuple[int, bytes]]:
+    """(CAN id, payload) of every frame in a python-can .log, in order (host timestamps dropped)."""
     frames = []
     for line in log.read_text().splitlines() if log.exists() else []:
         parts = line.split()
@@ -563,12 +565,12 @@ def _frames(log: Path) -> list[tuple[int, bytes]]:
     return frames
 
 
-def _max_commanded(log: Path) -> float:
-    """The largest |LeftSpeed| or |RightSpeed| of any wheel command in the log [rad/s]."""
+def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
+    """The largest |LeftSpeed| or |RightSpeed| of any wheel command among ``frames`` [rad/s]."""
     from protocol.codec import DecodeError, FrameId, decode
 
     best = 0.0
-    for fid, data in _frames(log):
+    for fid, data in frames:
         if fid == FrameId.WHEEL_COMMAND:
             try:
                 sig = decode(fid, data)
@@ -578,12 +580,11 @@ def _max_commanded(log: Path) -> float:
     return best
 
 
-def _watchdog_trip_cycles(log: Path) -> int | None:
+def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:
     """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
     FaultWatchdog after it (None: not raised)."""
     from protocol.codec import FrameId, decode
 
-    frames = _frames(log)
     last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
     if last is None:
         return None
@@ -597,6 +598,7 @@ def _watchdog_trip_cycles(log: Path) -> int | None:
 
 
 def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
+    frames = read_frames(out_dir / "can.log")
     """scn.expect against the summary: a list of {name, ok, detail}."""
     out = []
 
@@ -616,7 +618,7 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
             f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
         )
-    commanded = _max_commanded(out_dir / "can.log")
+    commanded = _max_commanded(frames)
     add(
         "speed_limit",
         commanded <= expect.max_commanded_speed + 0.005,
@@ -652,7 +654,7 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
             f"(limit {expect.max_command_latency_p99_ms} ms)")  # fmt: skip
     if expect.watchdog_within_s is not None:
-        cycles = _watchdog_trip_cycles(out_dir / "can.log")
+        cycles = _watchdog_trip_cycles(frames)
         t = None if cycles is None else cycles * CONTROL_DT
         add("watchdog_trip", t is not None and t <= expect.watchdog_within_s,
             f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last command "

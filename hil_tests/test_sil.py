@@ -3,12 +3,11 @@ separate processes with the shipped policy and must meet its [expect] table; two
 of one scenario put the same frames on the bus in the same order."""
 
 import hashlib
-import re
 from pathlib import Path
 
 import pytest
 
-from econav.sil import load_scenario, run_scenario
+from econav.sil import load_scenario, read_frames, run_scenario
 
 SCENARIOS = sorted((Path(__file__).parent / "scenarios").glob("*.toml"))
 
@@ -27,12 +26,9 @@ def test_scenario(path, tmp_path):
     assert summary["interrupted"] is False
 
 
-LINE = re.compile(r"^\(\d+\.\d+\) (\S+) ([0-9A-F]+)#([0-9A-F]*)")
-
-
 def traffic(log: Path) -> list[str]:
     """The frames of a python-can .log without host timestamps, through the controller's last command."""
-    frames = [f"{m[2]}#{m[3]}" for line in log.read_text().splitlines() if (m := LINE.match(line))]
+    frames = [f"{fid:03X}#{data.hex().upper()}" for fid, data in read_frames(log)]
     last = max(i for i, f in enumerate(frames) if f.startswith("100#"))
     return frames[: last + 1]
 

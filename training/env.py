@@ -195,6 +195,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._energy_total = 0.0
         self._path_length = 0.0
         self._position = self.plant.truth().position
+        self._phi = self._potential(self._position)
         self._take_fix()
         obs, _ = self._observe()
         return obs, self._info(0.0, "running", {})
@@ -209,7 +210,6 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self.plant.step(PHYSICS_STEPS_PER_DECISION)
         self._steps += 1
         truth = self.plant.truth()
-        previous_position = self._position
         previous_goal_dist = math.hypot(self.goal[0] - self._position[0], self.goal[1] - self._position[1])
         previous_path_length = self._path_length
         energy = segment_energy(self._position, truth.position)
@@ -234,6 +234,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             outcome = "timeout"
         else:
             outcome = "running"
+        phi = self._potential(truth.position)
         terms = reward_terms(
             self.reward_config,
             energy=energy,
@@ -248,10 +249,11 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             failed=outcome in ("collision", "tipped", "out_of_bounds"),
             previous_goal_dist=previous_goal_dist,
             previous_path_length=previous_path_length,
-            potential=self._potential(truth.position),
-            previous_potential=self._potential(previous_position),
+            potential=phi,
+            previous_potential=self._phi,
         )
         self._prev_action = a
+        self._phi = phi
         terminated = outcome not in ("running", "timeout")
         truncated = outcome == "timeout"
         return obs, float(sum(terms.values())), terminated, truncated, self._info(energy, outcome, terms)

@@ -147,7 +147,7 @@ def load_experiment(path: str | Path, root: str | Path = "results", base: str | 
 
 def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any]:
     """Train and evaluate one cell (resuming a started one); returns its eval.json content."""
-    from training.env import EconavEnv, EnvConfig
+    from training.env import EnvConfig
     from training.evaluate import evaluate
 
     d = exp.cell_dir(world, algo, seed)
@@ -185,7 +185,6 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
     }
     report["path"] = path
     done.write_text(json.dumps(report, indent=2))
-    del EconavEnv
     return report
 
 

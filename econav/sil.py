@@ -598,12 +598,15 @@ def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:
 
 
 def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
+    """scn.expect against the summary: a list of {name, ok, detail, timing}. ``timing`` marks the
+    checks of wall-clock performance (loop overruns, SYNC-to-command latency): ``econav sil``
+    enforces them like any other, the pytest suite reports them without failing on a noisy
+    machine (performance targets are for benchmarks, not unit tests)."""
     frames = read_frames(out_dir / "can.log")
-    """scn.expect against the summary: a list of {name, ok, detail}."""
     out = []
 
-    def add(name: str, ok: bool, detail: str) -> None:
-        out.append({"name": name, "ok": bool(ok), "detail": detail})
+    def add(name: str, ok: bool, detail: str, timing: bool = False) -> None:
+        out.append({"name": name, "ok": bool(ok), "detail": detail, "timing": timing})
 
     if expect.outcome is not None:
         allowed = [expect.outcome] if isinstance(expect.outcome, str) else list(expect.outcome)
@@ -647,12 +650,13 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             "overruns",
             n is not None and n <= expect.max_overruns,
             f"{n} loop overruns (limit {expect.max_overruns})",
+            timing=True,
         )
     if expect.max_command_latency_p99_ms is not None:
         p99 = (loop.get("sync_to_command") or {}).get("p99_ms")
         add("command_latency", p99 is not None and p99 <= expect.max_command_latency_p99_ms,
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
-            f"(limit {expect.max_command_latency_p99_ms} ms)")  # fmt: skip
+            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=True)  # fmt: skip
     if expect.watchdog_within_s is not None:
         cycles = _watchdog_trip_cycles(frames)
         t = None if cycles is None else cycles * CONTROL_DT

@@ -121,3 +121,30 @@ def test_a_run_can_be_extended(tmp_path):
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == sorted(steps) and steps[-1] == 450
     assert policy_from_checkpoint(tmp_path / "checkpoint.pt")[0].total_steps == 450
+
+
+def test_in_training_evaluation_keeps_the_best_network(tmp_path):
+    cfg = DQNConfig(algo="dqn", **{**FAST, "total_steps": 700, "eval_every": 200, "eval_episodes": 2,
+                                   "env": {"t_max": 40}})  # fmt: skip
+    train(cfg, tmp_path, progress=False)
+    with (tmp_path / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 3 and all(r["episodes"] == "2" for r in rows)
+    assert [int(r["step"]) for r in rows] == sorted(int(r["step"]) for r in rows)
+    assert rows[0]["best"] == "1"  # the first evaluation is the best so far
+    best_cfg, net = policy_from_checkpoint(tmp_path / "best.pt")
+    assert best_cfg == cfg and isinstance(net, MlpQNetwork)
+    last_best = max(int(r["step"]) for r in rows if r["best"] == "1")
+    assert torch.load(tmp_path / "best.pt", weights_only=False)["step"] == last_best
+    with pytest.raises(ValueError, match="eval_every"):
+        DQNConfig(eval_every=-1)
+
+
+def test_a_resumed_run_with_evaluations_equals_an_uninterrupted_one(tmp_path):
+    cfg = DQNConfig(algo="dqn", **{**FAST, "total_steps": 600, "eval_every": 150, "eval_episodes": 1,
+                                   "checkpoint_every": 100, "env": {"t_max": 40}})  # fmt: skip
+    train(cfg, tmp_path / "straight", progress=False)
+    train(cfg, tmp_path / "resumed", progress=False, stop_after=300)
+    train(cfg, tmp_path / "resumed", progress=False)
+    for name in ("eval.csv", "metrics.csv"):
+        assert (tmp_path / "straight" / name).read_text() == (tmp_path / "resumed" / name).read_text()

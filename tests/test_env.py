@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import training
 from firmware_sim.world import Obstacle, World
 from training.env import EconavEnv, EnvConfig
+from training.reward import RewardConfig
 
 
 def flat_world(obstacles=(), start=(-5.0, 0.0), goal=(5.0, 0.0)):
@@ -208,6 +209,30 @@ def test_route_starts_lie_on_the_oracle_route_heading_along_it():
     env.close()
     with pytest.raises(ValueError, match="must be <= 1"):
         EnvConfig(random_start_prob=0.6, route_start_prob=0.6)
+
+
+def test_route_starts_can_follow_the_shaping_fields_route():
+    from training.oracle import cost_to_go, plan
+
+    reward = RewardConfig(progress_weight=40.0, progress_potential="oracle", oracle_length_cost=0.5,
+                          oracle_clearance_m=0.6, oracle_clearance_cost=4.0)  # fmt: skip
+    env = EconavEnv(
+        "forest", config=EnvConfig(route_start_prob=1.0, route_start_route="shaping"), reward=reward
+    )
+    shaping = cost_to_go(env.world, 0.5, clearance_m=0.6, clearance_cost=4.0).route(env.world.start)
+    energy = plan(env.world).min_energy.points[:, :2]
+    off_energy_route = 0
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        x, y, _ = info["position"]
+        assert np.min(np.hypot(shaping[:, 0] - x, shaping[:, 1] - y)) < 0.35
+        off_energy_route += np.min(np.hypot(energy[:, 0] - x, energy[:, 1] - y)) > 0.5
+    env.close()
+    assert off_energy_route >= 1  # the two routes part on the forest (the energy route detours north)
+    with pytest.raises(ValueError, match="route_start_route"):
+        EnvConfig(route_start_route="scenic")
+    with pytest.raises(ValueError, match="needs progress_potential"):
+        EconavEnv("desert", config=EnvConfig(route_start_prob=0.5, route_start_route="shaping"))
 
 
 def test_evaluation_always_starts_at_the_default_start():

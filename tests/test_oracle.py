@@ -124,3 +124,27 @@ def test_cost_to_go_is_zero_at_the_goal_and_bounded_by_the_routes():
     # cells with no route (obstacles) rise above their drivable neighbours
     blocked = world.obstacle_mask(inflate=0.5)
     assert field.values[blocked].mean() > field.values[~blocked].min()
+
+
+def test_cost_to_go_route_follows_its_own_costs_and_a_clearance_price_widens_the_berth():
+    from training.oracle import cost_to_go
+
+    # a post just below the straight line: the plain field's route grazes its grown edge, a
+    # clearance price pushes the route further away at the cost of a longer detour
+    w = grid_world(np.zeros((41, 61)), [Obstacle(3.0, 1.9, 0.2, 1.0)], start=(0.5, 2.0), goal=(5.5, 2.0))
+    plain = cost_to_go(w, length_cost=1.0)
+    wide = cost_to_go(w, length_cost=1.0, clearance_m=0.6, clearance_cost=4.0)
+    berth = {}
+    for name, f in (("plain", plain), ("wide", wide)):
+        pts = f.route(w.start)
+        assert np.allclose(pts[0], w.start) and np.allclose(pts[-1], w.goal)
+        steps = np.hypot(*np.diff(pts, axis=0).T)
+        assert steps.max() <= 0.1 * math.sqrt(5) + 1e-9  # 16-neighbourhood (knight moves)
+        # the field falls along its own route: each node's cost to go exceeds the next one's
+        vals = [f.at(*p) for p in pts]
+        assert np.all(np.diff(vals) < 0)
+        berth[name] = np.hypot(pts[:, 0] - 3.0, pts[:, 1] - 1.9).min()
+    assert berth["plain"] < 0.2 + 0.35 + 0.15
+    assert berth["wide"] > berth["plain"] + 0.2
+    with pytest.raises(ValueError, match="clearance"):
+        cost_to_go(w, clearance_m=-1.0)

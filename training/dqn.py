@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -53,7 +54,12 @@ ALGOS: dict[str, dict[str, bool]] = {
     "ad-dueling": {"double": True, "dueling": True, "attention": True, "prioritized": True},
 }
 CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"
 METRICS = "metrics.csv"
+EVALS = "eval.csv"
+EVAL_COLUMNS = ("step", "episodes", "success_rate", "collision_rate", "energy_mean", "energy_ratio", "best")
+EVAL_SEED = 1_000_000
+"""First reset seed of the in-training evaluations (``econav evaluate`` starts at 0)."""
 METRIC_COLUMNS = (
     "episode", "step", "return", "length", "outcome", "energy", "path_length", "success_rate_100", "epsilon",
 )  # fmt: skip
@@ -113,6 +119,14 @@ class DQNConfig:
     max_grad_norm: float = 10.0
     checkpoint_every: int = 10_000
     """Steps between checkpoints (taken at the next episode end)."""
+    eval_every: int = 0
+    """Steps between greedy evaluations (taken at the next episode end; 0 = none): eval_episodes
+    episodes from the default start (:func:`training.evaluate.evaluate`, reset seeds from
+    EVAL_SEED, disjoint from ``econav evaluate``'s), one row of eval.csv each, and the network
+    with the best success rate so far (ties: the lower mean energy) kept as best.pt. DQN's greedy
+    policy swings between updates; SB3's EvalCallback keeps the best model the same way."""
+    eval_episodes: int = 20
+    """Episodes per greedy evaluation."""
     env: dict[str, Any] = field(default_factory=dict)
     """Overrides of :class:`training.env.EnvConfig` fields."""
     reward: dict[str, Any] = field(default_factory=dict)
@@ -129,9 +143,14 @@ class DQNConfig:
             "target_update",
             "checkpoint_every",
             "n_step",
+            "eval_episodes",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0 (0 = no evaluation), got {self.eval_every}")
+        if self.eval_every and self.world_seed is not None:
+            raise ValueError("eval_every evaluates on the kind's default world; it needs world_seed None")
         if not self.reward_scale > 0:
             raise ValueError(f"reward_scale must be > 0, got {self.reward_scale}")
         if not 0 < self.gamma <= 1:
@@ -178,6 +197,10 @@ class TrainState:
     updates: int = 0
     wall_s: float = 0.0
     recent: deque[dict[str, float]] = field(default_factory=lambda: deque(maxlen=100))
+    last_eval: int = 0
+    """Step of the last greedy evaluation."""
+    best: tuple[float, float] | None = None
+    """(success rate, -mean energy) of best.pt, None before the first evaluation."""
 
 
 def td_loss(
@@ -233,6 +256,7 @@ def train(
     if resumed:
         state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
         _truncate_metrics(out / METRICS, state.episode)  # drop episodes logged after the checkpoint
+        _truncate_evals(out / EVALS, state.step)
     env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env), reward=RewardConfig(**cfg.reward))
     # no checkpoint: a fresh run (rows of a run that died before its first checkpoint go)
     metrics_path = out / METRICS
@@ -286,6 +310,8 @@ def train(
             bar.set_postfix(
                 ret=f"{ep_return:.0f}", success=f"{success:.0%}", energy=f"{info['energy_total']:.1f}"
             )
+            if cfg.eval_every and state.step - state.last_eval >= cfg.eval_every:
+                _evaluate_greedy(cfg, online, state, out)
             stopping = stop_after is not None and state.step >= stop_after
             if state.step - last_ckpt >= cfg.checkpoint_every or state.step >= cfg.total_steps or stopping:
                 state.wall_s = time.monotonic() - start_wall
@@ -309,6 +335,47 @@ def train(
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: Path) -> None:
+    """One in-training evaluation (DQNConfig.eval_every): a row of eval.csv, best.pt if better."""
+    from training.evaluate import evaluate
+
+    online.eval()
+    try:
+        r = evaluate(lambda obs: greedy_action(online, obs), cfg.world, cfg.eval_episodes, EVAL_SEED,
+                     EnvConfig(**cfg.env))  # fmt: skip
+    finally:
+        online.train()
+    score = (r.success_rate, -r.energy_mean if r.success_rate > 0 else -math.inf)
+    better = state.best is None or score > state.best
+    if better:
+        state.best = score
+        payload = {"config": cfg.to_dict(), "online": online.state_dict(), "step": state.step,
+                   "eval": {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
+                            "energy_mean": r.energy_mean}}  # fmt: skip
+        tmp = out / (BEST + ".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(out / BEST)
+    state.last_eval = state.step
+    path = out / EVALS
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(EVAL_COLUMNS)
+        w.writerow([state.step, r.episodes, f"{r.success_rate:.3f}", f"{r.collision_rate:.3f}",
+                    f"{r.energy_mean:.4f}", f"{r.energy_ratio:.4f}", int(better)])  # fmt: skip
+
+
+def _truncate_evals(path: Path, step: int) -> None:
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    kept = [list(EVAL_COLUMNS), *(r for r in rows[1:] if r and int(r[0]) <= step)]
+    with path.open("w", newline="") as f:
+        csv.writer(f).writerows(kept)
 
 
 def _truncate_metrics(path: Path, episodes: int) -> None:
@@ -362,6 +429,8 @@ def _save(
             "updates": state.updates,
             "wall_s": state.wall_s,
             "recent": list(state.recent),
+            "last_eval": state.last_eval,
+            "best": state.best,
         },
         "torch_rng": torch.get_rng_state(),
     }
@@ -401,7 +470,8 @@ def _restore(
     path: Path, cfg: DQNConfig, online: nn.Module, target: nn.Module, optimizer: Any, buffer: ReplayBuffer
 ) -> TrainState:
     payload = load_checkpoint(path)
-    diff = sorted(k for k in cfg.to_dict() if payload["config"].get(k) != cfg.to_dict()[k])
+    defaults = DQNConfig().to_dict()  # a field added since the checkpoint was written: its default
+    diff = sorted(k for k in cfg.to_dict() if payload["config"].get(k, defaults[k]) != cfg.to_dict()[k])
     if diff == ["total_steps"] and cfg.total_steps >= payload["state"]["step"]:
         pass  # extending (or shortening to no less than done) a run: the schedules follow the new length
     elif diff:
@@ -424,6 +494,7 @@ def _restore(
     s = payload["state"]
     state = TrainState(s["step"], s["episode"], s["updates"], s["wall_s"])
     state.recent.extend(s["recent"])
+    state.last_eval, state.best = s.get("last_eval", 0), s.get("best")
     return state
 
 

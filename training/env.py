@@ -105,7 +105,17 @@ class EnvConfig:
     that start at a uniformly drawn point of the oracle's minimum-energy route (jittered by up to
     0.2 m) heading along the route (+-0.3 rad). Drawn after random_start_prob's share."""
 
+    route_start_route: str = "min_energy"
+    """The route route_start_prob starts along: "min_energy" (the oracle's minimum-energy route) or
+    "shaping" (the cheapest route under the oracle progress potential's own edge costs, its
+    length and clearance prices included; needs progress_potential = "oracle"), so that the starts
+    and the shaping lead the same way."""
+
     def __post_init__(self) -> None:
+        if self.route_start_route not in ("min_energy", "shaping"):
+            raise ValueError(
+                f"route_start_route must be 'min_energy' or 'shaping', got {self.route_start_route!r}"
+            )
         for name in ("random_start_prob", "route_start_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -159,7 +169,21 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         if self.reward_config.progress_weight and self.reward_config.progress_potential == "oracle":
             from training.oracle import cost_to_go
 
-            self._cost_to_go = cost_to_go(self.world, self.reward_config.oracle_length_cost)
+            rc = self.reward_config
+            self._cost_to_go = cost_to_go(
+                self.world,
+                rc.oracle_length_cost,
+                clearance_m=rc.oracle_clearance_m,
+                clearance_cost=rc.oracle_clearance_cost,
+            )
+        if (
+            self.config.route_start_prob
+            and self.config.route_start_route == "shaping"
+            and self._cost_to_go is None
+        ):
+            raise ValueError(
+                'route_start_route "shaping" needs progress_potential "oracle" and a progress_weight'
+            )
 
     # ---- gymnasium API ---------------------------------------------------------------------
     def reset(
@@ -272,7 +296,10 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         if self._route_points is None:
             from training.oracle import plan
 
-            pts = plan(self.world).min_energy.points[:, :2]
+            if self.config.route_start_route == "shaping":
+                pts = self._cost_to_go.route(self.world.start)
+            else:
+                pts = plan(self.world).min_energy.points[:, :2]
             far = np.hypot(pts[:, 0] - self.goal[0], pts[:, 1] - self.goal[1]) >= RANDOM_START_MIN_GOAL_DIST
             self._route_points = pts[far] if far.sum() >= 2 else pts
         return self._route_points

@@ -207,6 +207,25 @@ class CostToGo:
     world: World
     values: NDArray[np.float64]
     """(ny, nx) cost to go [u]."""
+    next_node: NDArray[np.int32] | None = None
+    """(ny * nx,) the next grid node on the cheapest route to the goal (-9999: none)."""
+
+    def route(self, start: tuple[float, float]) -> NDArray[np.float64]:
+        """(N, 2) grid points [m] of the cheapest route from ``start`` to the goal under this field's
+        edge costs. Raises NoRouteError where the start has none."""
+        if self.next_node is None:
+            raise NoRouteError("this field was built without its route tree")
+        w = self.world
+        nx = self.values.shape[1]
+        n = _node(w, start)
+        nodes = [n]
+        while self.next_node[n] >= 0:
+            n = int(self.next_node[n])
+            nodes.append(n)
+        if len(nodes) < 2:
+            raise NoRouteError(f"no route from {start} under this field")
+        idx = np.array(nodes)
+        return np.column_stack([w.x_min + (idx % nx) * w.resolution, w.y_min + (idx // nx) * w.resolution])
 
     def at(self, x: float, y: float) -> float:
         w = self.world
@@ -231,22 +250,37 @@ def cost_to_go(
     fill_slope: float = 1.0,
     rover: RoverParams = PIONEER_3AT,
     params: EcemParams = PAPER,
+    clearance_m: float = 0.0,
+    clearance_cost: float = 0.0,
 ) -> CostToGo:
-    """Dijkstra from the goal over the reversed graph with edge cost E + length_cost * D [u].
+    """Dijkstra from the goal over the reversed graph with edge cost
+    E + length_cost * D + clearance_cost * D * w [u], w = max(0, 1 - c / clearance_m) averaged
+    over the edge's two ends, c = the distance from a grid point to the nearest undrivable one
+    (an obstacle grown by the rover's radius, or a too-steep cell) [m].
 
     ``length_cost`` [u/m] prices distance where ECEM prices none (level ground and descents cost
-    0 in the literal model), so the field slopes towards the goal everywhere.
+    0 in the literal model), so the field slopes towards the goal everywhere. The clearance term
+    [u/m] (off by default) makes the field's valleys run down the middle of gaps between trees
+    instead of grazing them.
     """
     from scipy import ndimage
 
+    if clearance_m < 0 or clearance_cost < 0:
+        raise ValueError("clearance_m and clearance_cost must be >= 0")
     graph = build_graph(world, rover, params)
     g = _node(world, goal or world.goal)
     cost = graph.energy + length_cost * graph.length
+    if clearance_m > 0 and clearance_cost > 0:
+        free = drivable_mask(world, rover)
+        c = ndimage.distance_transform_edt(free).ravel() * world.resolution
+        w = np.clip(1.0 - c / clearance_m, 0.0, 1.0)
+        cost = cost + clearance_cost * graph.length * 0.5 * (w[graph.src] + w[graph.dst])
     reverse = csr_matrix((cost, (graph.dst, graph.src)), shape=(graph.n_nodes, graph.n_nodes))
-    dist = dijkstra(reverse, directed=True, indices=g).reshape(world.heights.shape)
+    dist, pred = dijkstra(reverse, directed=True, indices=g, return_predecessors=True)
+    dist = dist.reshape(world.heights.shape)
     finite = np.isfinite(dist)
     if not finite.any():
         raise NoRouteError("the goal is not drivable")
     gap, (jj, ii) = ndimage.distance_transform_edt(~finite, return_indices=True)
     filled = np.where(finite, dist, dist[jj, ii] + fill_slope * gap * world.resolution)
-    return CostToGo(world, filled)
+    return CostToGo(world, filled, pred.astype(np.int32))  # a predecessor from the goal = the next node

@@ -84,6 +84,12 @@ class RewardConfig:
     :func:`training.oracle.cost_to_go`)."""
     oracle_length_cost: float = 0.1
     """Price of distance in the oracle potential, E + oracle_length_cost * D [u/m]."""
+    oracle_clearance_m: float = 0.0
+    """Clearance the oracle potential asks for around obstacles [m] (0 = none;
+    :func:`training.oracle.cost_to_go`)."""
+    oracle_clearance_cost: float = 0.0
+    """Price of a metre driven right at an obstacle's grown edge in the oracle potential [u/m],
+    falling linearly to 0 at oracle_clearance_m."""
     shaping_gamma: float = 1.0
     """gamma of the shaping term F = gamma * Phi(s') - Phi(s); set it to the agent's discount."""
 

@@ -17,7 +17,10 @@ is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each c
 4. a heartbeat every 0.1 s, NMT START while the driver is pre-operational, and last a signed
    WHEEL_COMMAND answering the cycle (every cycle, so the driver's watchdog stays fed) with the
    action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster);
-5. the ECEM ledger (:mod:`controller.energy`) adds the estimated path's energy.
+5. the ECEM ledger (:mod:`controller.altitude`): each GPS altitude fix, as it arrives, goes to a
+   Kalman smoother of altitude along the distance the estimate has travelled, and the smoothed
+   profile's ECEM energy (:mod:`controller.energy`) is added up with a climb counter that takes
+   altitude noise for no climb.
 
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
 gone the controller resets a fault, re-enables the driver and drives on; each stop is counted
@@ -36,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
-from controller.energy import segment_energy
+from controller.altitude import AltitudeLedger, AltitudeParams
 from controller.estimator import EstimatorParams, PoseEstimator, wrap
 from controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
 from protocol.codec import (
@@ -59,13 +62,6 @@ from protocol.timing import CONTROL_DT, DECISION_DT
 
 HEARTBEAT_S = 0.1
 """Period of the controller's heartbeat [s] (10 Hz)."""
-LEDGER_MIN_STEP_M = 1.0
-"""The energy ledger adds a segment once the estimate moved this far in the plane [m]. ECEM
-charges 0.55 u/m per degree of climb, so GPS altitude noise over short steps reads as climbing:
-with raw 0.03 m altitude noise and 0.2 m steps a level drive read 1.6 u/m."""
-ALTITUDE_SMOOTHING = 0.1
-"""Exponential smoothing factor of the GPS altitude per fix (time constant ~2 s at 5 Hz); a
-steady climb only delays the altitude, which leaves the climb's height intact."""
 
 
 INPUT_FRAMES = frozenset(
@@ -158,7 +154,12 @@ class OnboardController:
     """One rover's onboard logic (see the module docstring)."""
 
     def __init__(
-        self, policy: Policy, key: bytes, config: LoopConfig, estimator: EstimatorParams | None = None
+        self,
+        policy: Policy,
+        key: bytes,
+        config: LoopConfig,
+        estimator: EstimatorParams | None = None,
+        altitude: AltitudeParams | None = None,
     ) -> None:
         self.policy = policy
         self.config = config
@@ -174,10 +175,13 @@ class OnboardController:
         self.action: int | None = None
         self.q_values: NDArray[np.float32] | None = None
         self.observation: NDArray[np.float32] | None = None
+        self.ledger = AltitudeLedger(altitude)
         self.energy = 0.0
+        """ECEM energy of the estimated path so far [u] (the ledger's)."""
         self.path_length = 0.0
-        self._ledger_point: NDArray[np.float64] | None = None
-        self._z: float | None = None
+        """3-D length of the estimated path so far [m]."""
+        self.travelled = 0.0
+        """Planar distance the estimate has travelled: |speed| integrated over the cycles [m]."""
         self._last_k: int | None = None
         self._new: set[str] = set()
         self._predicted = False
@@ -218,6 +222,9 @@ class OnboardController:
         elif frame_id == FrameId.GPS_ALTITUDE:
             s.altitude = float(sig["Altitude"])
             self._new.add("altitude")
+            if self.estimator.initialised:  # after this cycle's GPS position, as the sensor sends them
+                self.ledger.add_fix(self.travelled, s.altitude)
+                self.energy, self.path_length = self.ledger.energy, self.ledger.path_length
         elif frame_id == FrameId.RANGE:
             s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
             s.bumper, s.range_k = bool(sig["Bumper"]), k
@@ -273,29 +280,18 @@ class OnboardController:
 
     def _estimate(self, gap: int) -> None:
         """End of the cycle's estimation: predict if no measurement came (``gap`` cycles since the
-        last cycle), then the slope and the energy ledger on a new fix."""
+        last cycle), the distance travelled, and the slope on a new fix."""
         s, est = self.sensors, self.estimator
         new, self._new = self._new, set()
         if est.initialised:
             missed = gap - 1 if self._predicted else gap
             if missed > 0:
                 est.predict(missed * self.config.period_s)
+            self.travelled += abs(float(est.x[3])) * gap * self.config.period_s
         self._predicted = False
         if "gps" in new and s.gps is not None and est.initialised:
             z = s.altitude if s.altitude is not None else 0.0
             self.slope.update(s.gps[0], s.gps[1], z)  # as in training: raw fixes
-            self._z = z if self._z is None else self._z + ALTITUDE_SMOOTHING * (z - self._z)
-            self._ledger(float(est.x[0]), float(est.x[1]), self._z)
-
-    def _ledger(self, x: float, y: float, z: float) -> None:
-        p = np.array([x, y, z])
-        if self._ledger_point is None:
-            self._ledger_point = p
-            return
-        if math.hypot(*(p[:2] - self._ledger_point[:2])) >= LEDGER_MIN_STEP_M:
-            self.energy += segment_energy(self._ledger_point, p)
-            self.path_length += float(np.linalg.norm(p - self._ledger_point))
-            self._ledger_point = p
 
     def _stale(self, since: int | None, k: int, limit_s: float) -> bool:
         return since is None or (k - since) * self.config.period_s > limit_s

@@ -199,10 +199,21 @@ def test_energy_ledger_charges_a_climb():
 def test_altitude_noise_does_not_read_as_climbing():
     c, _, rover = make()
     rover.z_noise = 0.03  # the GPS's altitude noise (firmware_sim.sensors.SensorNoise.gps_z)
-    for _ in range(500):
+    for _ in range(2000):  # 20 m: one climb counted from noise costs ~1.9 u, so not 5 m
         rover.step(0.5)
-    assert c.path_length > 4.0
-    assert c.energy / c.path_length < 0.3  # u/m on level ground (raw fixes over 0.2 m: 1.6)
+    assert c.path_length > 19.0
+    assert c.travelled == pytest.approx(20.0, rel=0.02)
+    # u/m on level ground (raw fixes over 0.2 m: 1.6; the plant's true level drive: 0.124)
+    assert c.energy / c.path_length < 0.3
+
+
+def test_the_ledger_adds_nothing_at_rest():
+    c, _, rover = make()
+    rover.z_noise = 0.03
+    for _ in range(1500):  # 30 s standing: 150 noisy altitude fixes at one place
+        rover.step(0.0)
+    assert c.travelled < 0.05
+    assert c.energy < 0.05
 
 
 def test_a_faster_loop_still_decides_every_decision_period():

@@ -32,8 +32,9 @@ def main() -> None:
     args = p.parse_args()
     with open(args.config, "rb") as f:
         values = tomllib.load(f)
+    # eval_every off: this benchmark evaluates itself, and its training time excludes evaluation
     cfg = DQNConfig(**{**values, "algo": "ad-dueling", "world": args.world, "seed": args.seed,
-                       "total_steps": args.max_steps})  # fmt: skip
+                       "total_steps": args.max_steps, "eval_every": 0})  # fmt: skip
     train_s = 0.0
     with tempfile.TemporaryDirectory() as out:
         for steps in range(args.every, args.max_steps + 1, args.every):

@@ -146,5 +146,12 @@ def test_a_resumed_run_with_evaluations_equals_an_uninterrupted_one(tmp_path):
     train(cfg, tmp_path / "straight", progress=False)
     train(cfg, tmp_path / "resumed", progress=False, stop_after=300)
     train(cfg, tmp_path / "resumed", progress=False)
-    for name in ("eval.csv", "metrics.csv"):
-        assert (tmp_path / "straight" / name).read_text() == (tmp_path / "resumed" / name).read_text()
+    assert (tmp_path / "straight" / "metrics.csv").read_text() == (
+        tmp_path / "resumed" / "metrics.csv"
+    ).read_text()
+
+    def evals(run):  # every column but the wall time
+        with (tmp_path / run / "eval.csv").open() as f:
+            return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+    assert evals("straight") == evals("resumed") and len(evals("straight")) >= 3

@@ -57,7 +57,9 @@ CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
 METRICS = "metrics.csv"
 EVALS = "eval.csv"
-EVAL_COLUMNS = ("step", "episodes", "success_rate", "collision_rate", "energy_mean", "energy_ratio", "best")
+EVAL_COLUMNS = (
+    "step", "wall_s", "episodes", "success_rate", "collision_rate", "energy_mean", "energy_ratio", "best",
+)  # fmt: skip
 EVAL_SEED = 1_000_000
 """First reset seed of the in-training evaluations (``econav evaluate`` starts at 0)."""
 METRIC_COLUMNS = (
@@ -311,7 +313,7 @@ def train(
                 ret=f"{ep_return:.0f}", success=f"{success:.0%}", energy=f"{info['energy_total']:.1f}"
             )
             if cfg.eval_every and state.step - state.last_eval >= cfg.eval_every:
-                _evaluate_greedy(cfg, online, state, out)
+                _evaluate_greedy(cfg, online, state, out, time.monotonic() - start_wall)
             stopping = stop_after is not None and state.step >= stop_after
             if state.step - last_ckpt >= cfg.checkpoint_every or state.step >= cfg.total_steps or stopping:
                 state.wall_s = time.monotonic() - start_wall
@@ -337,8 +339,9 @@ def train(
     return summary
 
 
-def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: Path) -> None:
-    """One in-training evaluation (DQNConfig.eval_every): a row of eval.csv, best.pt if better."""
+def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: Path, wall_s: float) -> None:
+    """One in-training evaluation (DQNConfig.eval_every): a row of eval.csv, best.pt if better.
+    ``wall_s``: the run's wall time so far [s], evaluations included."""
     from training.evaluate import evaluate
 
     online.eval()
@@ -364,8 +367,8 @@ def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: 
         w = csv.writer(f)
         if new:
             w.writerow(EVAL_COLUMNS)
-        w.writerow([state.step, r.episodes, f"{r.success_rate:.3f}", f"{r.collision_rate:.3f}",
-                    f"{r.energy_mean:.4f}", f"{r.energy_ratio:.4f}", int(better)])  # fmt: skip
+        figures = (r.success_rate, r.collision_rate, r.energy_mean, r.energy_ratio)
+        w.writerow([state.step, f"{wall_s:.1f}", r.episodes, *(f"{v:.4f}" for v in figures), int(better)])
 
 
 def _truncate_evals(path: Path, step: int) -> None:

@@ -163,13 +163,18 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
                          reward=cfg.get("reward", {}), gamma=cfg.get("gamma", 0.99))  # fmt: skip
         summary = train_ppo(pcfg, d)
         policy = ppo_policy(d / "ppo.zip")
+        summary["evaluated"] = "ppo.zip"
         env_cfg = pcfg.env
     else:
         from training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
 
         dcfg = DQNConfig(**{**cfg, "algo": algo, "world": world, "seed": seed, "total_steps": exp.steps})
         summary = train(dcfg, d, progress=False)
-        _, net = policy_from_checkpoint(d / "checkpoint.pt")
+        # with in-training evaluations (eval_every) the cell is scored on the best of them, as
+        # a shipped policy is; otherwise on the final network
+        network = d / "best.pt" if dcfg.eval_every and (d / "best.pt").exists() else d / "checkpoint.pt"
+        summary["evaluated"] = network.name
+        _, net = policy_from_checkpoint(network)
         policy = lambda obs: greedy_action(net, obs)  # noqa: E731
         env_cfg = dcfg.env
     starts = ("random_start_prob", "route_start_prob")

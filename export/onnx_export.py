@@ -43,7 +43,7 @@ class ExportResult:
 
 def metadata_for(cfg: DQNConfig, steps: int) -> PolicyMetadata:
     """The metadata of a policy trained with ``cfg`` (content hash still empty)."""
-    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env))
+    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env).without_training_aids())
     try:
         w = env.world
         world = PolicyWorld(
@@ -90,7 +90,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> ExportResult:
     """
     payload = load_checkpoint(checkpoint)
     cfg, net = policy_from_checkpoint(checkpoint)
-    meta = metadata_for(cfg, int(payload.get("state", {}).get("step", 0)))
+    # a training checkpoint keeps its step in "state", a best.pt (in-training evaluation) at the top
+    meta = metadata_for(cfg, int(payload.get("state", {}).get("step", payload.get("step", 0))))
     data = attach_metadata(
         to_onnx_bytes(net), meta, f"econav {cfg.algo} Q-network for the {cfg.world} world (seed {cfg.seed})"
     )

@@ -171,7 +171,7 @@ def _check_against_checkpoint(
     )
     if episodes <= 0:
         return
-    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env))
+    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env).without_training_aids())
     compared, mismatch = 0, None
     try:
         for e in range(episodes):

@@ -206,3 +206,17 @@ def test_cli_export_and_validate(trained, tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
     assert main(["export", str(ckpt), "--out", str(tmp_path / "x.bin")]) == 2
     assert "ends in .onnx" in capsys.readouterr().err
+
+
+def test_a_best_network_of_a_run_with_training_aids_exports_and_validates(tmp_path):
+    # best.pt (in-training evaluation) keeps its step at the top level; the run's route starts
+    # along the shaping field need the reward, which export and validation do not build
+    cfg = DQNConfig(algo="dqn", world="forest", hidden=32, eval_every=200, eval_episodes=1,
+                    env={"route_start_prob": 0.5, "route_start_route": "shaping", "t_max": 30},
+                    reward={"progress_weight": 40.0, "progress_potential": "oracle"}, **FAST)  # fmt: skip
+    train(cfg, tmp_path, progress=False)
+    best = torch.load(tmp_path / "best.pt", weights_only=False)
+    result = export_checkpoint(tmp_path / "best.pt", tmp_path / "policy.onnx")
+    assert OnnxPolicy(result.path).metadata.training["steps"] == best["step"] > 0
+    report = validate(result.path, tmp_path / "best.pt", states=1000, episodes=1)
+    assert report.ok, [c for c in report.checks if not c.ok]

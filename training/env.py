@@ -53,7 +53,7 @@ touches an obstacle ("collision"), the rover tips over ("tipped") or leaves the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -110,6 +110,10 @@ class EnvConfig:
     "shaping" (the cheapest route under the oracle progress potential's own edge costs, its
     length and clearance prices included; needs progress_potential = "oracle"), so that the starts
     and the shaping lead the same way."""
+
+    def without_training_aids(self) -> EnvConfig:
+        """This config with every start at the default start (evaluation, export, validation)."""
+        return replace(self, random_start_prob=0.0, route_start_prob=0.0)
 
     def __post_init__(self) -> None:
         if self.route_start_route not in ("min_energy", "shaping"):

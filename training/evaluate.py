@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +49,7 @@ def evaluate(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    config = replace(env_config or EnvConfig(), random_start_prob=0.0, route_start_prob=0.0)
+    config = (env_config or EnvConfig()).without_training_aids()
     env = EconavEnv(world, config=config)
     outcomes: dict[str, int] = {}
     energy, length, steps = [], [], []

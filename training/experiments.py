@@ -177,10 +177,9 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
         _, net = policy_from_checkpoint(network)
         policy = lambda obs: greedy_action(net, obs)  # noqa: E731
         env_cfg = dcfg.env
-    starts = ("random_start_prob", "route_start_prob")
-    eval_env = {k: v for k, v in env_cfg.items() if k not in starts}  # default start only
-    result = evaluate(policy, world, exp.eval_episodes, seed=10_000, env_config=EnvConfig(**eval_env))
-    path = _greedy_path(policy, world, EnvConfig(**eval_env))
+    eval_env = EnvConfig(**env_cfg).without_training_aids()  # default start only
+    result = evaluate(policy, world, exp.eval_episodes, seed=10_000, env_config=eval_env)
+    path = _greedy_path(policy, world, eval_env)
     report = {
         "world": world,
         "algo": algo,

@@ -69,6 +69,12 @@ class EstimatorParams:
     slip_sigma: float = 0.3
     """Process noise of position: lateral slip and speed error of a skid-steer base [m/s] (SIL
     position RMSE vs truth: 0.107 m at 0.1, 0.053 at 0.2, 0.045 at 0.3; raw GPS 0.105)."""
+    gps_reset_after: int = 5
+    """Consecutive gated-out GPS fixes (1 s at 5 Hz) after which the next one resets the position
+    to itself. Gate lock-out: once the estimate is further off than the gate allows (wheel slip
+    the odometry did not see), a filter that trusts its prediction refuses every later fix. On
+    the forest drive over CAN the estimate fell 0.7 m behind on a climb and refused the last 39
+    fixes (position RMSE 0.315 m against the raw GPS's 0.099 m)."""
 
 
 @dataclass
@@ -78,6 +84,8 @@ class GateCounts:
     compass_accepted: int = 0
     compass_rejected: int = 0
     odometry_rejected: int = 0
+    gps_resets: int = 0
+    """Positions reset to a GPS fix after gps_reset_after refused ones in a row."""
 
 
 @dataclass
@@ -88,8 +96,11 @@ class PoseEstimator:
     counts: GateCounts = field(default_factory=GateCounts)
 
     def __post_init__(self) -> None:
+        if self.params.gps_reset_after < 1:
+            raise ValueError(f"gps_reset_after must be >= 1, got {self.params.gps_reset_after}")
         self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
         self.initialised = False
+        self._gps_refused = 0
 
     def reset(
         self, x: float, y: float, psi: float, position_sigma: float = 1.0, heading_sigma: float = 0.5
@@ -150,14 +161,25 @@ class PoseEstimator:
         return True
 
     def update_gps(self, x: float, y: float) -> bool:
-        """Fuse a GPS fix [m]; False if gated out."""
+        """Fuse a GPS fix [m]; False if gated out. After ``gps_reset_after`` refused fixes in a
+        row the fix becomes the position (its covariance the fix's, uncorrelated with the rest)."""
         h = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0]])
         ok = self._update(np.array([x, y]), h, np.eye(2) * self.params.gps_sigma**2, None)
         if ok:
             self.counts.gps_accepted += 1
-        else:
-            self.counts.gps_rejected += 1
-        return ok
+            self._gps_refused = 0
+            return True
+        self.counts.gps_rejected += 1
+        self._gps_refused += 1
+        if self._gps_refused <= self.params.gps_reset_after:
+            return False
+        self.ekf.x[0], self.ekf.x[1] = x, y
+        self.ekf.P[:2, :] = 0.0
+        self.ekf.P[:, :2] = 0.0
+        self.ekf.P[0, 0] = self.ekf.P[1, 1] = self.params.gps_sigma**2
+        self.counts.gps_resets += 1
+        self._gps_refused = 0
+        return True
 
     def update_compass(self, psi: float) -> bool:
         """Fuse a compass heading [rad]; False if gated out."""

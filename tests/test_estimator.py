@@ -26,9 +26,9 @@ def track(seconds=30.0, seed=0):
     return x, y, psi, wheels
 
 
-def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_scale=1.0):
+def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_scale=1.0, params=P):
     rng = np.random.default_rng(seed)
-    est = PoseEstimator()
+    est = PoseEstimator(params)
     est.reset(x[0], y[0], psi[0], position_sigma=0.1, heading_sigma=0.05)
     errors, raw_errors, heading_err, sigma = [], [], [], []
     gps = (x[0], y[0])
@@ -74,6 +74,33 @@ def test_an_outlier_fix_is_gated_out():
     e, _, _, _, est = run(*track(), gps_outlier_at=(500, 1000))
     assert est.counts.gps_rejected == 2
     assert e.max() < 0.5
+
+
+def slipping_track(seconds=30.0, slip=(8.0, 12.0), share=0.3):
+    """track(), but from slip[0] to slip[1] the ground moves only ``share`` of what the wheels
+    say (wheel slip on a climb): the odometry overstates the distance by metres."""
+    _, _, psi, wheels = track(seconds)
+    t = np.arange(len(psi)) * DT
+    v = P.wheel_radius * wheels.mean(axis=1) * np.where((t >= slip[0]) & (t < slip[1]), share, 1.0)
+    return np.cumsum(v * np.cos(psi)) * DT, np.cumsum(v * np.sin(psi)) * DT, psi, wheels
+
+
+def test_a_filter_locked_out_by_its_gate_resets_to_gps():
+    track_ = slipping_track()
+    locked = run(*track_, params=EstimatorParams(gps_reset_after=10_000))
+    e_locked, est_locked = locked[0], locked[4]
+    e, _, _, _, est = run(*track_)
+    assert e_locked[-1] > 0.5 and est_locked.counts.gps_rejected > 50  # refused to the end
+    assert est.counts.gps_resets >= 1 and e[-1] < 0.15
+    assert rmse(e) < 0.5 * rmse(e_locked)
+
+
+def test_a_short_burst_of_outliers_is_refused_without_a_reset():
+    e, _, _, _, est = run(*track(), gps_outlier_at=(500, 510, 520, 530, 540))  # 5 fixes in a row
+    assert est.counts.gps_rejected == 5 and est.counts.gps_resets == 0
+    assert e.max() < 0.5
+    with pytest.raises(ValueError, match="gps_reset_after"):
+        PoseEstimator(EstimatorParams(gps_reset_after=0))
 
 
 def test_heading_residual_wraps_around_pi():

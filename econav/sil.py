@@ -71,7 +71,9 @@ class Faults:
     rogue: bool = False
     """A rogue client sends forged and replayed wheel commands 50 times a second."""
     kill_controller_at: float | None = None
-    """Wall time after the start at which the controller process is killed (SIGKILL) [s]."""
+    """Sim time at which the controller process is killed (SIGKILL) [s]: when the sim's SYNC on
+    the bus reaches that cycle (wall time would land anywhere on a loaded machine, even before
+    the rover moved)."""
     zenoh: bool = True
     """False: no telemetry side at all (the controller runs with --no-telemetry)."""
 
@@ -272,6 +274,31 @@ class Recorder:
             self._file.close()
 
 
+KILL_SETTLE_S = 1.2
+"""Sim time the run goes on after the controller is killed [s]."""
+
+
+def _await_sim_cycle(port: int, cycle: int, timeout_s: float, alive: Callable[[], bool]) -> int | None:
+    """Return the SYNC cycle index once the sim's SYNC on the bus reaches ``cycle``; None after
+    ``timeout_s`` [s] or when ``alive()`` turns false (the sim or controller ended first)."""
+    import can
+
+    from protocol.codec import FrameId, decode
+
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and alive():
+            m = bus.recv(0.1)
+            if m is not None and m.arbitration_id == FrameId.SYNC:
+                k = int(decode(FrameId.SYNC, bytes(m.data))["Cycle"])
+                if k >= cycle:
+                    return k
+    finally:
+        bus.shutdown()
+    return None
+
+
 def _rogue(port: int, stop: threading.Event) -> dict[str, int]:
     """Forge and replay wheel commands against the driver until ``stop``."""
     import can
@@ -345,7 +372,6 @@ def run_scenario(
     rogue_stop = threading.Event()
     rogue_result: dict[str, int] = {}
     interrupted = False
-    started = time.monotonic()
     killed_at: float | None = None
     try:
         if f.zenoh:
@@ -395,26 +421,30 @@ def run_scenario(
             )
             rogue_thread.start()
         next_progress = time.monotonic() + progress_every_s
-        while ctl.poll() is None:
+        k_kill: int | None = None
+        if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
+            at = round(f.kill_controller_at / CONTROL_DT)
+            k_kill = _await_sim_cycle(
+                can_port, at, scn.max_seconds * 10, lambda: ctl.poll() is None and sim.poll() is None
+            )
+            if k_kill is not None:
+                ctl.kill()
+                killed_at = time.monotonic()
+        while ctl.poll() is None and killed_at is None:
             if sim.poll() is not None:
                 break
             now = time.monotonic()
-            if (
-                f.kill_controller_at is not None
-                and killed_at is None
-                and now - started >= f.kill_controller_at
-            ):
-                ctl.kill()
-                killed_at = now
-                break
             if progress and now >= next_progress and recorder is not None:
                 progress(_progress_line(recorder.latest))
                 next_progress += progress_every_s
             time.sleep(0.05)
-        if killed_at is not None:
-            # lockstep freewheels a cycle per lockstep timeout without a controller: give the
-            # watchdog (0.2 s) and the brakes 1 s of sim time
-            time.sleep(scn.lockstep_timeout_s * 60 if not scn.realtime else 1.5)
+        if k_kill is not None:
+            # the watchdog (0.2 s) and the brakes need ~1 s of sim time. Without a controller a
+            # lockstep sim freewheels a cycle per lockstep timeout, slower on a loaded machine, so
+            # the cycles are counted on the bus, not the wall clock (a fixed 3 s sleep gave
+            # 0.62 s of sim time under load, too little for the watchdog check)
+            settle = k_kill + round(KILL_SETTLE_S / CONTROL_DT)
+            _await_sim_cycle(can_port, settle, 60.0, lambda: sim.poll() is None)
         if ctl.poll() is None and killed_at is None:
             ctl.wait(timeout=scn.max_seconds + 30)
     except KeyboardInterrupt:

@@ -23,6 +23,7 @@ heading 2x worse than the raw compass in SIL (0.071 vs 0.035 rad RMSE).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -70,11 +71,16 @@ class EstimatorParams:
     """Process noise of position: lateral slip and speed error of a skid-steer base [m/s] (SIL
     position RMSE vs truth: 0.107 m at 0.1, 0.053 at 0.2, 0.045 at 0.3; raw GPS 0.105)."""
     gps_reset_after: int = 5
-    """Consecutive gated-out GPS fixes (1 s at 5 Hz) after which the next one resets the position
-    to itself. Gate lock-out: once the estimate is further off than the gate allows (wheel slip
-    the odometry did not see), a filter that trusts its prediction refuses every later fix. On
+    """Consecutive gated-out GPS fixes (1 s at 5 Hz) after which the next one, if they agree
+    (gps_reset_spread), widens the position covariance and is fused. Gate lock-out: once the
+    estimate is further off than the gate allows (wheel slip the odometry did not see), a
+    filter that trusts its prediction refuses every later fix. On
     the forest drive over CAN the estimate fell 0.7 m behind on a climb and refused the last 39
     fixes (position RMSE 0.315 m against the raw GPS's 0.099 m)."""
+    gps_reset_spread: float = 0.3
+    """Largest distance of a refused fix's innovation from their mean that still counts as a
+    drift of the estimate [m]: the innovations of a drift move by ~0.2 m over 1 s, plus noise;
+    fixes jumping about (multipath) spread wider and stay refused."""
 
 
 @dataclass
@@ -85,7 +91,7 @@ class GateCounts:
     compass_rejected: int = 0
     odometry_rejected: int = 0
     gps_resets: int = 0
-    """Positions reset to a GPS fix after gps_reset_after refused ones in a row."""
+    """Gate lock-outs recovered (counted among the accepted fixes)."""
 
 
 @dataclass
@@ -98,9 +104,12 @@ class PoseEstimator:
     def __post_init__(self) -> None:
         if self.params.gps_reset_after < 1:
             raise ValueError(f"gps_reset_after must be >= 1, got {self.params.gps_reset_after}")
+        if not self.params.gps_reset_spread > 0:
+            raise ValueError(f"gps_reset_spread must be > 0 m, got {self.params.gps_reset_spread}")
         self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
         self.initialised = False
-        self._gps_refused = 0
+        self._refused: deque[tuple[float, float]] = deque(maxlen=self.params.gps_reset_after + 1)
+        """Innovations [m] of the GPS fixes refused in a row (the current one included)."""
 
     def reset(
         self, x: float, y: float, psi: float, position_sigma: float = 1.0, heading_sigma: float = 0.5
@@ -108,6 +117,7 @@ class PoseEstimator:
         """Start at a pose with the given uncertainty (e.g. the first GPS fix and compass reading)."""
         self.ekf.x = np.array([x, y, wrap(psi), 0.0, 0.0])
         self.ekf.P = np.diag([position_sigma**2, position_sigma**2, heading_sigma**2, 0.5**2, 0.5**2])
+        self._refused.clear()
         self.initialised = True
 
     @property
@@ -161,24 +171,34 @@ class PoseEstimator:
         return True
 
     def update_gps(self, x: float, y: float) -> bool:
-        """Fuse a GPS fix [m]; False if gated out. After ``gps_reset_after`` refused fixes in a
-        row the fix becomes the position (its covariance the fix's, uncorrelated with the rest)."""
+        """Fuse a GPS fix [m]; False if gated out.
+
+        Gate lock-out recovery: when the last ``gps_reset_after`` fixes were all refused and their
+        innovations agree (spread at most ``gps_reset_spread``: the estimate has drifted, the
+        fixes have not jumped about), the position covariance is widened to the innovation's
+        size and this fix is fused, so the filter follows GPS again. A wrong reset (a steady
+        multipath offset lasting over 1 s, which looks the same as a drift) is undone the same
+        way once the good fixes are back, after another gps_reset_after of them."""
         h = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0]])
-        ok = self._update(np.array([x, y]), h, np.eye(2) * self.params.gps_sigma**2, None)
-        if ok:
+        r = np.eye(2) * self.params.gps_sigma**2
+        if self._update(np.array([x, y]), h, r, None):
             self.counts.gps_accepted += 1
-            self._gps_refused = 0
+            self._refused.clear()
             return True
-        self.counts.gps_rejected += 1
-        self._gps_refused += 1
-        if self._gps_refused <= self.params.gps_reset_after:
+        self._refused.append((x - float(self.ekf.x[0]), y - float(self.ekf.x[1])))
+        innovations = np.array(self._refused)
+        spread = float(np.max(np.linalg.norm(innovations - innovations.mean(axis=0), axis=1)))
+        if len(self._refused) <= self.params.gps_reset_after or spread > self.params.gps_reset_spread:
+            self.counts.gps_rejected += 1
             return False
-        self.ekf.x[0], self.ekf.x[1] = x, y
+        size = float(np.linalg.norm(innovations[-1])) ** 2 + self.params.gps_sigma**2
         self.ekf.P[:2, :] = 0.0
         self.ekf.P[:, :2] = 0.0
-        self.ekf.P[0, 0] = self.ekf.P[1, 1] = self.params.gps_sigma**2
+        self.ekf.P[0, 0] = self.ekf.P[1, 1] = size
+        self._update(np.array([x, y]), h, r, None)  # d^2 < 1 now: fused
+        self.counts.gps_accepted += 1
         self.counts.gps_resets += 1
-        self._gps_refused = 0
+        self._refused.clear()
         return True
 
     def update_compass(self, psi: float) -> bool:

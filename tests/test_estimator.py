@@ -26,7 +26,8 @@ def track(seconds=30.0, seed=0):
     return x, y, psi, wheels
 
 
-def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_scale=1.0, params=P):
+def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_scale=1.0, params=P,
+        outlier=lambda k: (8.0, 0.0)):  # fmt: skip
     rng = np.random.default_rng(seed)
     est = PoseEstimator(params)
     est.reset(x[0], y[0], psi[0], position_sigma=0.1, heading_sigma=0.05)
@@ -41,7 +42,8 @@ def run(x, y, psi, wheels, seed=0, gps_outage=None, gps_outlier_at=(), compass_s
         if k % 10 == 0 and not out:
             gps = (x[k] + rng.normal(0, 0.05), y[k] + rng.normal(0, 0.05))
             if k in gps_outlier_at:
-                gps = (gps[0] + 8.0, gps[1])
+                dx, dy = outlier(k)
+                gps = (gps[0] + dx, gps[1] + dy)
             est.update_gps(*gps)
         errors.append(math.hypot(est.x[0] - x[k], est.x[1] - y[k]))
         raw_errors.append(math.hypot(gps[0] - x[k], gps[1] - y[k]))
@@ -101,6 +103,26 @@ def test_a_short_burst_of_outliers_is_refused_without_a_reset():
     assert e.max() < 0.5
     with pytest.raises(ValueError, match="gps_reset_after"):
         PoseEstimator(EstimatorParams(gps_reset_after=0))
+
+
+def test_a_long_burst_of_scattered_outliers_is_refused_without_a_reset():
+    rng = np.random.default_rng(7)
+    angles = {k: rng.uniform(0, 2 * math.pi) for k in range(500, 600, 10)}  # 10 fixes, 2 s
+
+    def scattered(k):
+        return 3.0 * math.cos(angles[k]), 3.0 * math.sin(angles[k])
+
+    e, _, _, _, est = run(*track(), gps_outlier_at=tuple(angles), outlier=scattered)
+    assert est.counts.gps_rejected == 10 and est.counts.gps_resets == 0
+    assert e.max() < 0.5
+
+
+def test_a_wrong_reset_on_a_steady_offset_is_undone_when_the_good_fixes_are_back():
+    burst = tuple(range(500, 580, 10))  # 8 fixes (1.6 s) all 8 m east: the filter gives in
+    e, _, _, _, est = run(*track(), gps_outlier_at=burst)
+    assert est.counts.gps_resets == 2  # onto the offset, and back
+    after = round(1.4 / DT)  # gps_reset_after + 1 good fixes (1.2 s) and one more
+    assert e[580 + after :].max() < 0.3 and e.max() < 8.5
 
 
 def test_heading_residual_wraps_around_pi():

@@ -140,18 +140,63 @@ def test_in_training_evaluation_keeps_the_best_network(tmp_path):
         DQNConfig(eval_every=-1)
 
 
+def fake_evaluations(monkeypatch, figures):
+    """Make the in-training evaluations return (success rate, mean energy) from ``figures``."""
+    import training.evaluate
+    from training.evaluate import EvalResult
+
+    seq = iter(figures)
+
+    def evaluate(policy, world, episodes, seed=0, env_config=None):
+        success, energy = next(seq)
+        return EvalResult(
+            world, episodes, success, 1 - success, {}, energy, 0.0, 10.0, 100.0, 5.0, energy / 5.0
+        )
+
+    monkeypatch.setattr(training.evaluate, "evaluate", evaluate)
+
+
+def test_the_best_network_is_the_highest_success_then_the_lowest_energy(tmp_path, monkeypatch):
+    fake_evaluations(monkeypatch, [(0.5, 10.0), (0.5, 9.0), (0.4, 5.0), (1.0, 20.0), (1.0, 25.0), (0.9, 1.0)])
+    cfg = DQNConfig(algo="dqn", **{**FAST, "total_steps": 700, "eval_every": 100, "env": {"t_max": 40}})
+    train(cfg, tmp_path, progress=False)
+    with (tmp_path / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["best"] for r in rows[:6]] == ["1", "1", "0", "1", "0", "0"]
+    best = torch.load(tmp_path / "best.pt", weights_only=False)
+    assert best["step"] == int(rows[3]["step"]) and best["eval"]["energy_mean"] == 20.0
+
+
 def test_a_resumed_run_with_evaluations_equals_an_uninterrupted_one(tmp_path):
-    cfg = DQNConfig(algo="dqn", **{**FAST, "total_steps": 600, "eval_every": 150, "eval_episodes": 1,
+    cfg = DQNConfig(algo="dqn", **{**FAST, "total_steps": 800, "eval_every": 120, "eval_episodes": 1,
                                    "checkpoint_every": 100, "env": {"t_max": 40}})  # fmt: skip
     train(cfg, tmp_path / "straight", progress=False)
-    train(cfg, tmp_path / "resumed", progress=False, stop_after=300)
-    train(cfg, tmp_path / "resumed", progress=False)
-    assert (tmp_path / "straight" / "metrics.csv").read_text() == (
-        tmp_path / "resumed" / "metrics.csv"
-    ).read_text()
+    run = tmp_path / "resumed"
+    train(cfg, run, progress=False, stop_after=300)
+    early = (run / "checkpoint.pt").read_bytes()
+    train(cfg, run, progress=False, stop_after=600)  # evaluations (and maybe a best.pt) after 300
+    (run / "checkpoint.pt").write_bytes(early)  # ... then a crash lost the later checkpoint
+    train(cfg, run, progress=False)
+    assert (tmp_path / "straight" / "metrics.csv").read_text() == (run / "metrics.csv").read_text()
 
-    def evals(run):  # every column but the wall time
-        with (tmp_path / run / "eval.csv").open() as f:
+    def evals(d):  # every column but the wall time
+        with (d / "eval.csv").open() as f:
             return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
 
-    assert evals("straight") == evals("resumed") and len(evals("straight")) >= 3
+    assert evals(tmp_path / "straight") == evals(run) and len(evals(run)) >= 5
+    a = torch.load(tmp_path / "straight" / "best.pt", weights_only=False)
+    b = torch.load(run / "best.pt", weights_only=False)
+    assert a["step"] == b["step"]
+    for k, v in a["online"].items():
+        torch.testing.assert_close(v, b["online"][k], rtol=0, atol=0)
+
+
+def test_a_fresh_run_drops_the_evaluations_of_a_run_that_died_before_its_first_checkpoint(tmp_path):
+    (tmp_path / "eval.csv").write_text("step,wall_s\n999,1.0\n12")  # a dead run's, cut off mid-line
+    (tmp_path / "best.pt").write_bytes(b"not a network")
+    cfg = DQNConfig(algo="dqn", **{**FAST, "eval_every": 100, "eval_episodes": 1, "env": {"t_max": 40}})
+    train(cfg, tmp_path, progress=False)
+    with (tmp_path / "eval.csv").open() as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps and steps == sorted(steps) and max(steps) <= 300
+    assert policy_from_checkpoint(tmp_path / "best.pt")[0] == cfg

@@ -203,6 +203,9 @@ class TrainState:
     """Step of the last greedy evaluation."""
     best: tuple[float, float] | None = None
     """(success rate, -mean energy) of best.pt, None before the first evaluation."""
+    best_payload: dict[str, Any] | None = None
+    """best.pt's content (kept in the checkpoint, so a resumed run restores the best.pt that
+    belongs to it)."""
 
 
 def td_loss(
@@ -259,6 +262,13 @@ def train(
         state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
         _truncate_metrics(out / METRICS, state.episode)  # drop episodes logged after the checkpoint
         _truncate_evals(out / EVALS, state.step)
+        if state.best_payload is not None:  # a best.pt written after the checkpoint is undone too
+            _write_best(out, state.best_payload)
+        else:
+            (out / BEST).unlink(missing_ok=True)
+    else:  # a fresh run: what a run that died before its first checkpoint evaluated goes
+        (out / EVALS).unlink(missing_ok=True)
+        (out / BEST).unlink(missing_ok=True)
     env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env), reward=RewardConfig(**cfg.reward))
     # no checkpoint: a fresh run (rows of a run that died before its first checkpoint go)
     metrics_path = out / METRICS
@@ -354,12 +364,11 @@ def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: 
     better = state.best is None or score > state.best
     if better:
         state.best = score
-        payload = {"config": cfg.to_dict(), "online": online.state_dict(), "step": state.step,
-                   "eval": {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
-                            "energy_mean": r.energy_mean}}  # fmt: skip
-        tmp = out / (BEST + ".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(out / BEST)
+        weights = {k: v.detach().clone() for k, v in online.state_dict().items()}
+        figures = {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
+                   "energy_mean": r.energy_mean}  # fmt: skip
+        state.best_payload = {"config": cfg.to_dict(), "online": weights, "step": state.step, "eval": figures}
+        _write_best(out, state.best_payload)
     state.last_eval = state.step
     path = out / EVALS
     new = not path.exists()
@@ -371,12 +380,18 @@ def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: 
         w.writerow([state.step, f"{wall_s:.1f}", r.episodes, *(f"{v:.4f}" for v in figures), int(better)])
 
 
+def _write_best(out: Path, payload: dict[str, Any]) -> None:
+    tmp = out / (BEST + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(out / BEST)  # never a half-written best.pt
+
+
 def _truncate_evals(path: Path, step: int) -> None:
     if not path.exists():
         return
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
-    kept = [list(EVAL_COLUMNS), *(r for r in rows[1:] if r and int(r[0]) <= step)]
+    kept = [list(EVAL_COLUMNS), *(r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) <= step)]
     with path.open("w", newline="") as f:
         csv.writer(f).writerows(kept)
 
@@ -434,6 +449,7 @@ def _save(
             "recent": list(state.recent),
             "last_eval": state.last_eval,
             "best": state.best,
+            "best_payload": state.best_payload,
         },
         "torch_rng": torch.get_rng_state(),
     }
@@ -498,6 +514,7 @@ def _restore(
     state = TrainState(s["step"], s["episode"], s["updates"], s["wall_s"])
     state.recent.extend(s["recent"])
     state.last_eval, state.best = s.get("last_eval", 0), s.get("best")
+    state.best_payload = s.get("best_payload")
     return state
 
 

@@ -1,9 +1,10 @@
 """Software-in-the-loop: every scenario in hil_tests/scenarios runs hub, sim and controller as
 separate processes with the shipped policy and must meet its [expect] table (its wall-clock
-timing checks are printed, not asserted: a shared CI machine is no benchmark); two lockstep runs
-of one scenario put the same frames on the bus in the same order."""
+timing checks are reported as warnings, not asserted: a shared CI machine is no benchmark);
+two lockstep runs of one scenario put the same frames on the bus in the same order."""
 
 import hashlib
+import warnings
 from pathlib import Path
 
 import pytest
@@ -19,8 +20,8 @@ def test_scenario(path, tmp_path):
     summary = run_scenario(scn, tmp_path, progress=None)
     failed = [c for c in summary["checks"] if not c["ok"] and not c["timing"]]
     for c in summary["checks"]:
-        if c["timing"]:  # a wall-clock figure: reported, not asserted (benchmarks/ measure the targets)
-            print(f"{path.stem}: {c['name']} {'ok' if c['ok'] else 'MISSED'}: {c['detail']}")
+        if c["timing"] and not c["ok"]:  # a wall-clock figure: reported, not asserted (see above)
+            warnings.warn(f"{path.stem}: {c['name']} missed on this machine: {c['detail']}", stacklevel=1)
     assert not failed, (failed, summary["outcome"], summary["reason"])
     if scn.realtime:  # the figures were measured, whatever they are
         assert summary["loop"]["sync_to_command"]["p99_ms"] is not None and summary["loop"]["cycles"] > 500

@@ -270,8 +270,8 @@ def cost_to_go(
     graph = build_graph(world, rover, params)
     g = _node(world, goal or world.goal)
     cost = graph.energy + length_cost * graph.length
-    if clearance_m > 0 and clearance_cost > 0:
-        free = drivable_mask(world, rover)
+    free = drivable_mask(world, rover) if clearance_m > 0 and clearance_cost > 0 else None
+    if free is not None and not free.all():  # with nothing undrivable there is nothing to clear
         c = ndimage.distance_transform_edt(free).ravel() * world.resolution
         w = np.clip(1.0 - c / clearance_m, 0.0, 1.0)
         cost = cost + clearance_cost * graph.length * 0.5 * (w[graph.src] + w[graph.dst])

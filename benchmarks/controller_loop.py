@@ -49,10 +49,11 @@ def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
 def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: ignore[valid-type]
     import can
 
+    from econav.sil import hub_client
     from protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
 
     other_core()
-    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    bus = hub_client(port)
     enc = FrameEncoder()
     k, x = 0, -7.0
     t0 = time.perf_counter()
@@ -99,12 +100,11 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
 
 def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None = None) -> dict[str, object]:
     """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs."""
-    import can
 
     from controller.loop import LoopConfig, OnboardController
     from controller.policy import OnnxPolicy
     from controller.runner import ControllerRunner
-    from econav.sil import free_port, wait_port
+    from econav.sil import free_port, hub_client, wait_port
     from firmware_sim.canhub import RAW_MODE_DELAY_S
     from protocol.secoc import DEVELOPMENT_KEY
 
@@ -124,7 +124,7 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
     feed = mp.Process(target=feeder, args=(port, stop, sync), daemon=True)
     try:
         wait_port(port)
-        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+        bus = hub_client(port)
         time.sleep(2 * RAW_MODE_DELAY_S)
         feed.start()
         try:

@@ -176,19 +176,27 @@ class OnboardController:
         self.q_values: NDArray[np.float32] | None = None
         self.observation: NDArray[np.float32] | None = None
         self.ledger = AltitudeLedger(altitude)
-        self.energy = 0.0
-        """ECEM energy of the estimated path so far [u] (the ledger's)."""
-        self.path_length = 0.0
-        """3-D length of the estimated path so far [m]."""
+        """The ECEM ledger of the estimated path (energy, path_length)."""
         self.travelled = 0.0
         """Planar distance the estimate has travelled: |speed| integrated over the cycles [m]."""
         self._last_k: int | None = None
-        self._new: set[str] = set()
+        self._new_gps = False
+        """A GPS position fix came since the last cycle."""
         self._predicted = False
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
         self._heartbeat_every = max(1, round(HEARTBEAT_S / config.period_s))
+
+    @property
+    def energy(self) -> float:
+        """ECEM energy of the estimated path so far [u] (the ledger's)."""
+        return self.ledger.energy
+
+    @property
+    def path_length(self) -> float:
+        """3-D length of the estimated path so far [m] (the ledger's)."""
+        return self.ledger.path_length
 
     # ---- input -----------------------------------------------------------------------------
     def receive(self, frame_id: int, data: bytes, k: int) -> None:
@@ -217,14 +225,12 @@ class OnboardController:
         elif frame_id == FrameId.GPS_POSITION:
             if int(sig["Fix"]) == 1:
                 s.gps, s.gps_k = (float(sig["PosX"]), float(sig["PosY"])), k
-                self._new.add("gps")
+                self._new_gps = True
                 self._fuse("gps")
         elif frame_id == FrameId.GPS_ALTITUDE:
             s.altitude = float(sig["Altitude"])
-            self._new.add("altitude")
             if self.estimator.initialised:  # after this cycle's GPS position, as the sensor sends them
                 self.ledger.add_fix(self.travelled, s.altitude)
-                self.energy, self.path_length = self.ledger.energy, self.ledger.path_length
         elif frame_id == FrameId.RANGE:
             s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
             s.bumper, s.range_k = bool(sig["Bumper"]), k
@@ -282,14 +288,14 @@ class OnboardController:
         """End of the cycle's estimation: predict if no measurement came (``gap`` cycles since the
         last cycle), the distance travelled, and the slope on a new fix."""
         s, est = self.sensors, self.estimator
-        new, self._new = self._new, set()
+        new_gps, self._new_gps = self._new_gps, False
         if est.initialised:
             missed = gap - 1 if self._predicted else gap
             if missed > 0:
                 est.predict(missed * self.config.period_s)
             self.travelled += abs(float(est.x[3])) * gap * self.config.period_s
         self._predicted = False
-        if "gps" in new and s.gps is not None and est.initialised:
+        if new_gps and s.gps is not None and est.initialised:
             z = s.altitude if s.altitude is not None else 0.0
             self.slope.update(s.gps[0], s.gps[1], z)  # as in training: raw fixes
 

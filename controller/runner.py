@@ -109,10 +109,12 @@ class ControllerRunner:
         self._held = 0
         self._last_sync_t: float | None = None
         self._own_k = 0
-        if mode == "sync" and abs(controller.config.period_s - self.period) > 1e-9:
-            raise ValueError("in sync mode the controller's period must be the SYNC period (CONTROL_DT)")
-        if mode == "timer" and abs(controller.config.period_s - self.period) > 1e-9:
-            raise ValueError(f"the controller's period_s must be 1 / rate = {self.period} s")
+        if abs(controller.config.period_s - self.period) > 1e-9:
+            raise ValueError(
+                "in sync mode the controller's period must be the SYNC period (CONTROL_DT)"
+                if mode == "sync"
+                else f"the controller's period_s must be 1 / rate = {self.period} s"
+            )
 
     def _handle(self, msg: can.Message) -> bool:
         """Feed one frame to the controller; True if it was a SYNC."""

@@ -39,12 +39,15 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
 from protocol.timing import CONTROL_DT
+
+if TYPE_CHECKING:
+    import can
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = ROOT / "policies"
@@ -160,6 +163,17 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
     raw.setdefault("name", Path(path).stem)
     return Scenario(**raw, **parts)
+
+
+HUB_CHANNEL = "vcan0"
+"""The channel name the loopback hub's clients open (socketcand needs one; the hub has one bus)."""
+
+
+def hub_client(port: int) -> can.BusABC:
+    """python-can's stock socketcand client of the loopback hub on 127.0.0.1:``port``."""
+    import can
+
+    return can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel=HUB_CHANNEL, tcp_tune=True)
 
 
 def free_port() -> int:
@@ -281,11 +295,9 @@ KILL_SETTLE_S = 1.2
 def _await_sim_cycle(port: int, cycle: int, timeout_s: float, alive: Callable[[], bool]) -> int | None:
     """Return the SYNC cycle index once the sim's SYNC on the bus reaches ``cycle``; None after
     ``timeout_s`` [s] or when ``alive()`` turns false (the sim or controller ended first)."""
-    import can
-
     from protocol.codec import FrameId, decode
 
-    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    bus = hub_client(port)
     deadline = time.monotonic() + timeout_s
     try:
         while time.monotonic() < deadline and alive():
@@ -306,7 +318,7 @@ def _rogue(port: int, stop: threading.Event) -> dict[str, int]:
     from protocol.codec import DriveMode, FrameId, WheelCommandEncoder, decode
 
     sent = {"forged": 0, "replayed": 0}
-    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+    bus = hub_client(port)
     forger = WheelCommandEncoder(key=b"\x13" * 16)  # the wrong key: every MAC is bad
     last: bytes | None = None
     try:
@@ -372,7 +384,7 @@ def run_scenario(
     rogue_stop = threading.Event()
     rogue_result: dict[str, int] = {}
     interrupted = False
-    killed_at: float | None = None
+    k_kill: int | None = None  # the SYNC cycle at which the controller was killed
     try:
         if f.zenoh:
             recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
@@ -387,7 +399,7 @@ def run_scenario(
             hub_args += ["--seed", str(scn.noise_seed)]
         wait_port(can_port, procs.start("bus", hub_args))
         can_args = ["--can-interface", "socketcand", "--can-host", "127.0.0.1", "--can-port", str(can_port)]
-        can_args += ["--can-channel", "vcan0"]
+        can_args += ["--can-channel", HUB_CHANNEL]
         ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
         ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
         ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
@@ -421,7 +433,6 @@ def run_scenario(
             )
             rogue_thread.start()
         next_progress = time.monotonic() + progress_every_s
-        k_kill: int | None = None
         if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
             at = round(f.kill_controller_at / CONTROL_DT)
             k_kill = _await_sim_cycle(
@@ -429,8 +440,7 @@ def run_scenario(
             )
             if k_kill is not None:
                 ctl.kill()
-                killed_at = time.monotonic()
-        while ctl.poll() is None and killed_at is None:
+        while ctl.poll() is None and k_kill is None:
             if sim.poll() is not None:
                 break
             now = time.monotonic()
@@ -445,7 +455,7 @@ def run_scenario(
             # 0.62 s of sim time under load, too little for the watchdog check)
             settle = k_kill + round(KILL_SETTLE_S / CONTROL_DT)
             _await_sim_cycle(can_port, settle, 60.0, lambda: sim.poll() is None)
-        if ctl.poll() is None and killed_at is None:
+        if ctl.poll() is None and k_kill is None:
             ctl.wait(timeout=scn.max_seconds + 30)
     except KeyboardInterrupt:
         interrupted = True
@@ -457,7 +467,7 @@ def run_scenario(
         procs.stop_all()
         if recorder is not None:
             recorder.close()
-    summary = summarise(scn, out, interrupted, killed_at is not None, rogue_result, recorder)
+    summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

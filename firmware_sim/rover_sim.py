@@ -100,6 +100,7 @@ class RoverSim:
         self.lockstep_timeout_s = lockstep_timeout_s
         self.wall_clock = wall_clock
         self.on_truth = on_truth
+        """Called with (k, truth) at the start of every cycle: the ground truth for SIL reports."""
         self.gps_outage = gps_outage
         """(t0, t1) [s] of cycle time in which the GPS node sends nothing (a fault scenario)."""
         self.driver_outage = driver_outage
@@ -107,7 +108,6 @@ class RoverSim:
         by their shorted windings) and powers up again at t1 from boot, as a killed and restarted
         driver would."""
         self._driver_was_dead = False
-        """Called with (k, truth) at the start of every cycle: the ground truth for SIL reports."""
         self.plant = RoverPlant(world)
         self.plant.step(24)  # settle on the ground
         self.sensors = SensorSuite(self.plant, noise or SensorNoise(), np.random.default_rng(seed))

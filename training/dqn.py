@@ -201,8 +201,6 @@ class TrainState:
     recent: deque[dict[str, float]] = field(default_factory=lambda: deque(maxlen=100))
     last_eval: int = 0
     """Step of the last greedy evaluation."""
-    best: tuple[float, float] | None = None
-    """(success rate, -mean energy) of best.pt, None before the first evaluation."""
     best_payload: dict[str, Any] | None = None
     """best.pt's content (kept in the checkpoint, so a resumed run restores the best.pt that
     belongs to it)."""
@@ -260,8 +258,8 @@ def train(
     resumed = ckpt_path.exists()
     if resumed:
         state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
-        _truncate_metrics(out / METRICS, state.episode)  # drop episodes logged after the checkpoint
-        _truncate_evals(out / EVALS, state.step)
+        _truncate(out / METRICS, METRIC_COLUMNS, state.episode)
+        _truncate(out / EVALS, EVAL_COLUMNS, state.step)
         if state.best_payload is not None:  # a best.pt written after the checkpoint is undone too
             _write_best(out, state.best_payload)
         else:
@@ -360,13 +358,12 @@ def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: 
                      EnvConfig(**cfg.env))  # fmt: skip
     finally:
         online.train()
-    score = (r.success_rate, -r.energy_mean if r.success_rate > 0 else -math.inf)
-    better = state.best is None or score > state.best
+    figures = {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
+               "energy_mean": r.energy_mean}  # fmt: skip
+    best = state.best_payload
+    better = best is None or _score(figures) > _score(best["eval"])
     if better:
-        state.best = score
         weights = {k: v.detach().clone() for k, v in online.state_dict().items()}
-        figures = {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
-                   "energy_mean": r.energy_mean}  # fmt: skip
         state.best_payload = {"config": cfg.to_dict(), "online": weights, "step": state.step, "eval": figures}
         _write_best(out, state.best_payload)
     state.last_eval = state.step
@@ -376,8 +373,14 @@ def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: 
         w = csv.writer(f)
         if new:
             w.writerow(EVAL_COLUMNS)
-        figures = (r.success_rate, r.collision_rate, r.energy_mean, r.energy_ratio)
-        w.writerow([state.step, f"{wall_s:.1f}", r.episodes, *(f"{v:.4f}" for v in figures), int(better)])
+        rates = (r.success_rate, r.collision_rate, r.energy_mean, r.energy_ratio)
+        w.writerow([state.step, f"{wall_s:.1f}", r.episodes, *(f"{v:.4f}" for v in rates), int(better)])
+
+
+def _score(figures: dict[str, Any]) -> tuple[float, float]:
+    """Order of the evaluations: success rate first, then the lower mean energy."""
+    success = figures["success_rate"]
+    return success, -figures["energy_mean"] if success > 0 else -math.inf
 
 
 def _write_best(out: Path, payload: dict[str, Any]) -> None:
@@ -386,25 +389,16 @@ def _write_best(out: Path, payload: dict[str, Any]) -> None:
     tmp.replace(out / BEST)  # never a half-written best.pt
 
 
-def _truncate_evals(path: Path, step: int) -> None:
+def _truncate(path: Path, columns: tuple[str, ...], last: int) -> None:
+    """Keep the rows of a run's CSV whose first column (episode or step) is at most ``last``:
+    what was logged after the checkpoint a run resumes from goes (so does a line cut off)."""
     if not path.exists():
         return
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
-    kept = [list(EVAL_COLUMNS), *(r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) <= step)]
+    body = [r for r in rows if r and r[0].isdigit() and int(r[0]) <= last]
     with path.open("w", newline="") as f:
-        csv.writer(f).writerows(kept)
-
-
-def _truncate_metrics(path: Path, episodes: int) -> None:
-    if not path.exists():
-        return
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    body = [r for r in rows if r and r[0].isdigit() and int(r[0]) <= episodes]
-    kept = [list(METRIC_COLUMNS), *body]
-    with path.open("w", newline="") as f:
-        csv.writer(f).writerows(kept)
+        csv.writer(f).writerows([list(columns), *body])
 
 
 def _progress(total: int, initial: int, enabled: bool) -> Any:
@@ -448,7 +442,6 @@ def _save(
             "wall_s": state.wall_s,
             "recent": list(state.recent),
             "last_eval": state.last_eval,
-            "best": state.best,
             "best_payload": state.best_payload,
         },
         "torch_rng": torch.get_rng_state(),
@@ -513,8 +506,7 @@ def _restore(
     s = payload["state"]
     state = TrainState(s["step"], s["episode"], s["updates"], s["wall_s"])
     state.recent.extend(s["recent"])
-    state.last_eval, state.best = s.get("last_eval", 0), s.get("best")
-    state.best_payload = s.get("best_payload")
+    state.last_eval, state.best_payload = s.get("last_eval", 0), s.get("best_payload")
     return state
 
 

@@ -100,6 +100,8 @@ class GridGraph:
     energy: NDArray[np.float64]
     """ECEM E per edge [u]."""
     n_nodes: int
+    free: NDArray[np.bool_]
+    """(ny, nx) the grid points the rover may occupy (:func:`firmware_sim.worldgen.drivable_mask`)."""
 
 
 def build_graph(
@@ -135,6 +137,7 @@ def build_graph(
         length=np.concatenate(lengths),
         energy=np.concatenate(energies),
         n_nodes=nx * ny,
+        free=free,
     )
 
 
@@ -207,14 +210,12 @@ class CostToGo:
     world: World
     values: NDArray[np.float64]
     """(ny, nx) cost to go [u]."""
-    next_node: NDArray[np.int32] | None = None
+    next_node: NDArray[np.int32]
     """(ny * nx,) the next grid node on the cheapest route to the goal (-9999: none)."""
 
     def route(self, start: tuple[float, float]) -> NDArray[np.float64]:
         """(N, 2) grid points [m] of the cheapest route from ``start`` to the goal under this field's
         edge costs. Raises NoRouteError where the start has none."""
-        if self.next_node is None:
-            raise NoRouteError("this field was built without its route tree")
         w = self.world
         nx = self.values.shape[1]
         n = _node(w, start)
@@ -270,9 +271,8 @@ def cost_to_go(
     graph = build_graph(world, rover, params)
     g = _node(world, goal or world.goal)
     cost = graph.energy + length_cost * graph.length
-    free = drivable_mask(world, rover) if clearance_m > 0 and clearance_cost > 0 else None
-    if free is not None and not free.all():  # with nothing undrivable there is nothing to clear
-        c = ndimage.distance_transform_edt(free).ravel() * world.resolution
+    if clearance_m > 0 and clearance_cost > 0 and not graph.free.all():  # else nothing to clear
+        c = ndimage.distance_transform_edt(graph.free).ravel() * world.resolution
         w = np.clip(1.0 - c / clearance_m, 0.0, 1.0)
         cost = cost + clearance_cost * graph.length * 0.5 * (w[graph.src] + w[graph.dst])
     reverse = csr_matrix((cost, (graph.dst, graph.src)), shape=(graph.n_nodes, graph.n_nodes))

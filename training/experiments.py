@@ -20,7 +20,8 @@ Cells run in local processes (``jobs`` at a time); with a Ray address they go to
 
 * tables.md / tables.json: per world (paper Tables 3-5) average energy, path length and success
   rate per algorithm (mean over seeds), AD-Dueling's energy improvement over each in %, and the
-  oracle's minimum and shortest routes beside them;
+  oracle's minimum and shortest routes beside them, with what the minimum-energy route costs
+  when driven (:func:`training.tracker.driven_minimum`);
 * fig5_paths_<world>.png: each algorithm's greedy path over the terrain (seed 0, episode 0);
 * fig6_rewards_<world>.png: episode return against env steps per algorithm (mean over seeds,
   smoothed over 20 episodes).
@@ -268,6 +269,7 @@ def report(exp: Experiment) -> dict[str, Any]:
     """Tables and figures from the finished cells (see the module docstring)."""
     from firmware_sim.worldgen import make_world
     from training.oracle import plan
+    from training.tracker import driven_minimum
 
     cells = _done_cells(exp)
     tables: dict[str, Any] = {}
@@ -275,7 +277,9 @@ def report(exp: Experiment) -> dict[str, Any]:
     lines.append(
         f"{exp.steps:,} env steps per cell, seeds {list(exp.seeds)}, {exp.eval_episodes} greedy evaluation "
         "episodes per cell from the default start. Energy and path length: mean over the successful "
-        "episodes, then over seeds. Improvement = (E_algo - E_AD) / E_algo."
+        "episodes, then over seeds. Improvement = (E_algo - E_AD) / E_algo. Oracle rows: the grid "
+        'routes\' own ECEM energy; "driven": the cheapest drive of the minimum-energy route in the '
+        "env by a pure-pursuit tracker that reads the true pose (training/tracker.py)."
     )
     header = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
     header += ("AD-Dueling improvement", "train [min]")
@@ -297,10 +301,13 @@ def report(exp: Experiment) -> dict[str, Any]:
         for r in rows.values():
             finite = not math.isnan(r["energy"]) and not math.isnan(ad)
             r["ad_improvement_pct"] = (r["energy"] - ad) / r["energy"] * 100 if finite else None
+        driven = driven_minimum(w)
         tables[w] = {
             "rows": rows,
             "oracle_min_energy": oracle.min_energy.energy,
             "oracle_min_energy_length": oracle.min_energy.length,
+            "oracle_min_energy_driven": driven[1].energy if driven else None,
+            "oracle_min_energy_driven_length": driven[1].path_length if driven else None,
             "oracle_shortest_energy": oracle.shortest.energy,
             "oracle_shortest_length": oracle.shortest.length,
         }
@@ -319,6 +326,9 @@ def report(exp: Experiment) -> dict[str, Any]:
             ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),
         ):
             lines.append(_md([label, "-", f"{e:.2f}", f"{length:.2f}", "-", "-", "-", "-"]))
+        if driven:
+            lines.append(_md(["oracle min-energy, driven", "-", f"{driven[1].energy:.2f}",
+                              f"{driven[1].path_length:.2f}", "-", "-", "-", "-"]))  # fmt: skip
         if rows:  # no figures for a world whose cells have not run
             _fig5(exp, w, cells)
             _fig6(exp, w)

@@ -1,6 +1,6 @@
 """What the oracle's routes cost when the rover drives them: the reachable side of the 1.25x target.
 
-    python benchmarks/oracle_drive.py [--worlds desert forest rocky] [--quick]
+    python benchmarks/oracle_drive.py [--worlds desert forest rocky] [--quick] [--configs FILE.toml ...]
 
 The oracle's minimum (training/oracle.py) is the ECEM energy of a route of grid points. This
 drives each reference route in the training env (default start, the env's physics and ECEM
@@ -12,7 +12,10 @@ cheapest one that reached the goal. Routes:
 * ``shortest``: the oracle's shortest route;
 * ``min_energy+clear``: the minimum-energy route under the forest's clearance price
   (0.6 m, 4 u/m: configs/ship-forest.toml), for the worlds with obstacles, whose plain
-  minimum-energy route grazes them.
+  minimum-energy route grazes them;
+* ``shaping:<file>``, with ``--configs``: the route a training config's oracle potential leads
+  along (its ``reward.oracle_*`` prices, :meth:`training.oracle.CostToGo.route`), which is also
+  where its Backplay starts lie with ``route_start_route = "shaping"``.
 
 The env keeps the policies' step limit (600 decisions): a slower drive times out.
 """
@@ -20,30 +23,42 @@ The env keeps the policies' step limit (600 decisions): a slower drive times out
 from __future__ import annotations
 
 import argparse
+import tomllib
+from pathlib import Path
 
 import numpy as np
 
 from controller.energy import segment_energies
 from training.env import EconavEnv
 from training.oracle import TIE_BREAK, cost_to_go, plan
+from training.reward import RewardConfig
 from training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
 
 CLEARANCE_M, CLEARANCE_COST = 0.6, 4.0
 
 
-def routes(env: EconavEnv) -> dict[str, tuple[np.ndarray, float]]:
-    """name -> ((N, 2) points, grid ECEM energy [u])."""
+def _field_route(env: EconavEnv, length_cost: float, clearance_m: float, clearance_cost: float):
     world = env.world
-    oracle = plan(world)
+    field = cost_to_go(world, length_cost, clearance_m=clearance_m, clearance_cost=clearance_cost)
+    xy = field.route(world.start)
+    z = world.height_at(xy[:, 0], xy[:, 1])
+    return xy, segment_energies(np.column_stack([xy, z])).total_energy
+
+
+def routes(env: EconavEnv, configs: list[Path]) -> dict[str, tuple[np.ndarray, float]]:
+    """name -> ((N, 2) points, grid ECEM energy [u])."""
+    oracle = plan(env.world)
     out = {
         "min_energy": (oracle.min_energy.points[:, :2], oracle.min_energy.energy),
         "shortest": (oracle.shortest.points[:, :2], oracle.shortest.energy),
     }
-    if world.obstacles:
-        field = cost_to_go(world, TIE_BREAK, clearance_m=CLEARANCE_M, clearance_cost=CLEARANCE_COST)
-        xy = field.route(world.start)
-        z = world.height_at(xy[:, 0], xy[:, 1])
-        out["min_energy+clear"] = (xy, segment_energies(np.column_stack([xy, z])).total_energy)
+    if env.world.obstacles:
+        out["min_energy+clear"] = _field_route(env, TIE_BREAK, CLEARANCE_M, CLEARANCE_COST)
+    for path in configs:
+        r = RewardConfig(**tomllib.loads(path.read_text()).get("reward", {}))
+        out[f"shaping:{path.stem}"] = _field_route(
+            env, r.oracle_length_cost, r.oracle_clearance_m, r.oracle_clearance_cost
+        )
     return out
 
 
@@ -51,7 +66,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description="drive the oracle's routes with a true-pose tracker")
     parser.add_argument("--worlds", nargs="+", default=["desert", "forest", "rocky"])
     parser.add_argument("--quick", action="store_true", help="2 tracker settings instead of 12")
+    parser.add_argument("--configs", nargs="*", type=Path, default=[], metavar="FILE.toml",
+                        help="also drive each training config's shaping route")  # fmt: skip
     args = parser.parse_args()
+    for path in args.configs:
+        try:
+            RewardConfig(**tomllib.loads(path.read_text()).get("reward", {}))
+        except (OSError, tomllib.TOMLDecodeError, TypeError) as e:
+            parser.error(f"--configs {path}: {e}")
     sweep = SWEEP[:: len(SWEEP) // 2] if args.quick else SWEEP
     summary = []
     for world in args.worlds:
@@ -59,14 +81,14 @@ def main() -> None:
         base = plan(env.world).min_energy.energy
         print(f"\n{world}: oracle minimum {base:.2f} u (grid route)")
         print(
-            f"{'route':<17} {'look':>5} {'smooth':>6} {'spin':>5} {'turn':>5} {'outcome':<13} "
+            f"{'route':<28} {'look':>5} {'smooth':>6} {'spin':>5} {'turn':>5} {'outcome':<13} "
             f"{'energy':>7} {'/min':>5} {'path':>6} {'steps':>5}"
         )
-        for name, (xy, grid_energy) in routes(env).items():
+        for name, (xy, grid_energy) in routes(env, args.configs).items():
 
             def show(p: TrackerParams, d: Drive, name: str = name, base: float = base) -> None:
                 print(
-                    f"{name:<17} {p.lookahead_m:>5.1f} {p.smoothing_m:>6.1f} {p.spin_above_rad:>5.2f} "
+                    f"{name:<28} {p.lookahead_m:>5.1f} {p.smoothing_m:>6.1f} {p.spin_above_rad:>5.2f} "
                     f"{p.turn_above_rad:>5.2f} {d.outcome:<13} {d.energy:>7.2f} {d.energy / base:>5.2f} "
                     f"{d.path_length:>6.2f} {d.steps:>5}",
                     flush=True,
@@ -76,14 +98,14 @@ def main() -> None:
             summary.append((world, name, grid_energy, base, best[1] if best else None))
         env.close()
     print("\ncheapest drive that reached the goal, per route (grid: the route's own ECEM energy)")
-    print(f"{'world':<8} {'route':<17} {'grid':>6} {'driven':>7} {'/min':>5} {'steps':>5}")
+    print(f"{'world':<8} {'route':<28} {'grid':>6} {'driven':>7} {'/min':>5} {'steps':>5}")
     for world, name, grid_energy, base, best in summary:
         driven = (
             f"{best.energy:>7.2f} {best.energy / base:>5.2f} {best.steps:>5}"
             if best
             else "   none reached the goal"
         )
-        print(f"{world:<8} {name:<17} {grid_energy:>6.2f} {driven}")
+        print(f"{world:<8} {name:<28} {grid_energy:>6.2f} {driven}")
 
 
 if __name__ == "__main__":

@@ -62,6 +62,11 @@ def routes(env: EconavEnv, configs: list[Path]) -> dict[str, tuple[np.ndarray, f
     return out
 
 
+def ascent(z: np.ndarray) -> float:
+    """Total climb of a height profile [m]."""
+    return float(np.clip(np.diff(z), 0.0, None).sum())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description="drive the oracle's routes with a true-pose tracker")
     parser.add_argument("--worlds", nargs="+", default=["desert", "forest", "rocky"])
@@ -95,17 +100,26 @@ def main() -> None:
                 )
 
             best = cheapest_drive(env, xy, sweep, show)
-            summary.append((world, name, grid_energy, base, best[1] if best else None))
+            summary.append((env.world, name, grid_energy, base, best[1] if best else None, xy))
         env.close()
-    print("\ncheapest drive that reached the goal, per route (grid: the route's own ECEM energy)")
-    print(f"{'world':<8} {'route':<28} {'grid':>6} {'driven':>7} {'/min':>5} {'steps':>5}")
-    for world, name, grid_energy, base, best in summary:
+    print(
+        "\ncheapest drive that reached the goal, per route (grid: the route's own ECEM energy; climb: "
+        "total ascent of the grid route, of the driven chassis and of the terrain under its centre)"
+    )
+    print(f"{'world':<8} {'route':<28} {'grid':>6} {'driven':>7} {'/min':>5} {'steps':>5}  climb [m]")
+    for world, name, grid_energy, base, best, xy in summary:
         driven = (
             f"{best.energy:>7.2f} {best.energy / base:>5.2f} {best.steps:>5}"
             if best
             else "   none reached the goal"
         )
-        print(f"{world:<8} {name:<28} {grid_energy:>6.2f} {driven}")
+        climbs = f"grid {ascent(world.height_at(xy[:, 0], xy[:, 1])):.3f}"
+        if best:
+            p = best.positions
+            climbs += (
+                f", chassis {ascent(p[:, 2]):.3f}, terrain {ascent(world.height_at(p[:, 0], p[:, 1])):.3f}"
+            )
+        print(f"{world.kind:<8} {name:<28} {grid_energy:>6.2f} {driven}  {climbs}")
 
 
 if __name__ == "__main__":

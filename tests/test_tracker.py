@@ -78,3 +78,5 @@ def test_the_tracker_drives_the_shortest_desert_route_to_the_goal():
     assert d.outcome == "goal"
     assert d.path_length == pytest.approx(route.length, rel=0.1)
     assert 0 < d.energy < 2 * route.energy
+    assert d.positions.shape == (d.steps + 1, 3)
+    assert np.hypot(*(d.positions[-1, :2] - env.world.goal)) < env.config.goal_radius

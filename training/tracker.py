@@ -119,19 +119,25 @@ class Drive:
     path_length: float
     """3-D length of the true path [m]."""
     steps: int
+    positions: NDArray[np.float64]
+    """(steps + 1, 3) true chassis positions x, y, z [m], the start included."""
 
 
 def drive(env: EconavEnv, tracker: RouteTracker, seed: int = 0) -> Drive:
     """Drive one episode of ``env`` (its own start, goal and step limit) with ``tracker``."""
-    env.reset(seed=seed)
+    _, info = env.reset(seed=seed)
     tracker.reset()
+    positions = [info["position"]]
     while True:
         truth = env.plant.truth()
         _, _, terminated, truncated, info = env.step(
             tracker.act(float(truth.position[0]), float(truth.position[1]), truth.yaw)
         )
+        positions.append(info["position"])
         if terminated or truncated:
-            return Drive(info["outcome"], info["energy_total"], info["path_length"], info["steps"])
+            return Drive(
+                info["outcome"], info["energy_total"], info["path_length"], info["steps"], np.array(positions)
+            )
 
 
 SWEEP: Final[tuple[TrackerParams, ...]] = tuple(

@@ -318,7 +318,7 @@ def report(exp: Experiment) -> dict[str, Any]:
                 if a == "ad-dueling" or r["ad_improvement_pct"] is None
                 else f"{r['ad_improvement_pct']:+.1f} %"
             )
-            row = [a, r["seeds"], f"{r['energy']:.2f}", f"{r['path_length']:.2f}", f"{r['success_rate']:.0%}"]
+            row = [a, r["seeds"], _num(r["energy"]), _num(r["path_length"]), f"{r['success_rate']:.0%}"]
             lines.append(_md([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
         t = tables[w]
         for label, e, length in (
@@ -339,6 +339,11 @@ def report(exp: Experiment) -> dict[str, Any]:
     (exp.out / "tables.md").write_text("\n".join(lines) + "\n")
     (exp.out / "tables.json").write_text(json.dumps(tables, indent=2))
     return tables
+
+
+def _num(x: float) -> str:
+    """A mean over successful episodes; "-" where no episode succeeded."""
+    return "-" if math.isnan(x) else f"{x:.2f}"
 
 
 def _md(cells: Any) -> str:

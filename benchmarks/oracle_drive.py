@@ -17,7 +17,10 @@ cheapest one that reached the goal. Routes:
   along (its ``reward.oracle_*`` prices, :meth:`training.oracle.CostToGo.route`), which is also
   where its Backplay starts lie with ``route_start_route = "shaping"``.
 
-The env keeps the policies' step limit (600 decisions): a slower drive times out.
+The env keeps the policies' step limit (600 decisions): a slower drive times out. Each route's
+sweep runs in a fresh env, in SWEEP's order, as the experiment tables' "driven" row does
+(training.tracker.driven_minimum): episodes in one env are repeatable but not independent of
+the earlier ones (docs/design-notes.md).
 """
 
 from __future__ import annotations
@@ -99,7 +102,9 @@ def main() -> None:
                     flush=True,
                 )
 
-            best = cheapest_drive(env, xy, sweep, show)
+            fresh = EconavEnv(env.world)  # as training.tracker.driven_minimum: one env per route
+            best = cheapest_drive(fresh, xy, sweep, show)
+            fresh.close()
             summary.append((env.world, name, grid_energy, base, best[1] if best else None, xy))
         env.close()
     print(

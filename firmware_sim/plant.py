@@ -142,8 +142,11 @@ class RoverPlant:
     def reset(self, x: float, y: float, yaw: float) -> None:
         """Place a fresh rover at rest at (x, y) facing ``yaw``, wheels just above the ground.
 
-        The rover body is reloaded rather than moved, so no contact state survives from a
-        previous episode and equal command sequences give equal trajectories.
+        The rover body is reloaded rather than moved, so its own contact state does not survive
+        from a previous episode. The physics is not fully independent of how that episode ended,
+        though: a reset after a different episode can settle the rover ~1e-4 m elsewhere, which
+        a closed-loop driver then amplifies (docs/design-notes.md). A fresh plant, or the same
+        history, repeats a trajectory exactly.
         """
         bc, p = self._bc, self.rover
         if self.robot_id >= 0:

@@ -75,6 +75,10 @@ def test_the_tracker_drives_the_shortest_desert_route_to_the_goal():
     route = plan(env.world).shortest
     d = drive(env, RouteTracker(route.points[:, :2]))
     env.close()
+    fresh = EconavEnv("desert")  # a fresh env repeats the drive exactly (driven_minimum relies on it)
+    again = drive(fresh, RouteTracker(route.points[:, :2]))
+    fresh.close()
+    assert (again.energy, again.steps) == (d.energy, d.steps)
     assert d.outcome == "goal"
     assert d.path_length == pytest.approx(route.length, rel=0.1)
     assert 0 < d.energy < 2 * route.energy

@@ -33,9 +33,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
+from controller.actions import ACTION_NAMES
 from training.env import EconavEnv
 
-FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = 0, 2, 3, 4, 5
+FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
+    ACTION_NAMES.index(n) for n in ("forward", "left_spin", "slow_left", "right_spin", "slow_right")
+)
 SEARCH_M = 1.0
 """How far ahead of the last nearest point the next nearest point is searched [m]."""
 

@@ -33,6 +33,7 @@ import csv
 import json
 import math
 import tomllib
+import warnings
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -382,7 +383,7 @@ def _fig6(exp: Experiment, world: str) -> None:
         curves = []
         for s in exp.seeds:
             p = exp.cell_dir(world, a, s) / METRICS
-            if not p.exists():
+            if not (p.parent / "eval.json").exists():  # done cells only, as in the tables
                 continue
             with p.open(newline="") as f:
                 rows = [r for r in csv.DictReader(f)]
@@ -394,9 +395,12 @@ def _fig6(exp: Experiment, world: str) -> None:
             smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
             curves.append(np.interp(grid, steps[k - 1 :], smooth, left=np.nan, right=np.nan))
         if curves and np.isfinite(np.array(curves)).any():
+            with warnings.catch_warnings():  # steps no seed reached yet are NaN, and stay so
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(np.array(curves), axis=0)
             ax.plot(
                 grid,
-                np.nanmean(np.array(curves), axis=0),
+                mean,
                 color=COLORS.get(a, "k"),
                 label=f"{a} ({len(curves)})",
             )

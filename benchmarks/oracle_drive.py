@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.energy import segment_energies
-from training.env import EconavEnv
+from training.env import EconavEnv, check_overrides
 from training.oracle import TIE_BREAK, cost_to_go, plan
 from training.reward import RewardConfig
 from training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
@@ -79,9 +79,13 @@ def main() -> None:
     args = parser.parse_args()
     for path in args.configs:
         try:
-            RewardConfig(**tomllib.loads(path.read_text()).get("reward", {}))
-        except (OSError, tomllib.TOMLDecodeError, TypeError) as e:
+            values = tomllib.loads(path.read_text())
+            check_overrides(values.get("env", {}), values.get("reward", {}))
+            reward = RewardConfig(**values.get("reward", {}))
+        except (OSError, tomllib.TOMLDecodeError, ValueError) as e:
             parser.error(f"--configs {path}: {e}")
+        if reward.progress_potential != "oracle" or not reward.progress_weight:
+            parser.error(f"--configs {path}: its reward has no oracle potential, so no shaping route")
     sweep = SWEEP[:: len(SWEEP) // 2] if args.quick else SWEEP
     summary = []
     for world in args.worlds:

@@ -23,7 +23,11 @@ def test_every_cell_is_trained_evaluated_and_tabulated(smoke):
         assert ev["episodes"] == 1 and ev["algo"] == a and len(ev["path"]) > 1
         assert (d / ("ppo.zip" if a == "ppo" else "checkpoint.pt")).exists()
         assert (d / "metrics.csv").read_text().startswith("episode,step,return")
-    tables = json.loads((smoke.out / "tables.json").read_text())
+
+    def strict(name):  # NaN / Infinity are not JSON
+        raise AssertionError(f"tables.json holds {name}")
+
+    tables = json.loads((smoke.out / "tables.json").read_text(), parse_constant=strict)
     assert set(tables["desert"]["rows"]) == {"dqn", "ad-dueling", "ppo"}
     assert tables["desert"]["oracle_min_energy"] == pytest.approx(5.493, abs=1e-3)
     # driving the grid route costs more than its grid figure, and less than the shortest route's

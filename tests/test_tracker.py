@@ -26,7 +26,7 @@ def test_resample_keeps_the_ends_and_the_spacing():
     pts = resample(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 0.05)
     assert pts[0] == pytest.approx([0, 0]) and pts[-1] == pytest.approx([1, 1])
     steps = np.hypot(*np.diff(pts, axis=0).T)
-    assert steps.max() <= 0.05 + 1e-9 and len(pts) == 41
+    assert steps.max() <= 0.05 + 1e-9 and steps.min() > 0 and len(pts) == 41
     smooth = resample(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 0.05, smoothing_m=0.2)
     assert smooth[0] == pytest.approx([0, 0]) and smooth[-1] == pytest.approx([1, 1])
     corner = np.argmin(np.hypot(smooth[:, 0] - 1, smooth[:, 1]))
@@ -47,6 +47,14 @@ def test_resample_keeps_the_ends_and_the_spacing():
 )
 def test_steering_follows_the_heading_error(yaw, action):
     assert RouteTracker(STRAIGHT).act(0.0, 0.0, yaw) == action
+
+
+def test_the_heading_error_wraps_at_pi():
+    # route along -x, rover facing -pi + 0.3 (just left of -x): the error is -0.3 rad, a slow
+    # right turn; without wrapping it would read +2pi - 0.3 and spin left
+    west = np.array([[0.0, 0.0], [-5.0, 0.0]])
+    assert RouteTracker(west).act(0.0, 0.0, -math.pi + 0.3) == SLOW_RIGHT
+    assert RouteTracker(west).act(0.0, 0.0, math.pi - 0.3) == SLOW_LEFT
 
 
 def test_a_route_that_doubles_back_is_followed_in_order():

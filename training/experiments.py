@@ -338,8 +338,17 @@ def report(exp: Experiment) -> dict[str, Any]:
             lines.append(f"No cells of the {w} world have run yet.")
     exp.out.mkdir(parents=True, exist_ok=True)
     (exp.out / "tables.md").write_text("\n".join(lines) + "\n")
-    (exp.out / "tables.json").write_text(json.dumps(tables, indent=2))
+    (exp.out / "tables.json").write_text(json.dumps(_no_nan(tables), indent=2, allow_nan=False))
     return tables
+
+
+def _no_nan(x: Any) -> Any:
+    """``x`` with every NaN (a mean over no successful episode) as None: tables.json is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_no_nan(v) for v in x]
+    return None if isinstance(x, float) and math.isnan(x) else x
 
 
 def _num(x: float) -> str:
@@ -383,7 +392,7 @@ def _fig6(exp: Experiment, world: str) -> None:
         curves = []
         for s in exp.seeds:
             p = exp.cell_dir(world, a, s) / METRICS
-            if not (p.parent / "eval.json").exists():  # done cells only, as in the tables
+            if not (p.exists() and (p.parent / "eval.json").exists()):  # done cells, as the tables
                 continue
             with p.open(newline="") as f:
                 rows = [r for r in csv.DictReader(f)]

@@ -2,10 +2,12 @@
 
 The oracle (:mod:`training.oracle`) prices routes of grid points with ECEM. The rover cannot
 drive a grid route exactly: it has six discrete actions, a 0.5 m wide body whose chassis rides
-over its four wheels' contact points, skid and slip. This module drives a route with those six
-actions and the *true* pose (no sensor noise, no learning) by pure pursuit, so that a policy's
-energy can be set beside what the oracle's route costs when driven, not only beside its grid
-figure.
+over its four wheels' contact points, skid and slip. This module drives a route with the action table
+(five of its six actions; half_forward is never chosen) and the *true* pose (no sensor noise,
+no learning) by pure pursuit, so that a policy's energy can be set beside what a drive aimed
+at the oracle's route costs, not only beside its grid figure. It is one tracker, not an
+optimum: a long lookahead cuts the route's corners (the cheapest forest drive of the
+minimum-energy route is 17.6 m long against the route's 24.8 m).
 
 The controller per decision: take the route point ``lookahead_m`` ahead of the nearest one
 (searched forward from the last, so a route that doubles back is followed in order), steer
@@ -40,7 +42,8 @@ FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
     ACTION_NAMES.index(n) for n in ("forward", "left_spin", "slow_left", "right_spin", "slow_right")
 )
 SEARCH_M = 1.0
-"""How far ahead of the last nearest point the next nearest point is searched [m]."""
+"""How far ahead of the last nearest point the next nearest point is searched [m] (the window
+holds round(SEARCH_M / spacing_m) points, the last nearest included)."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,9 @@ def resample(points: NDArray[np.float64], spacing_m: float, smoothing_m: float =
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     if len(xy) < 2 or s[-1] <= 0:
         raise ValueError("a route needs at least two distinct points")
-    ss = np.append(np.arange(0.0, s[-1], spacing_m), s[-1])
+    ss = np.arange(0.0, s[-1], spacing_m)
+    if s[-1] - ss[-1] > 1e-9:  # the end, unless arange already reached it
+        ss = np.append(ss, s[-1])
     out = np.column_stack([np.interp(ss, s, xy[:, 0]), np.interp(ss, s, xy[:, 1])])
     if smoothing_m > 0:
         sigma = smoothing_m / spacing_m
@@ -138,9 +143,9 @@ def drive(env: EconavEnv, tracker: RouteTracker, seed: int = 0) -> Drive:
         )
         positions.append(info["position"])
         if terminated or truncated:
-            return Drive(
-                info["outcome"], info["energy_total"], info["path_length"], info["steps"], np.array(positions)
-            )
+            track = np.array(positions)
+            track.setflags(write=False)  # driven_minimum's results are cached and shared
+            return Drive(info["outcome"], info["energy_total"], info["path_length"], info["steps"], track)
 
 
 SWEEP: Final[tuple[TrackerParams, ...]] = tuple(
@@ -173,7 +178,8 @@ def cheapest_drive(
 @functools.lru_cache(maxsize=8)
 def driven_minimum(world: str) -> tuple[TrackerParams, Drive] | None:
     """The cheapest drive of ``world``'s (default world's) oracle minimum-energy route over
-    :data:`SWEEP`, in the default env (the policies' step limit); cached per process."""
+    :data:`SWEEP`, in one fresh default env (the policies' step limit, whatever an experiment's
+    own env settings are); cached per process."""
     from training.oracle import plan
 
     env = EconavEnv(world)

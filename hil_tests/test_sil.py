@@ -46,8 +46,15 @@ def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
     for name in ("a", "b"):
         summary = run_scenario(scn, tmp_path / name, progress=None)
         frames = traffic(tmp_path / name / "can.log")
-        keep = ("outcome", "reason", "energy_true_u", "energy_estimated_u", "path_length_m", "sim_time_s")
+        keep = ("outcome", "reason", "energy_estimated_u")
         runs.append((hashlib.sha256("\n".join(frames).encode()).hexdigest(), len(frames),
-                     {k: summary[k] for k in keep}, summary["driver"]))  # fmt: skip
+                     {k: summary[k] for k in keep}, summary["driver"], summary))  # fmt: skip
     assert runs[0][1] > 1000
-    assert runs[0] == runs[1]
+    assert runs[0][:4] == runs[1][:4]  # the bus traffic and everything the controller decided
+    # The sim's own record (truth.csv) runs on for as long as the teardown takes after the
+    # controller's last command, with the rover stopped: a CI run saw 23.14 against 23.16 s and
+    # 0.2 mm more path. Equal up to that tail:
+    a, b = runs[0][4], runs[1][4]
+    assert abs(a["sim_time_s"] - b["sim_time_s"]) <= 0.1
+    assert a["path_length_m"] == pytest.approx(b["path_length_m"], abs=1e-3)
+    assert a["energy_true_u"] == pytest.approx(b["energy_true_u"], abs=1e-3)

@@ -31,36 +31,36 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.energy import segment_energies
+from controller.energy import path_energy
+from firmware_sim.world import World
+from firmware_sim.worldgen import make_world
 from training.env import EconavEnv, check_overrides
-from training.oracle import TIE_BREAK, cost_to_go, plan
+from training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
 from training.reward import RewardConfig
 from training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
 
 CLEARANCE_M, CLEARANCE_COST = 0.6, 4.0
 
 
-def _field_route(env: EconavEnv, length_cost: float, clearance_m: float, clearance_cost: float):
-    world = env.world
+def _field_route(world: World, length_cost: float, clearance_m: float, clearance_cost: float):
     field = cost_to_go(world, length_cost, clearance_m=clearance_m, clearance_cost=clearance_cost)
     xy = field.route(world.start)
-    z = world.height_at(xy[:, 0], xy[:, 1])
-    return xy, segment_energies(np.column_stack([xy, z])).total_energy
+    return xy, path_energy(np.column_stack([xy, world.height_at(xy[:, 0], xy[:, 1])]))
 
 
-def routes(env: EconavEnv, configs: list[Path]) -> dict[str, tuple[np.ndarray, float]]:
+def routes(
+    world: World, oracle: OracleResult, shaping: dict[str, RewardConfig]
+) -> dict[str, tuple[np.ndarray, float]]:
     """name -> ((N, 2) points, grid ECEM energy [u])."""
-    oracle = plan(env.world)
     out = {
         "min_energy": (oracle.min_energy.points[:, :2], oracle.min_energy.energy),
         "shortest": (oracle.shortest.points[:, :2], oracle.shortest.energy),
     }
-    if env.world.obstacles:
-        out["min_energy+clear"] = _field_route(env, TIE_BREAK, CLEARANCE_M, CLEARANCE_COST)
-    for path in configs:
-        r = RewardConfig(**tomllib.loads(path.read_text()).get("reward", {}))
-        out[f"shaping:{path.stem}"] = _field_route(
-            env, r.oracle_length_cost, r.oracle_clearance_m, r.oracle_clearance_cost
+    if world.obstacles:
+        out["min_energy+clear"] = _field_route(world, TIE_BREAK, CLEARANCE_M, CLEARANCE_COST)
+    for stem, r in shaping.items():
+        out[f"shaping:{stem}"] = _field_route(
+            world, r.oracle_length_cost, r.oracle_clearance_m, r.oracle_clearance_cost
         )
     return out
 
@@ -77,6 +77,7 @@ def main() -> None:
     parser.add_argument("--configs", nargs="*", type=Path, default=[], metavar="FILE.toml",
                         help="also drive each training config's shaping route")  # fmt: skip
     args = parser.parse_args()
+    shaping: dict[str, RewardConfig] = {}
     for path in args.configs:
         try:
             values = tomllib.loads(path.read_text())
@@ -86,17 +87,19 @@ def main() -> None:
             parser.error(f"--configs {path}: {e}")
         if reward.progress_potential != "oracle" or not reward.progress_weight:
             parser.error(f"--configs {path}: its reward has no oracle potential, so no shaping route")
+        shaping[path.stem] = reward
     sweep = SWEEP[:: len(SWEEP) // 2] if args.quick else SWEEP
     summary = []
-    for world in args.worlds:
-        env = EconavEnv(world)
-        base = plan(env.world).min_energy.energy
-        print(f"\n{world}: oracle minimum {base:.2f} u (grid route)")
+    for kind in args.worlds:
+        world = make_world(kind)
+        oracle = plan(world)
+        base = oracle.min_energy.energy
+        print(f"\n{kind}: oracle minimum {base:.2f} u (grid route)")
         print(
             f"{'route':<28} {'look':>5} {'smooth':>6} {'spin':>5} {'turn':>5} {'outcome':<13} "
             f"{'energy':>7} {'/min':>5} {'path':>6} {'steps':>5}"
         )
-        for name, (xy, grid_energy) in routes(env, args.configs).items():
+        for name, (xy, grid_energy) in routes(world, oracle, shaping).items():
 
             def show(p: TrackerParams, d: Drive, name: str = name, base: float = base) -> None:
                 print(
@@ -106,11 +109,10 @@ def main() -> None:
                     flush=True,
                 )
 
-            fresh = EconavEnv(env.world)  # as training.tracker.driven_minimum: one env per route
-            best = cheapest_drive(fresh, xy, sweep, show)
-            fresh.close()
-            summary.append((env.world, name, grid_energy, base, best[1] if best else None, xy))
-        env.close()
+            env = EconavEnv(world)  # as training.tracker.driven_minimum: a fresh env per route
+            best = cheapest_drive(env, xy, sweep, show)
+            env.close()
+            summary.append((world, name, grid_energy, base, best[1] if best else None, xy))
     print(
         "\ncheapest drive that reached the goal, per route (grid: the route's own ECEM energy; climb: "
         "total ascent of the grid route, of the driven chassis and of the terrain under its centre)"

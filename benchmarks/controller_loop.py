@@ -49,8 +49,8 @@ def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
 def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: ignore[valid-type]
     import can
 
+    from econav.protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
     from econav.sil import hub_client
-    from protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
 
     other_core()
     bus = hub_client(port)
@@ -101,12 +101,12 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
 def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None = None) -> dict[str, object]:
     """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs."""
 
-    from controller.loop import LoopConfig, OnboardController
-    from controller.policy import OnnxPolicy
-    from controller.runner import ControllerRunner
+    from econav.controller.loop import LoopConfig, OnboardController
+    from econav.controller.policy import OnnxPolicy
+    from econav.controller.runner import ControllerRunner
+    from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
+    from econav.protocol.secoc import DEVELOPMENT_KEY
     from econav.sil import free_port, hub_client, wait_port
-    from firmware_sim.canhub import RAW_MODE_DELAY_S
-    from protocol.secoc import DEVELOPMENT_KEY
 
     policy = OnnxPolicy(policy_path)
     m = policy.metadata
@@ -142,7 +142,7 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
 
 
 def sync_latency(log: Path) -> None:
-    from protocol.codec import FrameId
+    from econav.protocol.codec import FrameId
 
     t_sync: float | None = None
     lat = []

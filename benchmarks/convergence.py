@@ -17,9 +17,9 @@ import tempfile
 import time
 import tomllib
 
-from training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
-from training.env import EnvConfig
-from training.evaluate import evaluate
+from econav.training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
+from econav.training.env import EnvConfig
+from econav.training.evaluate import evaluate
 
 
 def main() -> None:

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from protocol.timing import PHYSICS_STEPS_PER_DECISION
-from training.env import EconavEnv
+from econav.protocol.timing import PHYSICS_STEPS_PER_DECISION
+from econav.training.env import EconavEnv
 
 
 def bench(world: str, steps: int) -> dict[str, float]:

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from controller.actions import N_ACTIONS
-from controller.state import OBS_SIZE
-from training.dqn import ALGOS, DQNConfig, build, td_loss
-from training.replay import Batch
+from econav.controller.actions import N_ACTIONS
+from econav.controller.state import OBS_SIZE
+from econav.training.dqn import ALGOS, DQNConfig, build, td_loss
+from econav.training.replay import Batch
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ cheapest one that reached the goal. Routes:
   (0.6 m, 4 u/m: configs/ship-forest.toml), for the worlds with obstacles, whose plain
   minimum-energy route grazes them;
 * ``shaping:<file>``, with ``--configs``: the route a training config's oracle potential leads
-  along (its ``reward.oracle_*`` prices, :meth:`training.oracle.CostToGo.route`), which is also
+  along (its ``reward.oracle_*`` prices, :meth:`econav.training.oracle.CostToGo.route`), which is also
   where its Backplay starts lie with ``route_start_route = "shaping"``.
 
 The env keeps the policies' step limit (600 decisions): a slower drive times out. Each route's
@@ -31,13 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.energy import path_energy
-from firmware_sim.world import World
-from firmware_sim.worldgen import make_world
-from training.env import EconavEnv, check_overrides
-from training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
-from training.reward import RewardConfig
-from training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
+from econav.controller.energy import path_energy
+from econav.firmware_sim.world import World
+from econav.firmware_sim.worldgen import make_world
+from econav.training.env import EconavEnv, check_overrides
+from econav.training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
+from econav.training.reward import RewardConfig
+from econav.training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
 
 CLEARANCE_M, CLEARANCE_COST = 0.6, 4.0
 

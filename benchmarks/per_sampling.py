@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from training.replay import PrioritizedReplayBuffer
+from econav.training.replay import PrioritizedReplayBuffer
 
 
 def main() -> None:

@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from controller.policy import OnnxPolicy, PolicyWorld, current_metadata
-from controller.state import DEFAULT_SPEC, OBS_SIZE
-from export.onnx_export import attach_metadata, to_onnx_bytes
-from training.dqn import ALGOS, DQNConfig, build
+from econav.controller.policy import OnnxPolicy, PolicyWorld, current_metadata
+from econav.controller.state import DEFAULT_SPEC, OBS_SIZE
+from econav.export.onnx_export import attach_metadata, to_onnx_bytes
+from econav.training.dqn import ALGOS, DQNConfig, build
 
 
 def timed(fn, runs: int) -> np.ndarray:

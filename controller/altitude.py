@@ -1,7 +1,7 @@
 """The ECEM ledger of the estimated path: GPS altitude smoothed along the distance driven, with a
 climb counted only once it is clear of the altitude noise.
 
-ECEM (:mod:`controller.energy`) charges ~31.8 u per metre of ascent and ~0.25 u per metre of
+ECEM (:mod:`econav.controller.energy`) charges ~31.8 u per metre of ascent and ~0.25 u per metre of
 gentle descent, so the ledger is an estimator of total ascent, and rectified noise reads as
 ascent: raw 5 Hz fixes (sigma 0.03 m) read 1.6 u/m of climbing on level ground. Two stages:
 
@@ -39,8 +39,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from controller.energy import PAPER, EcemParams, energy_from_deltas
-from controller.estimator import CHI2_999
+from econav.controller.energy import PAPER, EcemParams, energy_from_deltas
+from econav.controller.estimator import CHI2_999
 
 
 @dataclass(frozen=True)

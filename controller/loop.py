@@ -1,25 +1,25 @@
 """The onboard controller's cycle: frames in, estimator, state, policy, wheel command out.
 
 :class:`OnboardController` is pure logic with no clock and no I/O of its own: the runner
-(:mod:`controller.runner`) hands it each received CAN frame (:meth:`receive`) and calls
+(:mod:`econav.controller.runner`) hands it each received CAN frame (:meth:`receive`) and calls
 :meth:`cycle` once per 20 ms period with the cycle index k (from SYNC, or its own timer); time
 is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each cycle:
 
-1. the pose EKF (:mod:`controller.estimator`) has fused each measurement as it arrived
+1. the pose EKF (:mod:`econav.controller.estimator`) has fused each measurement as it arrived
    (:meth:`receive`: the first of a cycle first predicts one period ahead); a cycle without
    measurements only predicts;
 2. safety: a bumper contact, a driver fault, the driver's heartbeat lost, or no valid sensor
    data for ``sensor_timeout_s`` (GPS: ``gps_timeout_s``, the filter coasts until then) -> stop
    and say why; reaching the goal (estimated) -> stop for good;
 3. every decision period (DECISION_DT, 5 cycles at 50 Hz) the Eq 11 state is built by
-   :func:`controller.state.build_observation` (the code training used) from the estimate, and
+   :func:`econav.controller.state.build_observation` (the code training used) from the estimate, and
    the policy picks an action;
 4. a heartbeat every 0.1 s, NMT START while the driver is pre-operational, and last a signed
    WHEEL_COMMAND answering the cycle (every cycle, so the driver's watchdog stays fed) with the
-   action's side speeds from :data:`controller.actions.ACTION_TABLE` (never faster);
-5. the ECEM ledger (:mod:`controller.altitude`): each GPS altitude fix, as it arrives, goes to a
+   action's side speeds from :data:`econav.controller.actions.ACTION_TABLE` (never faster);
+5. the ECEM ledger (:mod:`econav.controller.altitude`): each GPS altitude fix, as it arrives, goes to a
    Kalman smoother of altitude along the distance the estimate has travelled, and the smoothed
-   profile's ECEM energy (:mod:`controller.energy`) is added up with a climb counter that takes
+   profile's ECEM energy (:mod:`econav.controller.energy`) is added up with a climb counter that takes
    altitude noise for no climb.
 
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
@@ -38,11 +38,11 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
-from controller.altitude import AltitudeLedger, AltitudeParams
-from controller.estimator import EstimatorParams, PoseEstimator, wrap
-from controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
-from protocol.codec import (
+from econav.controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
+from econav.controller.altitude import AltitudeLedger, AltitudeParams
+from econav.controller.estimator import EstimatorParams, PoseEstimator, wrap
+from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
+from econav.protocol.codec import (
     PROTECTED,
     DecodeError,
     DriveMode,
@@ -57,8 +57,8 @@ from protocol.codec import (
     decode,
     heartbeat_id,
 )
-from protocol.e2e import USABLE
-from protocol.timing import CONTROL_DT, DECISION_DT
+from econav.protocol.e2e import USABLE
+from econav.protocol.timing import CONTROL_DT, DECISION_DT
 
 HEARTBEAT_S = 0.1
 """Period of the controller's heartbeat [s] (10 Hz)."""

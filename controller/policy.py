@@ -1,8 +1,8 @@
 """Policy files: the ONNX metadata schema and the onboard policy runtime (onnxruntime only).
 
 A policy file is an ONNX model of the Q-network: input ``state`` float32 [batch, 8] (the Eq 11
-state vector, :mod:`controller.state`), output ``q_values`` float32 [batch, 6] (one per action
-of :mod:`controller.actions`). Everything the robot needs to use it correctly travels inside the
+state vector, :mod:`econav.controller.state`), output ``q_values`` float32 [batch, 6] (one per action
+of :mod:`econav.controller.actions`). Everything the robot needs to use it correctly travels inside the
 file as ``metadata_props`` (string key -> JSON value), declared once here in :data:`FIELDS` and
 used by the exporter (``export/``), the validator (``econav validate``) and the controller.
 
@@ -39,9 +39,9 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.actions import ACTION_TABLE, N_ACTIONS, WHEEL_ORDER
-from controller.state import OBS_NAMES, OBS_SIZE, ObservationSpec
-from protocol.timing import CONTROL_HZ, DECISION_DT
+from econav.controller.actions import ACTION_TABLE, N_ACTIONS, WHEEL_ORDER
+from econav.controller.state import OBS_NAMES, OBS_SIZE, ObservationSpec
+from econav.protocol.timing import CONTROL_HZ, DECISION_DT
 
 SCHEMA_VERSION: Final[int] = 1
 INPUT_NAME: Final[str] = "state"

@@ -15,7 +15,7 @@ interval's error against the period), its compute time [s] and, in sync mode, th
 receiving SYNC to the wheel command handed to the bus; in sync mode an answer later than one
 period after its SYNC counts as an overrun. The clock
 and the sleep are passed in; telemetry goes to a sink that must not block
-(:class:`controller.telemetry.Telemetry` queues and drops).
+(:class:`econav.controller.telemetry.Telemetry` queues and drops).
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from controller.loop import CycleOutput, OnboardController, Status
-from protocol.codec import DecodeError, FrameId, decode
-from protocol.timing import CONTROL_HZ
+from econav.controller.loop import CycleOutput, OnboardController, Status
+from econav.protocol.codec import DecodeError, FrameId, decode
+from econav.protocol.timing import CONTROL_HZ
 
 SPIN_S = 0.002
 """Timer mode polls the bus without sleeping for the last SPIN_S before a deadline: a sleeping

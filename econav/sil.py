@@ -44,13 +44,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
-from protocol.timing import CONTROL_DT
+from econav.policies import policy_path
+from econav.protocol.timing import CONTROL_DT
 
 if TYPE_CHECKING:
     import can
-
-ROOT = Path(__file__).resolve().parents[1]
-POLICIES = ROOT / "policies"
 
 
 @dataclass(frozen=True)
@@ -132,7 +130,7 @@ class Scenario:
 
     @property
     def policy_path(self) -> Path:
-        return Path(self.policy) if self.policy else POLICIES / f"{self.world}.onnx"
+        return Path(self.policy) if self.policy else policy_path(self.world)
 
 
 class ScenarioError(ValueError):
@@ -247,7 +245,7 @@ class Recorder:
     def __init__(self, path: Path, robot: str, listen: str) -> None:
         from mcap.writer import Writer
 
-        from controller.telemetry import TOPICS, key, subscribe
+        from econav.controller.telemetry import TOPICS, key, subscribe
 
         self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file)
@@ -295,7 +293,7 @@ KILL_SETTLE_S = 1.2
 def _await_sim_cycle(port: int, cycle: int, timeout_s: float, alive: Callable[[], bool]) -> int | None:
     """Return the SYNC cycle index once the sim's SYNC on the bus reaches ``cycle``; None after
     ``timeout_s`` [s] or when ``alive()`` turns false (the sim or controller ended first)."""
-    from protocol.codec import FrameId, decode
+    from econav.protocol.codec import FrameId, decode
 
     bus = hub_client(port)
     deadline = time.monotonic() + timeout_s
@@ -315,7 +313,7 @@ def _rogue(port: int, stop: threading.Event) -> dict[str, int]:
     """Forge and replay wheel commands against the driver until ``stop``."""
     import can
 
-    from protocol.codec import DriveMode, FrameId, WheelCommandEncoder, decode
+    from econav.protocol.codec import DriveMode, FrameId, WheelCommandEncoder, decode
 
     sent = {"forged": 0, "replayed": 0}
     bus = hub_client(port)
@@ -372,7 +370,7 @@ def run_scenario(
     scn: Scenario, out: Path, progress: Callable[[str], None] | None = print, progress_every_s: float = 1.0
 ) -> dict[str, Any]:
     """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json)."""
-    from controller.policy import OnnxPolicy
+    from econav.controller.policy import OnnxPolicy
 
     out.mkdir(parents=True, exist_ok=True)
     OnnxPolicy(scn.policy_path)  # refuse a bad policy before starting anything (PolicyError)
@@ -489,10 +487,10 @@ def summarise(
     scn: Scenario, out: Path, interrupted: bool, controller_killed: bool, rogue: dict[str, int], recorder: Any
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect."""
-    from controller.energy import path_energy
-    from firmware_sim.plot import Overlay, draw_world
-    from firmware_sim.worldgen import make_world
-    from training.oracle import plan
+    from econav.controller.energy import path_energy
+    from econav.firmware_sim.plot import Overlay, draw_world
+    from econav.firmware_sim.worldgen import make_world
+    from econav.training.oracle import plan
 
     world = make_world(scn.world, scn.world_seed)
     truth = read_truth(out / "truth.csv")
@@ -589,7 +587,7 @@ def _max_ground_speed(truth: np.ndarray, cycles: int = 5) -> float:
 
 
 def _segment_energies(points: np.ndarray) -> np.ndarray:
-    from controller.energy import segment_energies
+    from econav.controller.energy import segment_energies
 
     return segment_energies(points).energy
 
@@ -607,7 +605,7 @@ def read_frames(log: Path) -> list[tuple[int, bytes]]:
 
 def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
     """The largest |LeftSpeed| or |RightSpeed| of any wheel command among ``frames`` [rad/s]."""
-    from protocol.codec import DecodeError, FrameId, decode
+    from econav.protocol.codec import DecodeError, FrameId, decode
 
     best = 0.0
     for fid, data in frames:
@@ -623,7 +621,7 @@ def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
 def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:
     """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
     FaultWatchdog after it (None: not raised)."""
-    from protocol.codec import FrameId, decode
+    from econav.protocol.codec import FrameId, decode
 
     last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
     if last is None:

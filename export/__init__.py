@@ -1,1 +1,1 @@
-"""ONNX export and validation of trained policies (the export issue builds it)."""
+"""ONNX export of trained policies, with the metadata the controller reads, and their validation."""

@@ -1,7 +1,7 @@
-"""torch checkpoint -> ONNX policy file with the metadata of :mod:`controller.policy`.
+"""torch checkpoint -> ONNX policy file with the metadata of :mod:`econav.controller.policy`.
 
 The graph is traced with torch's TorchScript exporter at the fixed opset
-:data:`controller.policy.OPSET`, with a dynamic batch axis, and checked by ``onnx.checker``
+:data:`econav.controller.policy.OPSET`, with a dynamic batch axis, and checked by ``onnx.checker``
 (full check, with shape inference). The metadata goes in ``metadata_props``; its
 ``econav.content_hash`` is the SHA-256 of the serialized graph, so validation can tell an
 exported file from one whose weights were changed afterwards.
@@ -18,7 +18,8 @@ import numpy as np
 import onnx
 import torch
 
-from controller.policy import (
+from econav import __version__
+from econav.controller.policy import (
     INPUT_NAME,
     OPSET,
     OUTPUT_NAME,
@@ -28,10 +29,9 @@ from controller.policy import (
     graph_digest,
     parse_metadata,
 )
-from controller.state import OBS_SIZE
-from econav import __version__
-from training.dqn import DQNConfig, load_checkpoint, policy_from_checkpoint
-from training.env import EconavEnv, EnvConfig
+from econav.controller.state import OBS_SIZE
+from econav.training.dqn import DQNConfig, load_checkpoint, policy_from_checkpoint
+from econav.training.env import EconavEnv, EnvConfig
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Checks, each reported with its own name and message:
 
 1. ``file``       it reads and parses as an ONNX ModelProto;
 2. ``checker``    ``onnx.checker`` (full check) passes;
-3. ``opset``      the default domain's opset is :data:`controller.policy.OPSET`, no other domain;
+3. ``opset``      the default domain's opset is :data:`econav.controller.policy.OPSET`, no other domain;
 4. ``ops``        every operator is one onnxruntime's CPU provider runs (a CPU session opens);
 5. ``metadata``   the ``econav.*`` fields parse and match this econav (state layout, action
                   table, control period) and the content hash matches the graph;
@@ -32,8 +32,8 @@ from typing import Any, Final
 import numpy as np
 import onnx
 
-from controller.policy import OPSET, OnnxPolicy, PolicyError
-from controller.state import OBS_SIZE
+from econav.controller.policy import OPSET, OnnxPolicy, PolicyError
+from econav.controller.state import OBS_SIZE
 
 Q_TOLERANCE: Final[float] = 1e-5
 """Largest accepted |Q_onnx - Q_torch| per unit of Q scale: the limit is Q_TOLERANCE * max(1,
@@ -135,9 +135,9 @@ def _check_against_checkpoint(
     episodes: int,
     seed: int,
 ) -> None:
-    from export.onnx_export import torch_q_values
-    from training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
-    from training.env import EconavEnv, EnvConfig
+    from econav.export.onnx_export import torch_q_values
+    from econav.training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
+    from econav.training.env import EconavEnv, EnvConfig
 
     try:
         cfg, net = policy_from_checkpoint(checkpoint)

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware_sim.rover import PIONEER_3AT
-from protocol.codec import (
+from econav.firmware_sim.rover import PIONEER_3AT
+from econav.protocol.codec import (
     CommandVerdict,
     DriveMode,
     DriverState,
@@ -39,7 +39,7 @@ from protocol.codec import (
     NodeId,
     WheelCommandReceiver,
 )
-from protocol.timing import WATCHDOG_S
+from econav.protocol.timing import WATCHDOG_S
 
 
 @dataclass(frozen=True)

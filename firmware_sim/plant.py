@@ -2,7 +2,7 @@
 
 The wheels are velocity-controlled joints with a torque limit, so the rover climbs, stalls and
 slips by physics, never by teleporting. The plant knows nothing of noise or rates: sensor
-models in :mod:`firmware_sim.sensors` read its ground truth.
+models in :mod:`econav.firmware_sim.sensors` read its ground truth.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.state import RANGE_MAX, RANGE_MIN
-from firmware_sim._bullet import BulletClient, pybullet, stdout_to_stderr
-from firmware_sim.rover import PIONEER_3AT, RoverParams
-from firmware_sim.urdf import WHEEL_LINKS, pioneer_urdf
-from firmware_sim.world import World
-from protocol.timing import PHYSICS_DT
+from econav.controller.state import RANGE_MAX, RANGE_MIN
+from econav.firmware_sim._bullet import BulletClient, pybullet, stdout_to_stderr
+from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
+from econav.firmware_sim.urdf import WHEEL_LINKS, pioneer_urdf
+from econav.firmware_sim.world import World
+from econav.protocol.timing import PHYSICS_DT
 
 SOLVER_ITERATIONS = 10
 """Constraint solver iterations per physics step (PyBullet's default is 50; 10 keeps contact

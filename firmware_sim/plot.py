@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware_sim.world import World
+from econav.firmware_sim.world import World
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 One :class:`RoverSim` runs the motor driver (node 0x10), the GPS (0x20), compass (0x21) and
 range/bumper (0x22) nodes and the clock (0x05) that emits SYNC. Each 20 ms cycle k:
 
-1. the sensor nodes publish what is due at cycle k (rates from :mod:`protocol.timing`),
+1. the sensor nodes publish what is due at cycle k (rates from :mod:`econav.protocol.timing`),
    then the clock publishes SYNC(k): SYNC closes the cycle's data, so the controller's answer
    always follows it on the bus;
 2. the sim reads the bus: NMT and wheel commands go to the driver, anything else is counted;
@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from firmware_sim.motor_driver import DriverParams, MotorDriver
-from firmware_sim.plant import RoverPlant, RoverTruth
-from firmware_sim.sensors import SensorNoise, SensorSuite
-from firmware_sim.world import World
-from protocol.codec import (
+from econav.firmware_sim.motor_driver import DriverParams, MotorDriver
+from econav.firmware_sim.plant import RoverPlant, RoverTruth
+from econav.firmware_sim.sensors import SensorNoise, SensorSuite
+from econav.firmware_sim.world import World
+from econav.protocol.codec import (
     CommandVerdict,
     DecodeError,
     FrameEncoder,
@@ -45,7 +45,7 @@ from protocol.codec import (
     frame_length,
     heartbeat_id,
 )
-from protocol.timing import CONTROL_DT, CONTROL_HZ, GPS_HZ, PHYSICS_HZ
+from econav.protocol.timing import CONTROL_DT, CONTROL_HZ, GPS_HZ, PHYSICS_HZ
 
 log = logging.getLogger("econav.sim")
 

@@ -1,7 +1,7 @@
 """Sensor models of the simulated rover: ground truth plus Gaussian noise.
 
 All noise parameters live in :class:`SensorNoise`; the random generator is passed in, so a
-seeded run is repeatable. Rates are in :mod:`protocol.timing`; callers decide when to sample.
+seeded run is repeatable. Rates are in :mod:`econav.protocol.timing`; callers decide when to sample.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.state import RANGE_MAX, RANGE_MIN
-from firmware_sim.plant import RoverPlant, RoverTruth
+from econav.controller.state import RANGE_MAX, RANGE_MIN
+from econav.firmware_sim.plant import RoverPlant, RoverTruth
 
 
 @dataclass(frozen=True)

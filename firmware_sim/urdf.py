@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from firmware_sim.rover import PIONEER_3AT, RoverParams
+from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 
 WHEEL_LINKS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 """Wheel link names, in the action table's order (FL, FR, RL, RR)."""

@@ -33,7 +33,7 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class World:
-    """A generated world. Build one with :func:`firmware_sim.worldgen.make_world`."""
+    """A generated world. Build one with :func:`econav.firmware_sim.worldgen.make_world`."""
 
     kind: str
     """World kind: "desert", "forest" or "rocky"."""

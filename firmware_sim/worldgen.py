@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from firmware_sim.rover import PIONEER_3AT, RoverParams
-from firmware_sim.world import Obstacle, World
+from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
+from econav.firmware_sim.world import Obstacle, World
 
 KINDS: Final[tuple[str, ...]] = ("desert", "forest", "rocky")
 DEFAULT_SEED: Final[int] = 0

@@ -14,16 +14,17 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
+from importlib import resources
 from typing import Any
 
 import cantools
 import cantools.database
 
-from protocol.e2e import COUNTER_MODULO, USABLE, E2EReceiver, E2EStatus, e2e_crc, protect
-from protocol.secoc import AuthStatus, FreshnessVerifier, compute_mac
+from econav.protocol.e2e import COUNTER_MODULO, USABLE, E2EReceiver, E2EStatus, e2e_crc, protect
+from econav.protocol.secoc import AuthStatus, FreshnessVerifier, compute_mac
 
-DBC_PATH = Path(__file__).with_name("econav.dbc")
+DBC = resources.files(__package__) / "econav.dbc"
+"""The DBC file, read as package data."""
 
 
 class FrameId(enum.IntEnum):
@@ -121,7 +122,7 @@ class DecodeError(ValueError):
 @lru_cache(maxsize=1)
 def database() -> cantools.database.can.Database:
     """The DBC, loaded once."""
-    db = cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_string(DBC.read_text(), database_format="dbc")
     assert isinstance(db, cantools.database.can.Database)
     return db
 

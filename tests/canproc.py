@@ -59,7 +59,7 @@ def hub(tmp_path: Path, *extra: str, max_seconds: float = 120.0) -> Iterator[int
 
 def client(port: int, channel: str = "vcan0") -> can.BusABC:
     """Exactly the stock python-can client the README documents, once it receives frames."""
-    from firmware_sim.canhub import RAW_MODE_DELAY_S
+    from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
 
     bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel=channel, tcp_tune=True)
     time.sleep(2 * RAW_MODE_DELAY_S)  # the hub starts forwarding to a new client after this

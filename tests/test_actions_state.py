@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.actions import ACTION_TABLE, N_ACTIONS, V_MAX, is_abrupt_switch, wheel_speeds
-from controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
+from econav.controller.actions import ACTION_TABLE, N_ACTIONS, V_MAX, is_abrupt_switch, wheel_speeds
+from econav.controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
 
 
 def test_action_table_matches_eq12_with_signs():

@@ -6,8 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from controller.altitude import AltitudeLedger, AltitudeParams, AltitudeSmoother, ClimbLedger, SmoothedPoint
-from controller.energy import path_energy, segment_energy
+from econav.controller.altitude import (
+    AltitudeLedger,
+    AltitudeParams,
+    AltitudeSmoother,
+    ClimbLedger,
+    SmoothedPoint,
+)
+from econav.controller.energy import path_energy, segment_energy
 
 GPS_Z_SIGMA = 0.03  # [m] firmware_sim.sensors.SensorNoise.gps_z
 SPEED = 0.5  # [m/s]

@@ -6,8 +6,8 @@ import can
 import cantools
 from canproc import client, hub, process, wait_for_port
 
-from protocol.codec import (
-    DBC_PATH,
+from econav.protocol.codec import (
+    DBC,
     DriveMode,
     DriverState,
     FrameEncoder,
@@ -16,9 +16,9 @@ from protocol.codec import (
     WheelCommandEncoder,
     decode,
 )
-from protocol.e2e import protect
-from protocol.secoc import DEVELOPMENT_KEY
-from protocol.timing import CONTROL_DT
+from econav.protocol.e2e import protect
+from econav.protocol.secoc import DEVELOPMENT_KEY
+from econav.protocol.timing import CONTROL_DT
 
 
 class Controller:
@@ -140,7 +140,7 @@ def test_drive_watchdog_rejections_and_log(tmp_path):
             finally:
                 bus.shutdown()
     # every frame on the recorded log decodes with the DBC
-    db = cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_string(DBC.read_text(), database_format="dbc")
     frames = list(can.LogReader(str(log)))
     assert len(frames) > 1000
     ids = set()

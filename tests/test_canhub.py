@@ -7,7 +7,7 @@ import can
 import pytest
 from canproc import client, hub
 
-from firmware_sim.canhub import Faults, ProtocolError, format_frame, parse_send
+from econav.firmware_sim.canhub import Faults, ProtocolError, format_frame, parse_send
 
 
 def test_parse_send_and_format_frame():

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from controller.actions import V_MAX
-from controller.loop import LoopConfig, OnboardController, Status
-from protocol.codec import (
+from econav.controller.actions import V_MAX
+from econav.controller.loop import LoopConfig, OnboardController, Status
+from econav.protocol.codec import (
     DriveMode,
     DriverState,
     FrameEncoder,
@@ -17,7 +17,7 @@ from protocol.codec import (
     decode,
     heartbeat_id,
 )
-from protocol.secoc import DEVELOPMENT_KEY
+from econav.protocol.secoc import DEVELOPMENT_KEY
 
 GOAL = (5.0, 0.0)
 

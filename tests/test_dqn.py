@@ -5,9 +5,9 @@ import pytest
 import torch
 from torch import nn
 
-from training.dqn import ALGOS, CheckpointError, DQNConfig, policy_from_checkpoint, td_loss, train
-from training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork
-from training.replay import Batch
+from econav.training.dqn import ALGOS, CheckpointError, DQNConfig, policy_from_checkpoint, td_loss, train
+from econav.training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork
+from econav.training.replay import Batch
 
 FAST = {"total_steps": 300, "learning_starts": 100, "buffer_size": 1000, "target_update": 100}
 
@@ -142,8 +142,8 @@ def test_in_training_evaluation_keeps_the_best_network(tmp_path):
 
 def fake_evaluations(monkeypatch, figures):
     """Make the in-training evaluations return (success rate, mean energy) from ``figures``."""
-    import training.evaluate
-    from training.evaluate import EvalResult
+    import econav.training.evaluate
+    from econav.training.evaluate import EvalResult
 
     seq = iter(figures)
 
@@ -153,7 +153,7 @@ def fake_evaluations(monkeypatch, figures):
             world, episodes, success, 1 - success, {}, energy, 0.0, 10.0, 100.0, 5.0, energy / 5.0
         )
 
-    monkeypatch.setattr(training.evaluate, "evaluate", evaluate)
+    monkeypatch.setattr(econav.training.evaluate, "evaluate", evaluate)
 
 
 def test_the_best_network_is_the_highest_success_then_the_lowest_energy(tmp_path, monkeypatch):

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.energy import (
+from econav.controller.energy import (
     ETA_DS,
     ETA_US,
     EcemParams,

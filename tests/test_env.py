@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import training
-from firmware_sim.world import Obstacle, World
-from training.env import EconavEnv, EnvConfig
-from training.reward import RewardConfig
+import econav.training
+from econav.firmware_sim.world import Obstacle, World
+from econav.training.env import EconavEnv, EnvConfig
+from econav.training.reward import RewardConfig
 
 
 def flat_world(obstacles=(), start=(-5.0, 0.0), goal=(5.0, 0.0)):
     return World("flat", 0, np.zeros((201, 201)), 0.1, -10.0, -10.0, tuple(obstacles), start, goal)
 
 
-@pytest.mark.parametrize("env_id", list(training.ENV_IDS.values()))
+@pytest.mark.parametrize("env_id", list(econav.training.ENV_IDS.values()))
 def test_registered_envs_pass_check_env(env_id):
     env = gym.make(env_id)
     try:
@@ -61,7 +61,7 @@ def test_one_seed_gives_identical_rollouts():
 
 
 def test_info_reports_energy_length_and_outcome():
-    from controller.energy import segment_energy
+    from econav.controller.energy import segment_energy
 
     env = EconavEnv("desert")
     try:
@@ -178,8 +178,8 @@ def test_tipping_over_fails():
 
 
 def test_exploring_starts_are_drivable_and_away_from_the_goal():
-    from firmware_sim.worldgen import drivable_mask
-    from training.env import RANDOM_START_MIN_GOAL_DIST
+    from econav.firmware_sim.worldgen import drivable_mask
+    from econav.training.env import RANDOM_START_MIN_GOAL_DIST
 
     env = EconavEnv("forest", config=EnvConfig(random_start_prob=1.0))
     free = drivable_mask(env.world)
@@ -198,7 +198,7 @@ def test_exploring_starts_are_drivable_and_away_from_the_goal():
 
 
 def test_route_starts_lie_on_the_oracle_route_heading_along_it():
-    from training.oracle import plan
+    from econav.training.oracle import plan
 
     env = EconavEnv("desert", config=EnvConfig(route_start_prob=1.0))
     route = plan(env.world).min_energy.points[:, :2]
@@ -212,7 +212,7 @@ def test_route_starts_lie_on_the_oracle_route_heading_along_it():
 
 
 def test_route_starts_can_follow_the_shaping_fields_route():
-    from training.oracle import cost_to_go, plan
+    from econav.training.oracle import cost_to_go, plan
 
     reward = RewardConfig(progress_weight=40.0, progress_potential="oracle", oracle_length_cost=0.5,
                           oracle_clearance_m=0.6, oracle_clearance_cost=4.0)  # fmt: skip
@@ -236,7 +236,7 @@ def test_route_starts_can_follow_the_shaping_fields_route():
 
 
 def test_evaluation_always_starts_at_the_default_start():
-    from training.evaluate import evaluate
+    from econav.training.evaluate import evaluate
 
     starts = []
 

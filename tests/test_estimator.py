@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.estimator import EstimatorParams, PoseEstimator, wrap
+from econav.controller.estimator import EstimatorParams, PoseEstimator, wrap
 
 DT = 0.02  # 50 Hz
 P = EstimatorParams()

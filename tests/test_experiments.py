@@ -5,7 +5,7 @@ import json
 import pytest
 
 from econav.cli import main
-from training.experiments import ExperimentError, load_experiment, run_experiment
+from econav.training.experiments import ExperimentError, load_experiment, run_experiment
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,11 @@ import pytest
 import torch
 from onnx import numpy_helper
 
-from controller.policy import OnnxPolicy, PolicyError, graph_digest, parse_metadata
 from econav.cli import main
-from export.onnx_export import attach_metadata, export_checkpoint, to_onnx_bytes
-from export.validate import validate
-from training.dqn import DQNConfig, train
+from econav.controller.policy import OnnxPolicy, PolicyError, graph_digest, parse_metadata
+from econav.export.onnx_export import attach_metadata, export_checkpoint, to_onnx_bytes
+from econav.export.validate import validate
+from econav.training.dqn import DQNConfig, train
 
 FAST = {"total_steps": 300, "learning_starts": 100, "buffer_size": 1000, "target_update": 100}
 
@@ -56,7 +56,7 @@ def test_round_trip_passes_every_check(trained):
 
 
 def test_onnx_matches_torch_on_a_batch(trained):
-    from training.dqn import policy_from_checkpoint
+    from econav.training.dqn import policy_from_checkpoint
 
     ckpt, result = trained
     _, net = policy_from_checkpoint(ckpt)

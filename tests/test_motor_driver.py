@@ -1,10 +1,17 @@
 import numpy as np
 import pytest
 
-from firmware_sim.motor_driver import DriverParams, MotorDriver
-from protocol.codec import CommandVerdict, DriveMode, DriverState, NmtCommand, NmtState, WheelCommandEncoder
-from protocol.secoc import DEVELOPMENT_KEY
-from protocol.timing import CONTROL_DT
+from econav.firmware_sim.motor_driver import DriverParams, MotorDriver
+from econav.protocol.codec import (
+    CommandVerdict,
+    DriveMode,
+    DriverState,
+    NmtCommand,
+    NmtState,
+    WheelCommandEncoder,
+)
+from econav.protocol.secoc import DEVELOPMENT_KEY
+from econav.protocol.timing import CONTROL_DT
 
 KEY = DEVELOPMENT_KEY
 NO_TORQUE = np.zeros(4)
@@ -166,7 +173,7 @@ def test_nmt_reset_reboots():
 
 
 def test_a_flood_of_forgeries_raises_an_authentication_fault():
-    from protocol.e2e import protect
+    from econav.protocol.e2e import protect
 
     b = Bench()
     b.operational()

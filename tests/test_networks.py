@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork, make_network
+from econav.training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork, make_network
 
 
 def test_attention_shapes_and_softmax_axis():

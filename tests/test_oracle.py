@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from controller.energy import ETA_US, segment_energies
-from firmware_sim.world import Obstacle, World
-from training.oracle import KING, NoRouteError, build_graph, plan
+from econav.controller.energy import ETA_US, segment_energies
+from econav.firmware_sim.world import Obstacle, World
+from econav.training.oracle import KING, NoRouteError, build_graph, plan
 
 
 def grid_world(heights, obstacles=(), start=(0.0, 0.0), goal=(1.0, 0.0), res=0.1):
@@ -99,7 +99,7 @@ def test_dijkstra_matches_brute_force_on_a_small_random_grid():
 
 @pytest.mark.parametrize("kind", ["desert", "forest", "rocky"])
 def test_default_worlds_have_routes_and_energy_beats_shortest(kind):
-    from firmware_sim.worldgen import make_world
+    from econav.firmware_sim.worldgen import make_world
 
     r = plan(make_world(kind))
     assert r.min_energy.energy <= r.shortest.energy
@@ -108,8 +108,8 @@ def test_default_worlds_have_routes_and_energy_beats_shortest(kind):
 
 
 def test_cost_to_go_is_zero_at_the_goal_and_bounded_by_the_routes():
-    from firmware_sim.worldgen import make_world
-    from training.oracle import cost_to_go
+    from econav.firmware_sim.worldgen import make_world
+    from econav.training.oracle import cost_to_go
 
     world = make_world("desert")
     field = cost_to_go(world, length_cost=0.1)
@@ -127,7 +127,7 @@ def test_cost_to_go_is_zero_at_the_goal_and_bounded_by_the_routes():
 
 
 def test_cost_to_go_route_follows_its_own_costs_and_a_clearance_price_widens_the_berth():
-    from training.oracle import cost_to_go
+    from econav.training.oracle import cost_to_go
 
     # a post just below the straight line: the plain field's route grazes its grown edge, a
     # clearance price pushes the route further away at the cost of a longer detour

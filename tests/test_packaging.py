@@ -1,3 +1,4 @@
+import ast
 import importlib
 import pkgutil
 import shutil
@@ -8,12 +9,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+SUBPACKAGES = ("protocol", "controller", "firmware_sim", "training", "export", "policies")
+"""The folders that install beneath ``econav`` (pyproject.toml's package-dir)."""
 
 
 def test_onboard_packages_import_no_training_dependencies():
     code = """
 import importlib, pkgutil, sys
-import controller, protocol
+import econav.controller as controller, econav.protocol as protocol
 for pkg in (controller, protocol):
     for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
         importlib.import_module(m.name)
@@ -26,11 +29,47 @@ print(",".join(bad))
 
 
 def test_every_module_imports():
-    for pkg_name in ("protocol", "controller", "firmware_sim", "training", "export", "econav"):
+    for pkg_name in ("econav", *(f"econav.{n}" for n in SUBPACKAGES)):
         pkg = importlib.import_module(pkg_name)
         for m in pkgutil.walk_packages(pkg.__path__, pkg_name + "."):
             if not m.name.endswith("__main__"):
                 importlib.import_module(m.name)
+
+
+def test_every_folder_installs_beneath_econav():
+    for name in SUBPACKAGES:
+        pkg = importlib.import_module(f"econav.{name}")
+        assert Path(pkg.__file__).parent == ROOT / name, name
+        assert Path(pkg.__file__).name == "__init__.py", f"econav.{name} is a namespace package"
+
+
+def test_no_module_imports_a_folder_by_its_bare_name():
+    bare = set(SUBPACKAGES)
+    offenders = []
+    folders = ("econav", *SUBPACKAGES, "tests", "hil_tests", "benchmarks")
+    for path in (p for folder in folders for p in (ROOT / folder).rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        tree = ast.parse(path.read_text(), rel)
+        for node in ast.walk(tree):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom) and node.level == 0
+                else []
+            )
+            offenders += [f"{rel}:{node.lineno} {n}" for n in names if n.split(".")[0] in bare]
+    assert offenders == []
+
+
+def test_local_folders_named_like_ours_do_not_shadow_econav(tmp_path):
+    (tmp_path / "controller.py").write_text("")
+    for name in ("training", "protocol", "export"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("raise ImportError('the local folder was imported')")
+    code = "import econav.controller.loop, econav.protocol.codec, econav.training.env, econav.export.validate"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
 
 
 def test_console_script_runs():

@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from controller.actions import wheel_speeds
-from firmware_sim.plant import RoverPlant
-from firmware_sim.sensors import NOISELESS, SensorNoise, SensorSuite
-from firmware_sim.world import Obstacle, World
-from protocol.timing import PHYSICS_HZ
+from econav.controller.actions import wheel_speeds
+from econav.firmware_sim.plant import RoverPlant
+from econav.firmware_sim.sensors import NOISELESS, SensorNoise, SensorSuite
+from econav.firmware_sim.world import Obstacle, World
+from econav.protocol.timing import PHYSICS_HZ
 
 
 def ramp_world(grade, obstacles=()):

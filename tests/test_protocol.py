@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.codec import (
-    DBC_PATH,
+from econav.protocol.codec import (
+    DBC,
     PROTECTED,
     CommandVerdict,
     DecodeError,
@@ -20,8 +20,8 @@ from protocol.codec import (
     database,
     decode,
 )
-from protocol.e2e import E2EReceiver, E2EStatus, crc8_sae_j1850, protect
-from protocol.secoc import DEVELOPMENT_KEY, AuthStatus, FreshnessVerifier, compute_mac, key_from_env
+from econav.protocol.e2e import E2EReceiver, E2EStatus, crc8_sae_j1850, protect
+from econav.protocol.secoc import DEVELOPMENT_KEY, AuthStatus, FreshnessVerifier, compute_mac, key_from_env
 
 KEY = DEVELOPMENT_KEY
 
@@ -85,7 +85,7 @@ def test_golden_wheel_commands():
 
 
 def test_the_dbc_loads_with_cantools_and_documents_every_signal():
-    db = cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_string(DBC.read_text(), database_format="dbc")
     ids = {m.frame_id for m in db.messages}
     assert ids == {int(f) for f in FrameId}
     for m in db.messages:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+from econav.training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 
 
 def fill(buf, n):

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from training.reward import RewardConfig, reward_terms
+from econav.training.reward import RewardConfig, reward_terms
 
 CFG = RewardConfig()
 

@@ -7,10 +7,10 @@ import threading
 import can
 import pytest
 
-from firmware_sim.rover_sim import RoverSim
-from firmware_sim.worldgen import make_world
-from protocol.codec import DriveMode, FrameEncoder, FrameId, WheelCommandEncoder, decode
-from protocol.secoc import DEVELOPMENT_KEY
+from econav.firmware_sim.rover_sim import RoverSim
+from econav.firmware_sim.worldgen import make_world
+from econav.protocol.codec import DriveMode, FrameEncoder, FrameId, WheelCommandEncoder, decode
+from econav.protocol.secoc import DEVELOPMENT_KEY
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from controller.telemetry import QUEUE_CYCLES, TOPICS, Telemetry, subscribe, zenoh_config
 from econav.commands.telemetry import render
+from econav.controller.telemetry import QUEUE_CYCLES, TOPICS, Telemetry, subscribe, zenoh_config
 
 
 def free_port():

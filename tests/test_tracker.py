@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from training.env import EconavEnv
-from training.oracle import plan
-from training.tracker import (
+from econav.training.env import EconavEnv
+from econav.training.oracle import plan
+from econav.training.tracker import (
     FORWARD,
     LEFT_SPIN,
     RIGHT_SPIN,

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from firmware_sim.rover import PIONEER_3AT
-from firmware_sim.worldgen import KINDS, make_world, start_goal_connected
+from econav.firmware_sim.rover import PIONEER_3AT
+from econav.firmware_sim.worldgen import KINDS, make_world, start_goal_connected
 
 
 @pytest.fixture(scope="module")

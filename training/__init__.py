@@ -18,7 +18,7 @@ for _world, _env_id in ENV_IDS.items():
     if _env_id not in gymnasium.registry:
         gymnasium.register(
             id=_env_id,
-            entry_point="training.env:EconavEnv",
+            entry_point="econav.training.env:EconavEnv",
             kwargs={"world": _world},
             max_episode_steps=None,
         )

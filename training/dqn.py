@@ -38,12 +38,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from controller.actions import N_ACTIONS
-from controller.state import OBS_SIZE
-from training.env import EconavEnv, EnvConfig, check_overrides
-from training.networks import make_network
-from training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
-from training.reward import RewardConfig
+from econav.controller.actions import N_ACTIONS
+from econav.controller.state import OBS_SIZE
+from econav.training.env import EconavEnv, EnvConfig, check_overrides
+from econav.training.networks import make_network
+from econav.training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
+from econav.training.reward import RewardConfig
 
 ALGOS: dict[str, dict[str, bool]] = {
     "dqn": {"double": False, "dueling": False, "attention": False, "prioritized": False},
@@ -123,16 +123,16 @@ class DQNConfig:
     """Steps between checkpoints (taken at the next episode end)."""
     eval_every: int = 0
     """Steps between greedy evaluations (taken at the next episode end; 0 = none): eval_episodes
-    episodes from the default start (:func:`training.evaluate.evaluate`, reset seeds from
+    episodes from the default start (:func:`econav.training.evaluate.evaluate`, reset seeds from
     EVAL_SEED, disjoint from ``econav evaluate``'s), one row of eval.csv each, and the network
     with the best success rate so far (ties: the lower mean energy) kept as best.pt. DQN's greedy
     policy swings between updates; SB3's EvalCallback keeps the best model the same way."""
     eval_episodes: int = 20
     """Episodes per greedy evaluation."""
     env: dict[str, Any] = field(default_factory=dict)
-    """Overrides of :class:`training.env.EnvConfig` fields."""
+    """Overrides of :class:`econav.training.env.EnvConfig` fields."""
     reward: dict[str, Any] = field(default_factory=dict)
-    """Overrides of :class:`training.reward.RewardConfig` fields (default: the paper's)."""
+    """Overrides of :class:`econav.training.reward.RewardConfig` fields (default: the paper's)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -350,7 +350,7 @@ def train(
 def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: Path, wall_s: float) -> None:
     """One in-training evaluation (DQNConfig.eval_every): a row of eval.csv, best.pt if better.
     ``wall_s``: the run's wall time so far [s], evaluations included."""
-    from training.evaluate import evaluate
+    from econav.training.evaluate import evaluate
 
     online.eval()
     try:

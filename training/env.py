@@ -6,7 +6,7 @@ as little ECEM energy as possible (paper Sec. 3). One step is one policy decisio
 wheel speeds are held for DECISION_DT = 0.1 s, i.e. 24 PyBullet steps at 240 Hz.
 
 ## Action space
-``Discrete(6)``, the action table of paper Eq 12 (:mod:`controller.actions`), wheel speeds
+``Discrete(6)``, the action table of paper Eq 12 (:mod:`econav.controller.actions`), wheel speeds
 (FL, FR, RL, RR) with v_max = 6.0 rad/s:
 
 | action | name         | wheels                    |
@@ -20,11 +20,11 @@ wheel speeds are held for DECISION_DT = 0.1 s, i.e. 24 PyBullet steps at 240 Hz.
 
 ## Observation space
 ``Box(0, 1, (8,), float32)``, the state of paper Eq 11 built by
-:func:`controller.state.build_observation` from the *noisy* sensors (GPS at 5 Hz, held between
+:func:`econav.controller.state.build_observation` from the *noisy* sensors (GPS at 5 Hz, held between
 fixes; compass, distance sensors at every step); see that module for the table of entries.
 
 ## Rewards
-Paper Eqs 13-20, :mod:`training.reward`. ``info["reward_terms"]`` holds the seven terms.
+Paper Eqs 13-20, :mod:`econav.training.reward`. ``info["reward_terms"]`` holds the seven terms.
 
 ## Starting state
 Default start of the world, at rest, facing the goal; with ``start_jitter`` the position and
@@ -43,8 +43,8 @@ touches an obstacle ("collision"), the rover tips over ("tipped") or leaves the 
 
 ## Arguments
 ``world`` ("desert" | "forest" | "rocky"), ``world_seed`` (None = the default world),
-``config`` (:class:`EnvConfig`), ``reward`` (:class:`training.reward.RewardConfig`),
-``noise`` (:class:`firmware_sim.sensors.SensorNoise`).
+``config`` (:class:`EnvConfig`), ``reward`` (:class:`econav.training.reward.RewardConfig`),
+``noise`` (:class:`econav.firmware_sim.sensors.SensorNoise`).
 
 ## Version history
 * v0: first release.
@@ -61,15 +61,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from controller.actions import N_ACTIONS, is_abrupt_switch, wheel_speeds
-from controller.energy import segment_energy
-from controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
-from firmware_sim.plant import RoverPlant, RoverTruth
-from firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
-from firmware_sim.world import World
-from firmware_sim.worldgen import drivable_mask, make_world
-from protocol.timing import DECISION_HZ, GPS_HZ, PHYSICS_STEPS_PER_DECISION
-from training.reward import RewardConfig, reward_terms
+from econav.controller.actions import N_ACTIONS, is_abrupt_switch, wheel_speeds
+from econav.controller.energy import segment_energy
+from econav.controller.state import OBS_SIZE, ObservationSpec, SlopeEstimator, build_observation, proximity
+from econav.firmware_sim.plant import RoverPlant, RoverTruth
+from econav.firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
+from econav.firmware_sim.world import World
+from econav.firmware_sim.worldgen import drivable_mask, make_world
+from econav.protocol.timing import DECISION_HZ, GPS_HZ, PHYSICS_STEPS_PER_DECISION
+from econav.training.reward import RewardConfig, reward_terms
 
 SETTLE_STEPS = 48
 """Physics steps the rover rests on the ground after a reset (0.2 s)."""
@@ -171,7 +171,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._route_points: NDArray[np.float64] | None = None
         self._cost_to_go = None
         if self.reward_config.progress_weight and self.reward_config.progress_potential == "oracle":
-            from training.oracle import cost_to_go
+            from econav.training.oracle import cost_to_go
 
             rc = self.reward_config
             self._cost_to_go = cost_to_go(
@@ -298,7 +298,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
 
     def _route(self) -> NDArray[np.float64]:
         if self._route_points is None:
-            from training.oracle import plan
+            from econav.training.oracle import plan
 
             if self.config.route_start_route == "shaping":
                 pts = self._cost_to_go.route(self.world.start)

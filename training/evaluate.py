@@ -8,8 +8,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from training.env import EconavEnv, EnvConfig
-from training.oracle import plan
+from econav.training.env import EconavEnv, EnvConfig
+from econav.training.oracle import plan
 
 Policy = Callable[[NDArray[np.float32]], int]
 

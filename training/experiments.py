@@ -21,7 +21,7 @@ Cells run in local processes (``jobs`` at a time); with a Ray address they go to
 * tables.md / tables.json: per world (paper Tables 3-5) average energy, path length and success
   rate per algorithm (mean over seeds), AD-Dueling's energy improvement over each in %, and the
   oracle's minimum and shortest routes beside them, with what the minimum-energy route costs
-  when driven (:func:`training.tracker.driven_minimum`);
+  when driven (:func:`econav.training.tracker.driven_minimum`);
 * fig5_paths_<world>.png: each algorithm's greedy path over the terrain (seed 0, episode 0);
 * fig6_rewards_<world>.png: episode return against env steps per algorithm (mean over seeds,
   smoothed over 20 episodes).
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from training.dqn import ALGOS, METRICS
+from econav.training.dqn import ALGOS, METRICS
 
 ALL_ALGOS = (*ALGOS, "ppo")
 
@@ -149,8 +149,8 @@ def load_experiment(path: str | Path, root: str | Path = "results", base: str | 
 
 def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any]:
     """Train and evaluate one cell (resuming a started one); returns its eval.json content."""
-    from training.env import EnvConfig
-    from training.evaluate import evaluate
+    from econav.training.env import EnvConfig
+    from econav.training.evaluate import evaluate
 
     d = exp.cell_dir(world, algo, seed)
     done = d / "eval.json"
@@ -159,7 +159,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
     d.mkdir(parents=True, exist_ok=True)
     cfg = exp.cell_config(world)
     if algo == "ppo":
-        from training.ppo import PPOConfig, ppo_policy, train_ppo
+        from econav.training.ppo import PPOConfig, ppo_policy, train_ppo
 
         pcfg = PPOConfig(world=world, seed=seed, total_steps=exp.steps, env=cfg.get("env", {}),
                          reward=cfg.get("reward", {}), gamma=cfg.get("gamma", 0.99))  # fmt: skip
@@ -168,7 +168,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
         summary["evaluated"] = "ppo.zip"
         env_cfg = pcfg.env
     else:
-        from training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
+        from econav.training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
 
         dcfg = DQNConfig(**{**cfg, "algo": algo, "world": world, "seed": seed, "total_steps": exp.steps})
         summary = train(dcfg, d, progress=False)
@@ -195,7 +195,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
 
 
 def _greedy_path(policy: Callable[[Any], int], world: str, env_cfg: Any) -> list[list[float]]:
-    from training.env import EconavEnv
+    from econav.training.env import EconavEnv
 
     env = EconavEnv(world, config=env_cfg)
     try:
@@ -268,9 +268,9 @@ def _nanmean(values: list[float]) -> float:
 
 def report(exp: Experiment) -> dict[str, Any]:
     """Tables and figures from the finished cells (see the module docstring)."""
-    from firmware_sim.worldgen import make_world
-    from training.oracle import plan
-    from training.tracker import driven_minimum
+    from econav.firmware_sim.worldgen import make_world
+    from econav.training.oracle import plan
+    from econav.training.tracker import driven_minimum
 
     cells = _done_cells(exp)
     tables: dict[str, Any] = {}
@@ -365,9 +365,9 @@ COLORS = {"dqn": "#1f77b4", "ddqn": "#ff7f0e", "dueling": "#2ca02c", "attn-dueli
 
 
 def _fig5(exp: Experiment, world: str, cells: dict[tuple[str, str], list[dict[str, Any]]]) -> None:
-    from firmware_sim.plot import Overlay, draw_world
-    from firmware_sim.worldgen import make_world
-    from training.oracle import plan
+    from econav.firmware_sim.plot import Overlay, draw_world
+    from econav.firmware_sim.worldgen import make_world
+    from econav.training.oracle import plan
 
     w = make_world(world)
     overlays = [Overlay(plan(w).min_energy.points, "oracle", "white", "--")]

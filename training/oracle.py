@@ -2,7 +2,7 @@
 
 The graph has a node per grid point the rover may occupy (outside every obstacle footprint
 grown by the rover's circumscribed radius, and no steeper than its rated 35 % grade in any
-direction: :func:`firmware_sim.worldgen.drivable_mask`, the rule the world generator checks)
+direction: :func:`econav.firmware_sim.worldgen.drivable_mask`, the rule the world generator checks)
 and a directed edge to each neighbour in a
 16-neighbourhood (the 8 king moves and the 8 knight moves, so routes are not bound to
 multiples of 45 degrees). An edge is dropped when its grade |dz| / planar exceeds the rover's
@@ -30,10 +30,10 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from controller.energy import PAPER, EcemParams, energy_from_deltas, segment_energies
-from firmware_sim.rover import PIONEER_3AT, RoverParams
-from firmware_sim.world import World
-from firmware_sim.worldgen import drivable_mask
+from econav.controller.energy import PAPER, EcemParams, energy_from_deltas, segment_energies
+from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
+from econav.firmware_sim.world import World
+from econav.firmware_sim.worldgen import drivable_mask
 
 KING: Final[tuple[tuple[int, int], ...]] = (
     (1, 0),
@@ -101,7 +101,7 @@ class GridGraph:
     """ECEM E per edge [u]."""
     n_nodes: int
     free: NDArray[np.bool_]
-    """(ny, nx) the grid points the rover may occupy (:func:`firmware_sim.worldgen.drivable_mask`)."""
+    """(ny, nx) the grid points the rover may occupy (:func:`econav.firmware_sim.worldgen.drivable_mask`)."""
 
 
 def build_graph(

@@ -2,7 +2,7 @@
 
 The env, its reward settings (the same ``env`` / ``reward`` overrides as the DQN runs, so the
 comparison is like with like) and the reward scale into the learner match
-:mod:`training.dqn`; the run folder holds ``ppo.zip`` (the SB3 model, saved every
+:mod:`econav.training.dqn`; the run folder holds ``ppo.zip`` (the SB3 model, saved every
 ``checkpoint_every`` steps and at the end), ``metrics.csv`` (the DQN runs' columns) and
 ``summary.json``. Resuming continues from the last saved model; unlike the DQN loop it is not
 bit-exact (SB3 does not save its rollout buffer or the env's state).
@@ -21,9 +21,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from training.dqn import METRIC_COLUMNS, METRICS
-from training.env import EconavEnv, EnvConfig, check_overrides
-from training.reward import RewardConfig
+from econav.training.dqn import METRIC_COLUMNS, METRICS
+from econav.training.env import EconavEnv, EnvConfig, check_overrides
+from econav.training.reward import RewardConfig
 
 MODEL = "ppo.zip"
 

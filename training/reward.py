@@ -27,7 +27,7 @@ Choices where the paper is silent, each a field of :class:`RewardConfig`:
   r_prog = progress_weight * (gamma_s * Phi_t - Phi_{t-1}) (Ng et al. 1999: with gamma_s the
   agent's discount it leaves the optimal policy unchanged), Phi = -D_t or minus the oracle's
   cost to go, for the learning difficulty recorded in docs/design-notes.md.
-* Proximity d_i is the normalised distance reading of :func:`controller.state.proximity`
+* Proximity d_i is the normalised distance reading of :func:`econav.controller.state.proximity`
   (1 = touching); theta_o = 0.75, i.e. an obstacle nearer than about 0.5 m.
 """
 
@@ -36,10 +36,10 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from controller.actions import V_MAX
-from controller.energy import ETA_US
-from firmware_sim.rover import PIONEER_3AT
-from protocol.timing import DECISION_DT
+from econav.controller.actions import V_MAX
+from econav.controller.energy import ETA_US
+from econav.firmware_sim.rover import PIONEER_3AT
+from econav.protocol.timing import DECISION_DT
 
 
 @dataclass(frozen=True)
@@ -81,12 +81,12 @@ class RewardConfig:
     progress_potential: str = "distance"
     """Potential of the progress term: "distance" (Phi = -D_t [m]) or "oracle" (Phi = minus the
     oracle's cost to go, E + oracle_length_cost * D along the cheapest route [u],
-    :func:`training.oracle.cost_to_go`)."""
+    :func:`econav.training.oracle.cost_to_go`)."""
     oracle_length_cost: float = 0.1
     """Price of distance in the oracle potential, E + oracle_length_cost * D [u/m]."""
     oracle_clearance_m: float = 0.0
     """Clearance the oracle potential asks for around obstacles [m] (0 = none;
-    :func:`training.oracle.cost_to_go`)."""
+    :func:`econav.training.oracle.cost_to_go`)."""
     oracle_clearance_cost: float = 0.0
     """Price of a metre driven right at an obstacle's grown edge in the oracle potential [u/m],
     falling linearly to 0 at oracle_clearance_m."""
@@ -122,7 +122,7 @@ def reward_terms(
         goal_dist: D_t, planar distance to the goal after the step [m].
         path_length: l_current, distance driven so far [m].
         optimal_length: l_optimal, straight-line start-goal distance [m] (> 0).
-        abrupt: the action switched abruptly (:func:`controller.actions.is_abrupt_switch`).
+        abrupt: the action switched abruptly (:func:`econav.controller.actions.is_abrupt_switch`).
         step: t, steps taken including this one.
         t_max: the episode's step limit.
         max_proximity: largest normalised distance reading, in [0, 1].

@@ -1,6 +1,6 @@
 """A privileged route tracker: how much energy it costs to *drive* an oracle route.
 
-The oracle (:mod:`training.oracle`) prices routes of grid points with ECEM. The rover cannot
+The oracle (:mod:`econav.training.oracle`) prices routes of grid points with ECEM. The rover cannot
 drive a grid route exactly: it has six discrete actions, a 0.5 m wide body whose chassis rides
 over its four wheels' contact points, skid and slip. This module drives a route with the action table
 (five of its six actions; half_forward is never chosen) and the *true* pose (no sensor noise,
@@ -35,8 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
-from controller.actions import ACTION_NAMES
-from training.env import EconavEnv
+from econav.controller.actions import ACTION_NAMES
+from econav.training.env import EconavEnv
 
 FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
     ACTION_NAMES.index(n) for n in ("forward", "left_spin", "slow_left", "right_spin", "slow_right")
@@ -180,7 +180,7 @@ def driven_minimum(world: str) -> tuple[TrackerParams, Drive] | None:
     """The cheapest drive of ``world``'s (default world's) oracle minimum-energy route over
     :data:`SWEEP`, in one fresh default env (the policies' step limit, whatever an experiment's
     own env settings are); cached per process."""
-    from training.oracle import plan
+    from econav.training.oracle import plan
 
     env = EconavEnv(world)
     try:

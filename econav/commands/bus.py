@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from econav.cli import CommandError
-    from firmware_sim.canhub import Faults, run_hub
+    from econav.firmware_sim.canhub import Faults, run_hub
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     if not scn.policy_path.exists():
         raise CommandError(f"no policy {scn.policy_path} (train and export one, or pass --policy)")
     out = Path(args.out or f"runs/demo-{args.world}-{time.strftime('%Y%m%d-%H%M%S')}")
-    from controller.policy import PolicyError
+    from econav.controller.policy import PolicyError
 
     try:
         summary = run_scenario(scn, out)

@@ -31,9 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from controller.energy import EcemParams, SteepDescentError, segment_energies
-    from controller.pathfile import PathFileError, read_path_csv
     from econav.cli import CommandError
+    from econav.controller.energy import EcemParams, SteepDescentError, segment_energies
+    from econav.controller.pathfile import PathFileError, read_path_csv
 
     for flag in ("eta_us", "eta_ds", "base_per_m"):
         v = getattr(args, flag)

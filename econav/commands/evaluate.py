@@ -26,14 +26,14 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from econav.cli import CommandError
-    from training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
-    from training.env import EnvConfig
-    from training.evaluate import evaluate
+    from econav.training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
+    from econav.training.env import EnvConfig
+    from econav.training.evaluate import evaluate
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     if args.policy.endswith(".onnx"):
-        from controller.policy import OnnxPolicy, PolicyError
+        from econav.controller.policy import OnnxPolicy, PolicyError
 
         try:
             onnx_policy = OnnxPolicy(args.policy)

@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from econav.cli import CommandError
-    from training.experiments import ExperimentError, load_experiment, report, run_experiment
+    from econav.training.experiments import ExperimentError, load_experiment, report, run_experiment
 
     if args.jobs < 1:
         raise CommandError(f"--jobs must be >= 1, got {args.jobs}")

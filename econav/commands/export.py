@@ -14,8 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from econav.cli import CommandError
-    from export.onnx_export import export_checkpoint
-    from training.dqn import CheckpointError
+    from econav.export.onnx_export import export_checkpoint
+    from econav.training.dqn import CheckpointError
 
     if not args.out.endswith(".onnx"):
         raise CommandError(f"--out {args.out}: a policy file's name ends in .onnx")

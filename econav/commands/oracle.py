@@ -23,8 +23,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from econav.cli import CommandError
-    from firmware_sim.plot import Overlay, draw_world
-    from training.oracle import NoRouteError, plan
+    from econav.firmware_sim.plot import Overlay, draw_world
+    from econav.training.oracle import NoRouteError, plan
 
     png_path(args.png)
     world = load_world(args)

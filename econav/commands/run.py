@@ -43,12 +43,12 @@ def run(args: argparse.Namespace) -> int:
     import math
     import signal
 
-    from controller.loop import LoopConfig, OnboardController
-    from controller.policy import OnnxPolicy, PolicyError
-    from controller.runner import ControllerRunner
     from econav.cli import CommandError, require_positive
-    from protocol.secoc import key_from_env
-    from protocol.timing import CONTROL_DT
+    from econav.controller.loop import LoopConfig, OnboardController
+    from econav.controller.policy import OnnxPolicy, PolicyError
+    from econav.controller.runner import ControllerRunner
+    from econav.protocol.secoc import key_from_env
+    from econav.protocol.timing import CONTROL_DT
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     telemetry = None
     if not args.no_telemetry:
         try:
-            from controller.telemetry import Telemetry
+            from econav.controller.telemetry import Telemetry
 
             if args.telemetry_connect:
                 telemetry = Telemetry(args.robot, listen=None, connect=args.telemetry_connect)
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         import can
 
-        from protocol.codec import DriveMode, FrameId
+        from econav.protocol.codec import DriveMode, FrameId
 
         if not finished:  # a last stop, answering the next SYNC
             k = (runner.sync_k or 0) + 1

@@ -47,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from controller.policy import PolicyError
     from econav.cli import CommandError
+    from econav.controller.policy import PolicyError
     from econav.sil import ScenarioError, load_scenario, run_scenario
 
     try:

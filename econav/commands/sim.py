@@ -69,12 +69,12 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from econav.cli import CommandError, require_positive
-    from firmware_sim.canhub import RAW_MODE_DELAY_S
-    from firmware_sim.plant import RoverTruth
-    from firmware_sim.rover_sim import RoverSim
-    from firmware_sim.sensors import SensorNoise
-    from protocol.secoc import key_from_env
-    from protocol.timing import CONTROL_DT
+    from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
+    from econav.firmware_sim.plant import RoverTruth
+    from econav.firmware_sim.rover_sim import RoverSim
+    from econav.firmware_sim.sensors import SensorNoise
+    from econav.protocol.secoc import key_from_env
+    from econav.protocol.timing import CONTROL_DT
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("can").setLevel(logging.ERROR)

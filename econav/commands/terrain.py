@@ -31,7 +31,7 @@ def png_path(text: str | None) -> str | None:
 
 def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim.world.World
     from econav.cli import CommandError
-    from firmware_sim.worldgen import make_world
+    from econav.firmware_sim.worldgen import make_world
 
     try:
         return make_world(args.world, args.seed)
@@ -40,8 +40,8 @@ def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_sim.plot import draw_world
-    from firmware_sim.rover import PIONEER_3AT
+    from econav.firmware_sim.plot import draw_world
+    from econav.firmware_sim.rover import PIONEER_3AT
 
     png_path(args.png)
     world = load_world(args)

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     import tomllib
 
     from econav.cli import CommandError
-    from training.dqn import CheckpointError, DQNConfig, train
+    from econav.training.dqn import CheckpointError, DQNConfig, train
 
     values: dict[str, object] = {}
     if args.config:

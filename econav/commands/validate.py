@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from econav.cli import CommandError
-    from export.validate import validate
+    from econav.export.validate import validate
 
     if args.states < 1:
         raise CommandError(f"--states must be >= 1, got {args.states}")

@@ -21,8 +21,9 @@ import sys
 import textwrap
 import time
 
-import can
 import numpy as np
+
+from econav.protocol.bus import hub_client
 
 SENDER = textwrap.dedent(
     """
@@ -82,7 +83,7 @@ def main() -> None:
                 break
             except OSError:
                 time.sleep(0.05)
-        rx = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True)
+        rx = hub_client(port)
         sender = subprocess.Popen(
             [sys.executable, "-c", SENDER, str(port), str(args.frames), str(args.latency_frames)]
         )

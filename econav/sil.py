@@ -45,10 +45,11 @@ import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
 from econav.policies import policy_path
+from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE, hub_client
 from econav.protocol.timing import CONTROL_DT
 
 if TYPE_CHECKING:
-    import can
+    pass
 
 
 @dataclass(frozen=True)
@@ -161,17 +162,6 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
     raw.setdefault("name", Path(path).stem)
     return Scenario(**raw, **parts)
-
-
-HUB_CHANNEL = "vcan0"
-"""The channel name the loopback hub's clients open (socketcand needs one; the hub has one bus)."""
-
-
-def hub_client(port: int) -> can.BusABC:
-    """python-can's stock socketcand client of the loopback hub on 127.0.0.1:``port``."""
-    import can
-
-    return can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel=HUB_CHANNEL, tcp_tune=True)
 
 
 def free_port() -> int:
@@ -396,8 +386,8 @@ def run_scenario(
         if f.drop or f.corrupt:
             hub_args += ["--seed", str(scn.noise_seed)]
         wait_port(can_port, procs.start("bus", hub_args))
-        can_args = ["--can-interface", "socketcand", "--can-host", "127.0.0.1", "--can-port", str(can_port)]
-        can_args += ["--can-channel", HUB_CHANNEL]
+        can_args = ["--can-interface", HUB_INTERFACE, "--can-host", HUB_HOST, "--can-port", str(can_port)]
+        can_args += ["--can-channel", CHANNEL]
         ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
         ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
         ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]

@@ -33,11 +33,10 @@ from dataclasses import dataclass, field
 
 import can
 
+from econav.protocol.bus import HUB_HOST, HUB_PORT, LOOPBACK_HOSTS
+
 log = logging.getLogger("econav.bus")
 
-LOOPBACK = "127.0.0.1"
-DEFAULT_PORT = 29536
-DEFAULT_CHANNEL = "vcan0"
 MAX_TOKEN = 256
 """Longest command accepted between < and > [characters]."""
 RAW_MODE_DELAY_S = 0.05
@@ -147,15 +146,15 @@ class _Client:
 class CanHub:
     """The hub. ``await hub.serve()`` runs it until :meth:`stop` or ``max_seconds``."""
 
-    host: str = LOOPBACK
-    port: int = DEFAULT_PORT
+    host: str = HUB_HOST
+    port: int = HUB_PORT
     faults: Faults = field(default_factory=Faults)
     log_file: str | None = None
     clock: Callable[[], float] = time.time
     stats: HubStats = field(default_factory=HubStats)
 
     def __post_init__(self) -> None:
-        if self.host not in (LOOPBACK, "::1", "localhost"):
+        if self.host not in LOOPBACK_HOSTS:
             raise ValueError(f"the hub binds loopback only, not {self.host!r}")
         self._clients: set[_Client] = set()
         self._rng = random.Random(self.faults.seed)
@@ -327,7 +326,7 @@ class CanHub:
 
 
 def run_hub(
-    port: int = DEFAULT_PORT,
+    port: int = HUB_PORT,
     faults: Faults | None = None,
     log_file: str | None = None,
     max_seconds: float | None = None,

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import can
 
+from econav.protocol.bus import CHANNEL, hub_client
+
 logging.getLogger("can").setLevel(logging.ERROR)
 
 
@@ -57,10 +59,10 @@ def hub(tmp_path: Path, *extra: str, max_seconds: float = 120.0) -> Iterator[int
         yield port
 
 
-def client(port: int, channel: str = "vcan0") -> can.BusABC:
+def client(port: int, channel: str = CHANNEL) -> can.BusABC:
     """Exactly the stock python-can client the README documents, once it receives frames."""
     from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
 
-    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel=channel, tcp_tune=True)
+    bus = hub_client(port, channel)
     time.sleep(2 * RAW_MODE_DELAY_S)  # the hub starts forwarding to a new client after this
     return bus

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 
+from econav.protocol.bus import HUB_HOST, HUB_PORT
+
 HELP = "run the loopback CAN hub (socketcand protocol, 127.0.0.1 only) with optional logging and faults"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--port", type=int, default=29536, help="TCP port on 127.0.0.1 (default 29536; 0 = any)")
+    p.add_argument(
+        "--port", type=int, default=HUB_PORT, help=f"TCP port on {HUB_HOST} (default {HUB_PORT}; 0 = any)"
+    )
     p.add_argument("--log", metavar="FILE", help="write all traffic here (.log candump, .asc, .blf, .csv)")
     p.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each frame with probability P")
     p.add_argument(

@@ -2,7 +2,7 @@
 
 With none of the flags, python-can's own configuration applies (``CAN_INTERFACE``,
 ``CAN_CHANNEL``, ``CAN_CONFIG``, ``can.rc``); when that names no interface either, the
-loopback hub at 127.0.0.1:29536, channel vcan0. On Linux with vcan
+loopback hub (:mod:`econav.protocol.bus`: 127.0.0.1:29536, channel vcan0). On Linux with vcan
 (``ip link add dev vcan0 type vcan && ip link set up vcan0``) use
 ``--can-interface socketcan --can-channel vcan0``.
 """
@@ -13,11 +13,7 @@ import argparse
 import contextlib
 from typing import Any
 
-DEFAULT_INTERFACE = "socketcand"
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 29536
-DEFAULT_CHANNEL = "vcan0"
-LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE, HUB_PORT, LOOPBACK_HOSTS
 
 
 def add_can_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,13 +50,13 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
         if not sep or not key:
             raise ValueError(f"--can-option must be KEY=VALUE, got {item!r}")
         explicit[key] = _parse_value(value)
-    config: dict[str, Any] = {"interface": DEFAULT_INTERFACE, "channel": DEFAULT_CHANNEL}
+    config: dict[str, Any] = {"interface": HUB_INTERFACE, "channel": CHANNEL}
     if not explicit:
         with contextlib.suppress(can.CanInterfaceNotImplementedError):  # nothing configured: the hub
             config = dict(can.util.load_config())
     config.update(explicit)
     if config.get("interface") == "socketcand":
-        for key, default in (("host", DEFAULT_HOST), ("port", DEFAULT_PORT), ("channel", DEFAULT_CHANNEL)):
+        for key, default in (("host", HUB_HOST), ("port", HUB_PORT), ("channel", CHANNEL)):
             if config.get(key) is None:  # python-can's config reports unset keys as None
                 config[key] = default
         config.setdefault("tcp_tune", True)  # TCP_NODELAY: without it Nagle adds ~40 ms per frame

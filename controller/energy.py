@@ -34,6 +34,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from econav.errors import SteepDescentError
+
 ETA_US: float = 25.0
 """Uphill energy rate eta_us [u/m] (paper, Sec. 2.5)."""
 ETA_DS: float = 0.25
@@ -42,10 +44,6 @@ BETA_REF: float = math.pi / 4
 """Slope at which the uphill rate reaches eta_us [rad] (Eqs 8, 9)."""
 
 SteepDescent = Literal["clamp", "error"]
-
-
-class SteepDescentError(ValueError):
-    """Raised with ``steep_descent="error"`` when a segment descends more steeply than 45 degrees."""
 
 
 @dataclass(frozen=True)

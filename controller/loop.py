@@ -42,9 +42,9 @@ from econav.controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
 from econav.controller.altitude import AltitudeLedger, AltitudeParams
 from econav.controller.estimator import EstimatorParams, PoseEstimator, wrap
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
+from econav.errors import DecodeError
 from econav.protocol.codec import (
     PROTECTED,
-    DecodeError,
     DriveMode,
     DriverState,
     FrameChecker,

@@ -9,11 +9,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.errors import PathFileError
+
 COLUMNS = ("x", "y", "z")
-
-
-class PathFileError(ValueError):
-    """Raised when a path file is missing, unreadable or malformed; the message names the line."""
 
 
 def read_path_csv(path: str | Path) -> NDArray[np.float64]:

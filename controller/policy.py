@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import ACTION_TABLE, N_ACTIONS, WHEEL_ORDER
 from econav.controller.state import OBS_NAMES, OBS_SIZE, ObservationSpec
+from econav.errors import PolicyError
 from econav.protocol.timing import CONTROL_HZ, DECISION_DT
 
 SCHEMA_VERSION: Final[int] = 1
@@ -66,17 +67,6 @@ FIELDS: Final[tuple[str, ...]] = (
     "content_hash",
 )
 WORLD_KEYS: Final[tuple[str, ...]] = ("kind", "seed", "start", "start_yaw", "goal", "goal_radius")
-
-
-class PolicyError(ValueError):
-    """A policy file is unreadable, malformed, or does not match what this econav expects.
-
-    ``check`` names the failed check: "file", "ops", "metadata" or "signature".
-    """
-
-    def __init__(self, message: str, check: str = "metadata") -> None:
-        super().__init__(message)
-        self.check = check
 
 
 @dataclass(frozen=True)

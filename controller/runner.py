@@ -31,7 +31,8 @@ import can
 import numpy as np
 
 from econav.controller.loop import CycleOutput, OnboardController, Status
-from econav.protocol.codec import DecodeError, FrameId, decode
+from econav.errors import DecodeError
+from econav.protocol.codec import FrameId, decode
 from econav.protocol.timing import CONTROL_HZ
 
 SPIN_S = 0.002

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from econav import __version__
+from econav.errors import CommandError, EconavError
 
 COMMANDS: dict[str, str] = {
     "energy": "econav.commands.energy",
@@ -48,10 +49,6 @@ EXTRA_OF_MODULE: dict[str, str] = {
 """Third-party module -> the econav extra that installs it."""
 
 
-class CommandError(Exception):
-    """A command refuses its input; the message says why. Exit code 2."""
-
-
 def require_positive(args: argparse.Namespace, *names: str) -> None:
     """CommandError unless each named option is unset (None) or > 0."""
     for name in names:
@@ -79,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._module.run(args))
-    except CommandError as e:
+    except EconavError as e:  # a refused input (econav.errors): its message says which and why
         print(f"econav {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a file or socket the user named cannot be used

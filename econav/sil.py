@@ -35,18 +35,19 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
+from econav.errors import ScenarioError
 from econav.policies import policy_path
 from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE, hub_client
 from econav.protocol.timing import CONTROL_DT
+from econav.tomlfile import from_table, read_toml
 
 if TYPE_CHECKING:
     pass
@@ -134,34 +135,21 @@ class Scenario:
         return Path(self.policy) if self.policy else policy_path(self.world)
 
 
-class ScenarioError(ValueError):
-    """A scenario file is unreadable or names unknown settings."""
-
-
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML: top-level Scenario fields, [faults] and [expect] tables."""
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except OSError as e:
-        raise ScenarioError(f"{path}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: {e}") from None
+    """Read a scenario TOML: top-level Scenario fields, [faults] and [expect] tables;
+    ScenarioError naming the file, the table and the setting at fault."""
+    raw = read_toml(path, ScenarioError)
     parts: dict[str, Any] = {}
     for name, cls in (("faults", Faults), ("expect", Expect)):
         table = raw.pop(name, {})
-        unknown = set(table) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ScenarioError(f"{path}: unknown [{name}] settings: {', '.join(sorted(unknown))}")
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{path}: [{name}] must be a table, got {table!r}")
         for k in ("gps_outage", "delay_bursts", "driver_outage"):
-            if k in table:
+            if isinstance(table.get(k), list):
                 table[k] = tuple(table[k])
-        parts[name] = cls(**table)
-    unknown = set(raw) - {f.name for f in fields(Scenario)}
-    if unknown:
-        raise ScenarioError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
+        parts[name] = from_table(cls, table, f"{path} [{name}]", ScenarioError)
     raw.setdefault("name", Path(path).stem)
-    return Scenario(**raw, **parts)
+    return from_table(Scenario, {**raw, **parts}, str(path), ScenarioError)
 
 
 def free_port() -> int:
@@ -595,7 +583,8 @@ def read_frames(log: Path) -> list[tuple[int, bytes]]:
 
 def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
     """The largest |LeftSpeed| or |RightSpeed| of any wheel command among ``frames`` [rad/s]."""
-    from econav.protocol.codec import DecodeError, FrameId, decode
+    from econav.errors import DecodeError
+    from econav.protocol.codec import FrameId, decode
 
     best = 0.0
     for fid, data in frames:

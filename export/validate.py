@@ -32,8 +32,9 @@ from typing import Any, Final
 import numpy as np
 import onnx
 
-from econav.controller.policy import OPSET, OnnxPolicy, PolicyError
+from econav.controller.policy import OPSET, OnnxPolicy
 from econav.controller.state import OBS_SIZE
+from econav.errors import PolicyError
 
 Q_TOLERANCE: Final[float] = 1e-5
 """Largest accepted |Q_onnx - Q_torch| per unit of Q scale: the limit is Q_TOLERANCE * max(1,
@@ -135,8 +136,9 @@ def _check_against_checkpoint(
     episodes: int,
     seed: int,
 ) -> None:
+    from econav.errors import CheckpointError
     from econav.export.onnx_export import torch_q_values
-    from econav.training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
+    from econav.training.dqn import greedy_action, policy_from_checkpoint
     from econav.training.env import EconavEnv, EnvConfig
 
     try:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from econav.errors import ProtocolError
 from econav.protocol.bus import HUB_HOST, HUB_PORT, LOOPBACK_HOSTS
 
 log = logging.getLogger("econav.bus")
@@ -93,10 +94,6 @@ class HubStats:
             f"delivered {self.deliveries}  dropped {self.dropped}  corrupted {self.corrupted}  "
             f"bad commands {self.bad_commands}  backlog drops {self.backlog_drops}"
         )
-
-
-class ProtocolError(ValueError):
-    """A client sent something that is not a valid socketcand command."""
 
 
 _ID = re.compile(r"[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}")

@@ -29,13 +29,13 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from econav.errors import DecodeError
 from econav.firmware_sim.motor_driver import DriverParams, MotorDriver
 from econav.firmware_sim.plant import RoverPlant, RoverTruth
 from econav.firmware_sim.sensors import SensorNoise, SensorSuite
 from econav.firmware_sim.world import World
 from econav.protocol.codec import (
     CommandVerdict,
-    DecodeError,
     FrameEncoder,
     FrameId,
     NmtState,

@@ -20,6 +20,7 @@ from typing import Any
 import cantools
 import cantools.database
 
+from econav.errors import DecodeError
 from econav.protocol.e2e import COUNTER_MODULO, USABLE, E2EReceiver, E2EStatus, e2e_crc, protect
 from econav.protocol.secoc import AuthStatus, FreshnessVerifier, compute_mac
 
@@ -113,10 +114,6 @@ PROTECTED: frozenset[int] = frozenset(
 def heartbeat_id(node: NodeId) -> int:
     """CAN id of a node's heartbeat (0x700 + node id)."""
     return 0x700 + int(node)
-
-
-class DecodeError(ValueError):
-    """A frame cannot be decoded: unknown id, wrong length, or a payload the DBC rejects."""
 
 
 @lru_cache(maxsize=1)

@@ -7,7 +7,8 @@ import can
 import pytest
 from canproc import client, hub
 
-from econav.firmware_sim.canhub import Faults, ProtocolError, format_frame, parse_send
+from econav.errors import ProtocolError
+from econav.firmware_sim.canhub import Faults, format_frame, parse_send
 
 
 def test_parse_send_and_format_frame():

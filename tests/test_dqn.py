@@ -5,7 +5,8 @@ import pytest
 import torch
 from torch import nn
 
-from econav.training.dqn import ALGOS, CheckpointError, DQNConfig, policy_from_checkpoint, td_loss, train
+from econav.errors import CheckpointError
+from econav.training.dqn import ALGOS, DQNConfig, policy_from_checkpoint, td_loss, train
 from econav.training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork
 from econav.training.replay import Batch
 

@@ -9,11 +9,11 @@ from econav.controller.energy import (
     ETA_DS,
     ETA_US,
     EcemParams,
-    SteepDescentError,
     path_energy,
     segment_energies,
     segment_energy,
 )
+from econav.errors import SteepDescentError
 
 
 def test_level_ground_costs_nothing():

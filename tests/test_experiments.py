@@ -5,7 +5,8 @@ import json
 import pytest
 
 from econav.cli import main
-from econav.training.experiments import ExperimentError, load_experiment, run_experiment
+from econav.errors import ExperimentError
+from econav.training.experiments import load_experiment, run_experiment
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ import torch
 from onnx import numpy_helper
 
 from econav.cli import main
-from econav.controller.policy import OnnxPolicy, PolicyError, graph_digest, parse_metadata
+from econav.controller.policy import OnnxPolicy, graph_digest, parse_metadata
+from econav.errors import PolicyError
 from econav.export.onnx_export import attach_metadata, export_checkpoint, to_onnx_bytes
 from econav.export.validate import validate
 from econav.training.dqn import DQNConfig, train

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from econav.controller.energy import ETA_US, segment_energies
+from econav.errors import NoRouteError
 from econav.firmware_sim.world import Obstacle, World
-from econav.training.oracle import KING, NoRouteError, build_graph, plan
+from econav.training.oracle import KING, build_graph, plan
 
 
 def grid_world(heights, obstacles=(), start=(0.0, 0.0), goal=(1.0, 0.0), res=0.1):

@@ -6,11 +6,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from econav.errors import DecodeError
 from econav.protocol.codec import (
     DBC,
     PROTECTED,
     CommandVerdict,
-    DecodeError,
     DriveMode,
     FrameChecker,
     FrameEncoder,

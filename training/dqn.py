@@ -40,6 +40,7 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
+from econav.errors import CheckpointError
 from econav.training.env import EconavEnv, EnvConfig, check_overrides
 from econav.training.networks import make_network
 from econav.training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
@@ -449,10 +450,6 @@ def _save(
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)
     tmp.replace(path)  # never a half-written checkpoint
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is unreadable or belongs to another run."""
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

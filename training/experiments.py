@@ -32,7 +32,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import tomllib
 import warnings
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -42,13 +41,11 @@ from typing import Any
 
 import numpy as np
 
+from econav.errors import ExperimentError
+from econav.tomlfile import read_toml
 from econav.training.dqn import ALGOS, METRICS
 
 ALL_ALGOS = (*ALGOS, "ppo")
-
-
-class ExperimentError(ValueError):
-    """An experiment file is unreadable or inconsistent."""
 
 
 @dataclass(frozen=True)
@@ -97,11 +94,7 @@ def _load_config_table(table: dict[str, Any], base: Path) -> dict[str, Any]:
             if not Path(table["file"]).is_absolute()
             else Path(table.pop("file"))
         )
-        try:
-            with path.open("rb") as f:
-                out = tomllib.load(f)
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise ExperimentError(f"config file {path}: {e}") from None
+        out = read_toml(path, ExperimentError, label="config file")
     for k, v in table.items():
         out[k] = {**out.get(k, {}), **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
@@ -109,13 +102,7 @@ def _load_config_table(table: dict[str, Any], base: Path) -> dict[str, Any]:
 
 def load_experiment(path: str | Path, root: str | Path = "results", base: str | Path = ".") -> Experiment:
     """Read and check an experiment file (paths in it are relative to ``base``)."""
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except OSError as e:
-        raise ExperimentError(f"{path}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ExperimentError(f"{path}: {e}") from None
+    raw = read_toml(path, ExperimentError)
     known = {"name", "algos", "worlds", "seeds", "steps", "eval_episodes", "config"}
     unknown = set(raw) - known
     if unknown:

@@ -31,6 +31,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from econav.controller.energy import PAPER, EcemParams, energy_from_deltas, segment_energies
+from econav.errors import NoRouteError
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import drivable_mask
@@ -58,10 +59,6 @@ KNIGHT: Final[tuple[tuple[int, int], ...]] = (
 NEIGHBOURS_16: Final = KING + KNIGHT
 TIE_BREAK: Final[float] = 1e-6
 """Length term of the minimum-energy edge cost [u/m]."""
-
-
-class NoRouteError(RuntimeError):
-    """Raised when no drivable route joins the start and the goal."""
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
 
-    from econav.cli import CommandError
+    from econav.errors import CommandError
     from econav.firmware_sim.canhub import Faults, run_hub
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")

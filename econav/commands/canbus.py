@@ -81,7 +81,7 @@ def open_bus(args: argparse.Namespace) -> Any:
     """Open the bus the flags name; a clear CommandError when it cannot be reached."""
     import can
 
-    from econav.cli import CommandError
+    from econav.errors import CommandError
 
     try:
         config = bus_config(args)

@@ -19,8 +19,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from econav.cli import CommandError
     from econav.commands.sil import print_summary
+    from econav.errors import CommandError
     from econav.sil import Scenario, run_scenario
 
     if not args.max_seconds > 0:
@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     if not scn.policy_path.exists():
         raise CommandError(f"no policy {scn.policy_path} (train and export one, or pass --policy)")
     out = Path(args.out or f"runs/demo-{args.world}-{time.strftime('%Y%m%d-%H%M%S')}")
-    from econav.controller.policy import PolicyError
+    from econav.errors import PolicyError
 
     try:
         summary = run_scenario(scn, out)

@@ -31,20 +31,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from econav.cli import CommandError
-    from econav.controller.energy import EcemParams, SteepDescentError, segment_energies
-    from econav.controller.pathfile import PathFileError, read_path_csv
+    from econav.controller.energy import EcemParams, segment_energies
+    from econav.controller.pathfile import read_path_csv
+    from econav.errors import CommandError
 
     for flag in ("eta_us", "eta_ds", "base_per_m"):
         v = getattr(args, flag)
         if not math.isfinite(v) or v < 0:
             raise CommandError(f"--{flag.replace('_', '-')} must be a finite number >= 0, got {v}")
     params = EcemParams(args.eta_us, args.eta_ds, args.base_per_m, args.steep_descent)
-    try:
-        points = read_path_csv(args.path)
-        seg = segment_energies(points, params)
-    except (PathFileError, SteepDescentError) as e:
-        raise CommandError(str(e)) from e
+    points = read_path_csv(args.path)
+    seg = segment_energies(points, params)
     slope_deg = np.degrees(seg.slope)
     report = {
         "path": args.path,

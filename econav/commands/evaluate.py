@@ -25,15 +25,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from econav.cli import CommandError
-    from econav.training.dqn import CheckpointError, greedy_action, policy_from_checkpoint
+    from econav.errors import CommandError
+    from econav.training.dqn import greedy_action, policy_from_checkpoint
     from econav.training.env import EnvConfig
     from econav.training.evaluate import evaluate
 
     if args.episodes < 1:
         raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
     if args.policy.endswith(".onnx"):
-        from econav.controller.policy import OnnxPolicy, PolicyError
+        from econav.controller.policy import OnnxPolicy
+        from econav.errors import PolicyError
 
         try:
             onnx_policy = OnnxPolicy(args.policy)
@@ -45,10 +46,7 @@ def run(args: argparse.Namespace) -> int:
         label = f"{trained.get('algo', '?')}, ONNX"
         policy = lambda obs: onnx_policy.act(obs)[0]  # noqa: E731
     else:
-        try:
-            cfg, net = policy_from_checkpoint(args.policy)
-        except CheckpointError as e:
-            raise CommandError(str(e)) from e
+        cfg, net = policy_from_checkpoint(args.policy)
         world, env, label = cfg.world, EnvConfig(**cfg.env), cfg.algo
         policy = lambda obs: greedy_action(net, obs)  # noqa: E731
     result = evaluate(

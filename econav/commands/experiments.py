@@ -20,19 +20,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from econav.cli import CommandError
-    from econav.training.experiments import ExperimentError, load_experiment, report, run_experiment
+    from econav.errors import CommandError
+    from econav.training.experiments import load_experiment, report, run_experiment
 
     if args.jobs < 1:
         raise CommandError(f"--jobs must be >= 1, got {args.jobs}")
-    try:
-        exp = load_experiment(args.config, root=args.results)
-    except ExperimentError as e:
-        raise CommandError(str(e)) from e
-    try:
-        only = exp.only(args.worlds, args.algos)
-    except ExperimentError as e:
-        raise CommandError(str(e)) from e
+    exp = load_experiment(args.config, root=args.results)
+    only = exp.only(args.worlds, args.algos)
     if args.report_only:
         report(exp)
     else:

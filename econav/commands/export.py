@@ -13,16 +13,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from econav.cli import CommandError
+    from econav.errors import CommandError
     from econav.export.onnx_export import export_checkpoint
-    from econav.training.dqn import CheckpointError
 
     if not args.out.endswith(".onnx"):
         raise CommandError(f"--out {args.out}: a policy file's name ends in .onnx")
-    try:
-        result = export_checkpoint(args.checkpoint, args.out)
-    except CheckpointError as e:
-        raise CommandError(str(e)) from e
+    result = export_checkpoint(args.checkpoint, args.out)
     m = result.metadata
     print(f"wrote {result.path} ({result.size_bytes} bytes), {m.content_hash}")
     algo, steps = m.training["config"]["algo"], m.training["steps"]

@@ -22,16 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from econav.cli import CommandError
     from econav.firmware_sim.plot import Overlay, draw_world
-    from econav.training.oracle import NoRouteError, plan
+    from econav.training.oracle import plan
 
     png_path(args.png)
     world = load_world(args)
-    try:
-        result = plan(world)
-    except NoRouteError as e:
-        raise CommandError(str(e)) from e
+    result = plan(world)
     routes = {"min_energy": result.min_energy, "shortest": result.shortest}
     report = {
         "world": world.kind,

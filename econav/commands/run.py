@@ -43,10 +43,11 @@ def run(args: argparse.Namespace) -> int:
     import math
     import signal
 
-    from econav.cli import CommandError, require_positive
+    from econav.cli import require_positive
     from econav.controller.loop import LoopConfig, OnboardController
-    from econav.controller.policy import OnnxPolicy, PolicyError
+    from econav.controller.policy import OnnxPolicy
     from econav.controller.runner import ControllerRunner
+    from econav.errors import CommandError, PolicyError
     from econav.protocol.secoc import key_from_env
     from econav.protocol.timing import CONTROL_DT
 

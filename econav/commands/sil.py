@@ -47,14 +47,10 @@ def run(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from econav.cli import CommandError
-    from econav.controller.policy import PolicyError
-    from econav.sil import ScenarioError, load_scenario, run_scenario
+    from econav.errors import CommandError, PolicyError
+    from econav.sil import load_scenario, run_scenario
 
-    try:
-        scn = load_scenario(args.scenario)
-    except (ScenarioError, TypeError) as e:
-        raise CommandError(str(e)) from e
+    scn = load_scenario(args.scenario)
     if not scn.policy_path.exists():
         raise CommandError(f"{args.scenario}: no policy {scn.policy_path}")
     out = Path(args.out or f"runs/sil-{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")

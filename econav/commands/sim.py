@@ -68,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    from econav.cli import CommandError, require_positive
+    from econav.cli import require_positive
+    from econav.errors import CommandError
     from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
     from econav.firmware_sim.plant import RoverTruth
     from econav.firmware_sim.rover_sim import RoverSim

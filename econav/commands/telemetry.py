@@ -52,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from econav.cli import CommandError
     from econav.controller.telemetry import subscribe
+    from econav.errors import CommandError
 
     latest: dict[str, object] = {}
     lock = threading.Lock()

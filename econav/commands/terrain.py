@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def png_path(text: str | None) -> str | None:
     """Validate a --png argument: it must end in .png."""
-    from econav.cli import CommandError
+    from econav.errors import CommandError
 
     if text is not None and not text.lower().endswith(".png"):
         raise CommandError(f"--png {text}: the file name must end in .png")
@@ -30,7 +30,7 @@ def png_path(text: str | None) -> str | None:
 
 
 def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim.world.World
-    from econav.cli import CommandError
+    from econav.errors import CommandError
     from econav.firmware_sim.worldgen import make_world
 
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 HELP = "train DQN / Double DQN / the dueling variants (AD-Dueling DQN) on a world; resumable"
 
@@ -23,30 +24,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import tomllib
 
-    from econav.cli import CommandError
-    from econav.training.dqn import CheckpointError, DQNConfig, train
+    from econav.tomlfile import from_table, read_toml
+    from econav.training.dqn import DQNConfig, train
 
-    values: dict[str, object] = {}
+    values: dict[str, Any] = {}
     if args.config:
-        try:
-            with open(args.config, "rb") as f:
-                values = tomllib.load(f)
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise CommandError(f"--config {args.config}: {e}") from e
+        values = read_toml(args.config, label="--config")
     values.update({"algo": args.algo, "world": args.world, "seed": args.seed})
     if args.steps is not None:
         values["total_steps"] = args.steps
-    try:
-        cfg = DQNConfig(**values)  # type: ignore[arg-type]
-    except TypeError as e:
-        raise CommandError(f"bad config field: {e}") from e
-    except ValueError as e:
-        raise CommandError(str(e)) from e
-    try:
-        summary = train(cfg, args.out, progress=not args.no_progress)
-    except CheckpointError as e:
-        raise CommandError(str(e)) from e
+    cfg = from_table(DQNConfig, values, f"--config {args.config}" if args.config else "train")
+    summary = train(cfg, args.out, progress=not args.no_progress)
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
     return 0

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from econav.cli import CommandError
+    from econav.errors import CommandError
     from econav.export.validate import validate
 
     if args.states < 1:

@@ -31,27 +31,22 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
+from econav.controller.angles import wrap
+from econav.protocol.vehicle import VEHICLE
+
 GATE_P: Final[float] = 0.999
 """Measurement gate: accept d^2 below the chi-square quantile of this probability."""
 CHI2_999: Final[dict[int, float]] = {1: 10.828, 2: 13.816}
 """chi-square quantiles at 0.999 for 1 and 2 degrees of freedom."""
 
 
-def wrap(angle: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    a = math.fmod(angle + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
-
-
 @dataclass(frozen=True)
 class EstimatorParams:
     """Noise model of the filter (1-sigma)."""
 
-    wheel_radius: float = 0.11
-    """Wheel radius [m] (Pioneer 3-AT)."""
-    track: float = 0.394
+    wheel_radius: float = VEHICLE.wheel_radius
+    """Wheel radius [m]."""
+    track: float = VEHICLE.track
     """Distance between left and right wheel centres [m]."""
     skid_factor: float = 2.0
     """Encoder yaw rate / true yaw rate of the skid-steer base spinning in place [-]."""

@@ -40,7 +40,8 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
 from econav.controller.altitude import AltitudeLedger, AltitudeParams
-from econav.controller.estimator import EstimatorParams, PoseEstimator, wrap
+from econav.controller.angles import wrap
+from econav.controller.estimator import EstimatorParams, PoseEstimator
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
 from econav.errors import DecodeError
 from econav.protocol.codec import (
@@ -58,11 +59,15 @@ from econav.protocol.codec import (
     heartbeat_id,
 )
 from econav.protocol.e2e import USABLE
-from econav.protocol.timing import CONTROL_DT, DECISION_DT
-
-HEARTBEAT_S = 0.1
-"""Period of the controller's heartbeat [s] (10 Hz)."""
-
+from econav.protocol.timing import (
+    CONTROL_DT,
+    DECISION_DT,
+    FAULT_RESET_HZ,
+    GPS_TIMEOUT_S,
+    HEARTBEAT_HZ,
+    NODE_LOST_S,
+    SENSOR_TIMEOUT_S,
+)
 
 INPUT_FRAMES = frozenset(
     {FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE, FrameId.RANGE,
@@ -97,11 +102,11 @@ class LoopConfig:
     """Loop period [s]: the time of one cycle index step (CONTROL_DT under SYNC; 1 / rate on the
     controller's own timer). Decisions stay every DECISION_DT whatever the rate."""
     obs_spec: ObservationSpec = field(default_factory=ObservationSpec)
-    sensor_timeout_s: float = 0.5
+    sensor_timeout_s: float = SENSOR_TIMEOUT_S
     """Compass, encoders, range or driver state older than this -> stop [s]."""
-    gps_timeout_s: float = 15.0
+    gps_timeout_s: float = GPS_TIMEOUT_S
     """GPS older than this -> stop [s]; until then the estimator coasts on odometry."""
-    driver_lost_s: float = 0.5
+    driver_lost_s: float = NODE_LOST_S
     """No driver heartbeat for this long -> stop [s]."""
 
 
@@ -186,7 +191,8 @@ class OnboardController:
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
-        self._heartbeat_every = max(1, round(HEARTBEAT_S / config.period_s))
+        self._heartbeat_every = max(1, round(1.0 / (HEARTBEAT_HZ * config.period_s)))
+        self._fault_reset_every = max(1, round(1.0 / (FAULT_RESET_HZ * config.period_s)))
 
     @property
     def energy(self) -> float:
@@ -362,7 +368,7 @@ class OnboardController:
         """A watchdog fault alone (the driver missed our commands: a restart, a bus outage) is
         reset at once; any other fault at most once a second, so a persisting one stays visible."""
         active = {n for n, v in self.sensors.driver_faults.items() if v}
-        return active <= {"FaultWatchdog"} or k % 50 == 0
+        return active <= {"FaultWatchdog"} or k % self._fault_reset_every == 0
 
     def _decide_action(self) -> None:
         s, est = self.sensors, self.estimator

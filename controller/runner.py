@@ -33,7 +33,7 @@ import numpy as np
 from econav.controller.loop import CycleOutput, OnboardController, Status
 from econav.errors import DecodeError
 from econav.protocol.codec import FrameId, decode
-from econav.protocol.timing import CONTROL_HZ
+from econav.protocol.timing import CONTROL_DT, CONTROL_HZ
 
 SPIN_S = 0.002
 """Timer mode polls the bus without sleeping for the last SPIN_S before a deadline: a sleeping
@@ -55,7 +55,7 @@ class LoopStats:
     start_error: list[float] = field(default_factory=list)
     starts: list[float] = field(default_factory=list)
     """Clock time each cycle started [s]."""
-    period: float = 0.02
+    period: float = CONTROL_DT
     compute: list[float] = field(default_factory=list)
     latency: list[float] = field(default_factory=list)
     overruns: int = 0

@@ -30,6 +30,8 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.protocol.vehicle import RANGE_SENSORS
+
 OBS_NAMES: Final[tuple[str, ...]] = (
     "goal_dist",
     "range_left",
@@ -41,11 +43,6 @@ OBS_NAMES: Final[tuple[str, ...]] = (
     "slope",
 )
 OBS_SIZE: Final[int] = len(OBS_NAMES)
-
-RANGE_MIN: Final[float] = 0.01
-"""Distance-sensor minimum range [m] (paper Sec. 3.1)."""
-RANGE_MAX: Final[float] = 2.0
-"""Distance-sensor maximum range [m] (paper Sec. 3.1)."""
 
 
 @dataclass(frozen=True)
@@ -62,9 +59,9 @@ class ObservationSpec:
     """World extent along y [m]."""
     dist_scale: float = 20.0 * math.sqrt(2.0)
     """Goal distance that maps to 1 [m] (the world diagonal)."""
-    range_min: float = RANGE_MIN
+    range_min: float = RANGE_SENSORS.range_min
     """Distance-sensor minimum range [m]."""
-    range_max: float = RANGE_MAX
+    range_max: float = RANGE_SENSORS.range_max
     """Distance-sensor maximum range [m]."""
     slope_scale: float = math.pi / 4
     """Slope magnitude that maps to 0 or 1 [rad] (45 degrees)."""

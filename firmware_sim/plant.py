@@ -8,19 +8,17 @@ models in :mod:`econav.firmware_sim.sensors` read its ground truth.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from econav.controller.state import RANGE_MAX, RANGE_MIN
 from econav.firmware_sim._bullet import BulletClient, pybullet, stdout_to_stderr
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
-from econav.firmware_sim.urdf import WHEEL_LINKS, pioneer_urdf
+from econav.firmware_sim.urdf import WHEEL_LINKS, urdf_file
 from econav.firmware_sim.world import World
 from econav.protocol.timing import PHYSICS_DT
+from econav.protocol.vehicle import RANGE_SENSORS
 
 SOLVER_ITERATIONS = 10
 """Constraint solver iterations per physics step (PyBullet's default is 50; 10 keeps contact
@@ -32,14 +30,6 @@ SPAWN_DROP = 0.01
 SINK = 0.15
 """Depth cylinder obstacles are sunk into the terrain so slopes leave no gap [m]."""
 
-RANGE_SENSOR_POSES: tuple[tuple[float, float, float, float], ...] = (
-    (0.21, 0.12, 0.0, 0.0),
-    (0.21, -0.12, 0.0, 0.0),
-)
-"""(x, y, z, yaw) of the left and right distance sensors in the chassis frame [m, rad].
-
-Both sit on the chassis front face and look straight ahead, 0.24 m apart: anything at least
-0.24 m wide dead ahead is seen by one of them; the bumper covers the rest of the body."""
 TERRAIN_GROUP = 0b001
 """Collision group of the terrain; also the group PyBullet gives a ray."""
 ROVER_GROUP = 0b010
@@ -95,9 +85,7 @@ class RoverPlant:
         )
         self.terrain_id = self._load_terrain()
         self.obstacle_ids = frozenset(self._load_obstacles())
-        fd, self._urdf_path = tempfile.mkstemp(prefix="pioneer3at_", suffix=".urdf")
-        with os.fdopen(fd, "w") as f:
-            f.write(pioneer_urdf(rover))
+        self._urdf_path = str(urdf_file(rover))
         self.robot_id = -1
         self._wheel_joints: list[int] = []
         self._command = np.zeros(4)
@@ -241,25 +229,25 @@ class RoverPlant:
         pos, quat = bc.getBasePositionAndOrientation(self.robot_id)
         r = np.array(bc.getMatrixFromQuaternion(quat)).reshape(3, 3)
         starts, ends = [], []
-        for sx, sy, sz, syaw in RANGE_SENSOR_POSES:
+        for sx, sy, sz, syaw in RANGE_SENSORS.poses:
             origin = np.array(pos) + r @ np.array([sx, sy, sz])
             direction = r @ np.array([math.cos(syaw), math.sin(syaw), 0.0])
             starts.append(origin.tolist())
-            ends.append((origin + RANGE_MAX * direction).tolist())
+            ends.append((origin + RANGE_SENSORS.range_max * direction).tolist())
         hits = bc.rayTestBatch(starts, ends, collisionFilterMask=ROVER_MASK)
-        out = np.array([RANGE_MAX if h[0] < 0 else h[2] * RANGE_MAX for h in hits])
-        return np.clip(out, RANGE_MIN, RANGE_MAX)
+        r_max = RANGE_SENSORS.range_max
+        out = np.array([r_max if h[0] < 0 else h[2] * r_max for h in hits])
+        return np.clip(out, RANGE_SENSORS.range_min, r_max)
 
     def obstacle_contact(self) -> bool:
         """Whether any part of the rover touches an obstacle (the bumper/touch sensor's truth)."""
         return any(c[2] in self.obstacle_ids for c in self._bc.getContactPoints(bodyA=self.robot_id))
 
     def close(self) -> None:
-        """Disconnect the physics client and delete the URDF file."""
+        """Disconnect the physics client."""
         if self._bc is not None:
             self._bc.disconnect()
             self._bc = None  # type: ignore[assignment]
-            os.unlink(self._urdf_path)
 
     def __enter__(self) -> RoverPlant:
         return self

@@ -1,18 +1,24 @@
-"""Pioneer 3-AT parameters, declared once (plant, URDF, planner and sensors read them)."""
+"""Pioneer 3-AT parameters of the simulated rover (plant, URDF, planner and sensors read them).
+
+The dimensions the robot also needs come from :data:`econav.protocol.vehicle.VEHICLE`; the rest
+(masses, torque, friction) is the plant's alone.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from econav.protocol.vehicle import VEHICLE
+
 
 @dataclass(frozen=True)
 class RoverParams:
     """Physical parameters of a Pioneer 3-AT class skid-steer rover."""
 
-    body_length: float = 0.508
+    body_length: float = VEHICLE.body_length
     """Overall length [m] (datasheet 50.8 cm)."""
-    body_width: float = 0.497
+    body_width: float = VEHICLE.body_width
     """Overall width over the wheels [m] (datasheet 49.7 cm)."""
     chassis_length: float = 0.42
     """Chassis box length [m]."""
@@ -26,15 +32,15 @@ class RoverParams:
     """Total mass [kg] (chassis plus four wheels)."""
     wheel_mass: float = 0.5
     """Mass of one wheel [kg]."""
-    wheel_radius: float = 0.11
+    wheel_radius: float = VEHICLE.wheel_radius
     """Wheel radius [m]."""
-    wheel_width: float = 0.095
+    wheel_width: float = VEHICLE.wheel_width
     """Tyre width [m]."""
-    track: float = 0.394
+    track: float = VEHICLE.track
     """Distance between left and right wheel centres [m]."""
-    wheelbase: float = 0.268
+    wheelbase: float = VEHICLE.wheelbase
     """Distance between front and rear axles [m]."""
-    wheel_speed_limit: float = 6.4
+    wheel_speed_limit: float = VEHICLE.wheel_speed_limit
     """Largest wheel angular speed the motor driver allows [rad/s]."""
     wheel_torque_limit: float = 2.0
     """Largest torque one wheel motor delivers [N m]. From a standstill the rover climbs its rated

@@ -45,22 +45,12 @@ from econav.protocol.codec import (
     frame_length,
     heartbeat_id,
 )
-from econav.protocol.timing import CONTROL_DT, CONTROL_HZ, GPS_HZ, PHYSICS_HZ
+from econav.protocol.timing import CONTROL_DT, GPS_EVERY, HEARTBEAT_EVERY, NODE_LOST_S, PHYSICS_HZ, SLOW_EVERY
 
 log = logging.getLogger("econav.sim")
 
-DRIVER_STATE_EVERY = CONTROL_HZ // 10
-"""Cycles between DRIVER_STATE frames (10 Hz), besides one on every change."""
-DRIVER_HEARTBEAT_EVERY = CONTROL_HZ // 10
-"""Cycles between motor-driver heartbeats (10 Hz)."""
-SLOW_EVERY = CONTROL_HZ
-"""Cycles between DRIVER_DIAG and the sensor and clock heartbeats (1 Hz)."""
-GPS_EVERY = CONTROL_HZ // GPS_HZ
-"""Cycles between GPS fixes (5 Hz)."""
 REALTIME_MAX_AGE = 2
 """In real time, a command may answer a SYNC up to this many cycles old (transport jitter)."""
-CONTROLLER_LOST_S = 0.5
-"""A controller heartbeat older than this counts as a lost controller [s]."""
 
 
 @dataclass
@@ -239,10 +229,10 @@ class RoverSim:
             fix = self.sensors.gps(truth)
             self._send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": fix.x, "PosY": fix.y})
             self._send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": fix.z})
-        if not dead and (d.changed or k % DRIVER_STATE_EVERY == 0):
+        if not dead and (d.changed or k % HEARTBEAT_EVERY == 0):
             self._send(FrameId.DRIVER_STATE, d.state_signals(self.t))
             d.changed = False
-        if not dead and k % DRIVER_HEARTBEAT_EVERY == 0:
+        if not dead and k % HEARTBEAT_EVERY == 0:
             self._send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(d.nmt)})
         if k % SLOW_EVERY == 0:
             if not dead:
@@ -273,7 +263,7 @@ class RoverSim:
 
     def _check_controller(self) -> None:
         hb = self.controller_heartbeat_t
-        present = hb is not None and self.wall_clock() - hb < CONTROLLER_LOST_S
+        present = hb is not None and self.wall_clock() - hb < NODE_LOST_S
         if self._controller_present and not present:
             self.counters.controller_lost += 1
             log.warning("controller heartbeat lost at cycle %d", self.k)

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from econav.controller.state import RANGE_MAX, RANGE_MIN
+from econav.controller.angles import wrap
 from econav.firmware_sim.plant import RoverPlant, RoverTruth
+from econav.protocol.vehicle import RANGE_SENSORS
 
 
 @dataclass(frozen=True)
@@ -47,11 +48,6 @@ class GpsFix:
     """Altitude [m]."""
 
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to [-pi, pi) [rad]."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 class SensorSuite:
     """GPS, compass, two distance sensors, bumper and wheel encoders of one rover."""
 
@@ -72,12 +68,12 @@ class SensorSuite:
 
     def compass(self, truth: RoverTruth | None = None) -> float:
         """Heading [rad] in [-pi, pi)."""
-        return wrap_angle(self._truth(truth).yaw + float(self.rng.normal(0.0, self.noise.compass)))
+        return wrap(self._truth(truth).yaw + float(self.rng.normal(0.0, self.noise.compass)))
 
     def ranges(self) -> NDArray[np.float64]:
-        """Left and right distance readings [m], within [RANGE_MIN, RANGE_MAX]."""
+        """Left and right distance readings [m], within the sensors' range (RANGE_SENSORS)."""
         r = self.plant.ranges() + self.rng.normal(0.0, self.noise.range, 2)
-        return np.clip(r, RANGE_MIN, RANGE_MAX)
+        return np.clip(r, RANGE_SENSORS.range_min, RANGE_SENSORS.range_max)
 
     def bumper(self) -> bool:
         """Touch sensor: the rover is in contact with an obstacle (noise-free switch)."""

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from econav.controller.estimator import EstimatorParams, PoseEstimator, wrap
+from econav.controller.angles import wrap
+from econav.controller.estimator import EstimatorParams, PoseEstimator
 
 DT = 0.02  # 50 Hz
 P = EstimatorParams()

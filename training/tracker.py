@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
 from econav.controller.actions import ACTION_NAMES
+from econav.controller.angles import wrap
 from econav.training.env import EconavEnv
 
 FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
@@ -108,7 +109,7 @@ class RouteTracker:
         window = self.points[self._nearest : self._nearest + self._search]
         self._nearest += int(np.argmin(np.hypot(window[:, 0] - x, window[:, 1] - y)))
         aim = self.points[min(self._nearest + self._ahead, len(self.points) - 1)]
-        error = (math.atan2(aim[1] - y, aim[0] - x) - yaw + math.pi) % (2 * math.pi) - math.pi
+        error = wrap(math.atan2(aim[1] - y, aim[0] - x) - yaw)
         p = self.params
         if abs(error) > p.spin_above_rad:
             return LEFT_SPIN if error > 0 else RIGHT_SPIN

@@ -1,0 +1,53 @@
+"""The vehicle and its sensors as both sides of the bus know them, declared once.
+
+The onboard controller (odometry, sensor normalisation), the simulated rover (plant, URDF,
+sensor models) and training read these figures; the simulator's physical parameters that the
+robot never needs (masses, friction) live in :mod:`econav.firmware_sim.rover`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Dimensions of a Pioneer 3-AT class skid-steer rover (datasheet figures)."""
+
+    body_length: float = 0.508
+    """Overall length [m] (datasheet 50.8 cm)."""
+    body_width: float = 0.497
+    """Overall width over the wheels [m] (datasheet 49.7 cm)."""
+    wheel_radius: float = 0.11
+    """Wheel radius [m]."""
+    wheel_width: float = 0.095
+    """Tyre width [m]."""
+    track: float = 0.394
+    """Distance between left and right wheel centres [m]."""
+    wheelbase: float = 0.268
+    """Distance between front and rear axles [m]."""
+    wheel_speed_limit: float = 6.4
+    """Largest wheel angular speed the motor driver allows [rad/s]."""
+
+
+VEHICLE: Final[VehicleSpec] = VehicleSpec()
+"""The rover econav drives."""
+
+
+@dataclass(frozen=True)
+class RangeSensorSpec:
+    """The two forward distance sensors (paper Sec. 3.1)."""
+
+    range_min: float = 0.01
+    """Shortest reading [m]: anything closer reads this."""
+    range_max: float = 2.0
+    """Longest reading [m]: nothing in range reads this."""
+    poses: tuple[tuple[float, float, float, float], ...] = ((0.21, 0.12, 0.0, 0.0), (0.21, -0.12, 0.0, 0.0))
+    """(x, y, z, yaw) of the left and right sensors in the chassis frame [m, rad]. Both sit on
+    the chassis front face and look straight ahead, 0.24 m apart: anything at least 0.24 m wide
+    dead ahead is seen by one of them; the bumper covers the rest of the body."""
+
+
+RANGE_SENSORS: Final[RangeSensorSpec] = RangeSensorSpec()
+"""The rover's distance sensors."""

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 
 WHEEL_LINKS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
@@ -60,3 +65,23 @@ def pioneer_urdf(p: RoverParams = PIONEER_3AT) -> str:
         ]
     parts.append("</robot>")
     return "\n".join(parts) + "\n"
+
+
+def urdf_file(p: RoverParams = PIONEER_3AT, folder: Path | None = None) -> Path:
+    """A file holding :func:`pioneer_urdf` of ``p``, written once per content.
+
+    The name carries the text's hash (``pioneer3at-<sha256[:16]>.urdf`` in ``folder``, by default
+    ``econav/`` in the temp directory), so every plant with the same parameters loads the same
+    file and a killed process leaves nothing behind. Written to a temporary name and renamed, so
+    a reader never sees half a file, whatever other processes do at the same time.
+    """
+    text = pioneer_urdf(p)
+    folder = folder or Path(tempfile.gettempdir()) / "econav"
+    path = folder / f"pioneer3at-{hashlib.sha256(text.encode()).hexdigest()[:16]}.urdf"
+    if not path.is_file() or path.read_text() != text:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".pioneer3at-", suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path

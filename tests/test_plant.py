@@ -153,3 +153,32 @@ def test_pybullet_prints_nothing_on_stdout(capfd):
     with RoverPlant(ramp_world(0.0)):
         pass
     assert capfd.readouterr().out == ""
+
+
+def test_the_urdf_is_written_once_per_content_and_a_killed_plant_leaves_no_new_file(tmp_path):
+    import dataclasses
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from econav.firmware_sim.rover import PIONEER_3AT
+    from econav.firmware_sim.urdf import pioneer_urdf, urdf_file
+
+    a = urdf_file(folder=tmp_path)
+    assert a.read_text() == pioneer_urdf() and urdf_file(folder=tmp_path) == a
+    heavier = urdf_file(dataclasses.replace(PIONEER_3AT, mass=13.0), folder=tmp_path)
+    assert heavier != a and "13.0" not in a.read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, heavier.name])
+    code = (
+        "import sys, time; from econav.firmware_sim.plant import RoverPlant; "
+        "from econav.firmware_sim.worldgen import make_world; "
+        "p = RoverPlant(make_world('desert')); print('up', flush=True); time.sleep(60)"
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    for _ in range(2):
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert [p.name for p in (tmp_path / "econav").iterdir()] == [a.name]

@@ -299,23 +299,23 @@ def report(exp: Experiment) -> dict[str, Any]:
             "oracle_shortest_energy": oracle.shortest.energy,
             "oracle_shortest_length": oracle.shortest.length,
         }
-        lines += ["", f"## {w}", "", _md(header), _md(["---"] * len(header))]
+        lines += ["", f"## {w}", "", md_row(header), md_row(["---"] * len(header))]
         for a, r in rows.items():
             imp = (
                 "-"
                 if a == "ad-dueling" or r["ad_improvement_pct"] is None
                 else f"{r['ad_improvement_pct']:+.1f} %"
             )
-            row = [a, r["seeds"], _num(r["energy"]), _num(r["path_length"]), f"{r['success_rate']:.0%}"]
-            lines.append(_md([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
+            row = [a, r["seeds"], num(r["energy"]), num(r["path_length"]), f"{r['success_rate']:.0%}"]
+            lines.append(md_row([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
         t = tables[w]
         for label, e, length in (
             ("oracle min-energy", t["oracle_min_energy"], t["oracle_min_energy_length"]),
             ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),
         ):
-            lines.append(_md([label, "-", f"{e:.2f}", f"{length:.2f}", "-", "-", "-", "-"]))
+            lines.append(md_row([label, "-", f"{e:.2f}", f"{length:.2f}", "-", "-", "-", "-"]))
         if driven:
-            lines.append(_md(["oracle min-energy, driven", "-", f"{driven[1].energy:.2f}",
+            lines.append(md_row(["oracle min-energy, driven", "-", f"{driven[1].energy:.2f}",
                               f"{driven[1].path_length:.2f}", "-", "-", "-", "-"]))  # fmt: skip
         if rows:  # no figures for a world whose cells have not run
             _fig5(exp, w, cells)
@@ -338,12 +338,13 @@ def _no_nan(x: Any) -> Any:
     return None if isinstance(x, float) and math.isnan(x) else x
 
 
-def _num(x: float) -> str:
+def num(x: float) -> str:
     """A mean over successful episodes; "-" where no episode succeeded."""
     return "-" if math.isnan(x) else f"{x:.2f}"
 
 
-def _md(cells: Any) -> str:
+def md_row(cells: Any) -> str:
+    """One row of a Markdown table (tables.md, and the README's tables through tools/readme_tables.py)."""
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 

@@ -54,7 +54,8 @@ def wheel_speeds(action: int) -> NDArray[np.float64]:
         raise ValueError(f"action must be an integer, got {type(action).__name__}")
     if not 0 <= int(action) < N_ACTIONS:
         raise ValueError(f"action must be in [0, {N_ACTIONS}), got {action}")
-    return ACTION_TABLE[int(action)].copy()
+    speeds: NDArray[np.float64] = ACTION_TABLE[int(action)].copy()
+    return speeds
 
 
 def is_abrupt_switch(previous: int | None, current: int) -> bool:

@@ -118,11 +118,11 @@ class PoseEstimator:
     @property
     def x(self) -> NDArray[np.float64]:
         """[p_x, p_y, psi, v, omega]."""
-        return self.ekf.x
+        return np.asarray(self.ekf.x, dtype=np.float64)
 
     @property
     def P(self) -> NDArray[np.float64]:  # noqa: N802 - the Kalman filter's usual name
-        return self.ekf.P
+        return np.asarray(self.ekf.P, dtype=np.float64)
 
     def predict(self, dt: float) -> None:
         """Advance dt [s]."""

@@ -350,7 +350,8 @@ class OnnxPolicy:
     def q_values(self, state: NDArray[np.float32]) -> NDArray[np.float32]:
         """Q-values (6,) of one state vector (8,)."""
         x = np.ascontiguousarray(state, dtype=np.float32).reshape(1, OBS_SIZE)
-        return self.session.run([OUTPUT_NAME], {INPUT_NAME: x})[0][0]
+        q: NDArray[np.float32] = self.session.run([OUTPUT_NAME], {INPUT_NAME: x})[0][0]
+        return q
 
     def act(self, state: NDArray[np.float32]) -> tuple[int, NDArray[np.float32]]:
         """The greedy action and the Q-values of one state."""

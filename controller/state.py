@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -71,7 +72,7 @@ DEFAULT_SPEC: Final[ObservationSpec] = ObservationSpec()
 
 
 def proximity(
-    ranges: NDArray[np.float64] | list[float], spec: ObservationSpec = DEFAULT_SPEC
+    ranges: NDArray[np.float64] | Sequence[float], spec: ObservationSpec = DEFAULT_SPEC
 ) -> NDArray[np.float64]:
     """Distance readings [m] -> proximity in [0, 1] (1 at range_min, 0 at range_max or beyond)."""
     r = np.asarray(ranges, dtype=np.float64)
@@ -117,7 +118,8 @@ def build_observation(
             (slope / spec.slope_scale + 1.0) / 2.0,
         ]
     )
-    return np.clip(obs, 0.0, 1.0).astype(np.float32)
+    out: NDArray[np.float32] = np.clip(obs, 0.0, 1.0).astype(np.float32)
+    return out
 
 
 class SlopeEstimator:

@@ -135,7 +135,7 @@ class Telemetry:
         with contextlib.suppress(queue.Full):
             self._queue.put(None, timeout=1.0)
         self._thread.join(timeout=2.0)
-        self.session.close()
+        self.session.close()  # type: ignore[no-untyped-call]
 
 
 def subscribe(

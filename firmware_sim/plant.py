@@ -108,7 +108,7 @@ class RoverPlant:
         body = bc.createMultiBody(0, shape, basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, z_mid])
         bc.changeDynamics(body, -1, lateralFriction=TERRAIN_FRICTION)
         bc.setCollisionFilterGroupMask(body, -1, TERRAIN_GROUP, WORLD_MASK)
-        return body
+        return int(body)
 
     def _load_obstacles(self) -> list[int]:
         bc, ids = self._bc, []
@@ -237,7 +237,8 @@ class RoverPlant:
         hits = bc.rayTestBatch(starts, ends, collisionFilterMask=ROVER_MASK)
         r_max = RANGE_SENSORS.range_max
         out = np.array([r_max if h[0] < 0 else h[2] * r_max for h in hits])
-        return np.clip(out, RANGE_SENSORS.range_min, r_max)
+        ranges: NDArray[np.float64] = np.clip(out, RANGE_SENSORS.range_min, r_max)
+        return ranges
 
     def obstacle_contact(self) -> bool:
         """Whether any part of the rover touches an obstacle (the bumper/touch sensor's truth)."""
@@ -247,7 +248,7 @@ class RoverPlant:
         """Disconnect the physics client."""
         if self._bc is not None:
             self._bc.disconnect()
-            self._bc = None  # type: ignore[assignment]
+            self._bc = None
 
     def __enter__(self) -> RoverPlant:
         return self

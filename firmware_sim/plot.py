@@ -51,7 +51,7 @@ def draw_world(
         from matplotlib.collections import LineCollection
 
         segs = np.stack([r.points[:-1, :2], r.points[1:, :2]], axis=1)
-        lc = LineCollection(segs, cmap="plasma", linewidths=2.6, label=r.label)
+        lc = LineCollection(list(segs), cmap="plasma", linewidths=2.6, label=r.label)
         lc.set_array(np.asarray(r.energy[1:], dtype=float))
         ax.add_collection(lc)
         fig.colorbar(lc, ax=ax, label=f"{r.label}: energy so far [u]", shrink=0.85, pad=0.01)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import can
@@ -184,7 +184,7 @@ class RoverSim:
         )
 
     # ---- bus output ------------------------------------------------------------------------
-    def _send(self, frame_id: int, signals: dict[str, float]) -> None:
+    def _send(self, frame_id: int, signals: Mapping[str, float]) -> None:
         data = self.encoder.encode(frame_id, signals)
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         self.counters.frames_sent += 1

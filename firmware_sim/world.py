@@ -56,7 +56,8 @@ class World:
     @property
     def shape(self) -> tuple[int, int]:
         """(ny, nx) grid shape."""
-        return self.heights.shape  # type: ignore[return-value]
+        ny, nx = self.heights.shape
+        return ny, nx
 
     @property
     def size(self) -> tuple[float, float]:
@@ -92,17 +93,19 @@ class World:
         tx = fi - i0
         ty = fj - j0
         h = self.heights
-        return (
+        z: NDArray[np.float64] = (
             h[j0, i0] * (1 - tx) * (1 - ty)
             + h[j0, i0 + 1] * tx * (1 - ty)
             + h[j0 + 1, i0] * (1 - tx) * ty
             + h[j0 + 1, i0 + 1] * tx * ty
         )
+        return z
 
     def grade(self) -> NDArray[np.float64]:
         """(ny, nx) terrain grade |grad z| (rise over run, 0.35 = 35 %)."""
         gy, gx = np.gradient(self.heights, self.resolution)
-        return np.hypot(gx, gy)
+        grade: NDArray[np.float64] = np.hypot(gx, gy)
+        return grade
 
     def obstacle_mask(self, inflate: float = 0.0) -> NDArray[np.bool_]:
         """(ny, nx) True where a grid point lies within an obstacle footprint grown by ``inflate`` [m]."""

@@ -150,7 +150,8 @@ def _heights(spec: KindSpec, rng: np.random.Generator, n: int) -> NDArray[np.flo
     gy, gx = np.gradient(h, RESOLUTION)
     grade = np.percentile(np.hypot(gx, gy), spec.grade_percentile)
     h *= spec.grade_target / grade
-    return h - h.min()
+    above_lowest: NDArray[np.float64] = h - h.min()
+    return above_lowest
 
 
 def _obstacles(spec: KindSpec, rng: np.random.Generator) -> tuple[Obstacle, ...]:
@@ -183,7 +184,7 @@ def start_goal_connected(world: World, rover: RoverParams = PIONEER_3AT) -> bool
         i = round((x - world.x_min) / world.resolution)
         j = round((y - world.y_min) / world.resolution)
         ids.append(labels[j, i])
-    return ids[0] != 0 and ids[0] == ids[1]
+    return bool(ids[0] != 0 and ids[0] == ids[1])
 
 
 def make_world(kind: str, seed: int | None = None, rover: RoverParams = PIONEER_3AT) -> World:

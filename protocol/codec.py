@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -145,10 +146,12 @@ def decode(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
         values = database().decode_message(frame_id, bytes(data), decode_choices=False, scaling=True)
     except Exception as e:  # cantools raises several types for bad payloads
         raise DecodeError(f"frame 0x{frame_id:03X}: {e}") from e
-    return {k: float(v) for k, v in values.items()}  # type: ignore[arg-type]
+    if not isinstance(values, dict):  # a multiplexed container; the DBC declares none
+        raise DecodeError(f"frame 0x{frame_id:03X} decodes to no signal values")
+    return {k: float(v) for k, v in values.items()}  # type: ignore[arg-type]  # numbers: decode_choices=False
 
 
-def _encode_raw(frame_id: int, signals: dict[str, Any]) -> bytearray:
+def _encode_raw(frame_id: int, signals: Mapping[str, Any]) -> bytearray:
     msg = database().get_message_by_frame_id(frame_id)
     values = dict(signals)
     if frame_id in PROTECTED:
@@ -166,7 +169,7 @@ class FrameEncoder:
 
     counters: dict[int, int] = field(default_factory=dict)
 
-    def encode(self, frame_id: int, signals: dict[str, Any]) -> bytes:
+    def encode(self, frame_id: int, signals: Mapping[str, Any]) -> bytes:
         """Payload of ``frame_id`` with ``signals`` (physical values); protected frames get counter and CRC.
 
         Raises:

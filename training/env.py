@@ -138,7 +138,7 @@ def check_overrides(env: dict[str, Any], reward: dict[str, Any]) -> None:
 class EconavEnv(gym.Env[NDArray[np.float32], int]):
     """The paper's energy-aware navigation task on one world (see the module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}  # type: ignore[misc]  # gymnasium declares it per instance
 
     def __init__(
         self,
@@ -155,7 +155,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         x0, x1, y0, y1 = self.world.bounds
         self.obs_spec = ObservationSpec(x_min=x0, y_min=y0, size_x=x1 - x0, size_y=y1 - y0)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
-        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)  # type: ignore[assignment]  # Space[np.int64]
         self.plant = RoverPlant(self.world)
         self.goal = self.world.goal
         g = self.world.goal
@@ -300,7 +300,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         if self._route_points is None:
             from econav.training.oracle import plan
 
-            if self.config.route_start_route == "shaping":
+            if self.config.route_start_route == "shaping" and self._cost_to_go is not None:
                 pts = self._cost_to_go.route(self.world.start)
             else:
                 pts = plan(self.world).min_energy.points[:, :2]

@@ -49,7 +49,8 @@ class HadamardAttention(nn.Module):
         b = x.shape[0]
         v = self.w_v(x).view(b, self.heads, self.d_head)
         z = (self.weights(x) * v).reshape(b, self.heads * self.d_head)  # Eq 23, concat of Eq 24
-        return self.norm(self.w_o(z) + x)  # Eq 24
+        out: torch.Tensor = self.norm(self.w_o(z) + x)  # Eq 24
+        return out
 
 
 class MlpQNetwork(nn.Module):
@@ -66,7 +67,8 @@ class MlpQNetwork(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        q: torch.Tensor = self.net(obs)
+        return q
 
 
 class DuelingQNetwork(nn.Module):
@@ -103,7 +105,8 @@ class DuelingQNetwork(nn.Module):
         h = self.trunk(self.input_attention(obs))
         v = self.value(h)
         a = self.advantage(h)
-        return v + (a - a.mean(dim=1, keepdim=True))  # Eq 2
+        q: torch.Tensor = v + (a - a.mean(dim=1, keepdim=True))  # Eq 2
+        return q
 
 
 def make_network(

@@ -144,7 +144,7 @@ def _node(world: World, xy: tuple[float, float]) -> int:
         raise NoRouteError(f"point {xy} lies outside the world {world.bounds}")
     i = round((xy[0] - world.x_min) / world.resolution)
     j = round((xy[1] - world.y_min) / world.resolution)
-    return j * nx + i
+    return int(j * nx + i)
 
 
 def _route(

@@ -78,6 +78,7 @@ class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
 
     def step(self, action: Any) -> Any:
         obs, r, term, trunc, info = self.env.step(int(action))
+        r = float(r)
         self.ret += r
         self.step_count += 1
         if term or trunc:

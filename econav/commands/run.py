@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
     bus = open_bus(args)
     runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
-    stopping = {"signal": None}
+    stopping: dict[str, int | None] = {"signal": None}
 
     def stop(signum: int, _frame: object) -> None:
         stopping["signal"] = signum

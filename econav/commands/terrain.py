@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from econav.firmware_sim.world import World
 
 HELP = "describe a world (slopes, obstacles) and draw its height map with start and goal"
 
@@ -29,7 +33,7 @@ def png_path(text: str | None) -> str | None:
     return text
 
 
-def load_world(args: argparse.Namespace):  # noqa: ANN201 - returns firmware_sim.world.World
+def load_world(args: argparse.Namespace) -> World:
     from econav.errors import CommandError
     from econav.firmware_sim.worldgen import make_world
 

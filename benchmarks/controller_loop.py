@@ -49,8 +49,8 @@ def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
 def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: ignore[valid-type]
     import can
 
+    from econav.protocol.bus import hub_client
     from econav.protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
-    from econav.sil import hub_client
 
     other_core()
     bus = hub_client(port)
@@ -105,8 +105,9 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
     from econav.controller.policy import OnnxPolicy
     from econav.controller.runner import ControllerRunner
     from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
+    from econav.protocol.bus import hub_client
     from econav.protocol.secoc import DEVELOPMENT_KEY
-    from econav.sil import free_port, hub_client, wait_port
+    from econav.sil import free_port, wait_port
 
     policy = OnnxPolicy(policy_path)
     m = policy.metadata

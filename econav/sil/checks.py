@@ -1,0 +1,145 @@
+"""A scenario's ``[expect]`` table against its run: the summary's figures, the wheel commands
+and driver states on the CAN log, and the plant's truth after the controller's last command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from econav.protocol.timing import CONTROL_DT
+from econav.sil.records import WHEELS, columns, read_frames
+from econav.sil.scenario import Expect
+
+
+def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
+    """scn.expect against the summary: a list of {name, ok, detail, timing}. ``timing`` marks the
+    checks of wall-clock performance (loop overruns, SYNC-to-command latency): ``econav sil``
+    enforces them like any other, the pytest suite reports them without failing on a noisy
+    machine (performance targets are for benchmarks, not unit tests)."""
+    frames = read_frames(out_dir / "can.log")
+    out = []
+
+    def add(name: str, ok: bool, detail: str, timing: bool = False) -> None:
+        out.append({"name": name, "ok": bool(ok), "detail": detail, "timing": timing})
+
+    if expect.outcome is not None:
+        allowed = [expect.outcome] if isinstance(expect.outcome, str) else list(expect.outcome)
+        add(
+            "outcome",
+            s["outcome"] in allowed,
+            f"{s['outcome']} ({s['reason']}); expected {' or '.join(allowed)}",
+        )
+    if expect.max_wheel_speed is not None:
+        add(
+            "wheel_speed",
+            s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
+            f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
+        )
+    commanded = _max_commanded(frames)
+    add(
+        "speed_limit",
+        commanded <= expect.max_commanded_speed + 0.005,
+        f"largest wheel command on the bus {commanded:.2f} rad/s (limit {expect.max_commanded_speed})",
+    )
+    if expect.max_energy_ratio is not None and s["energy_ratio"] is not None:
+        add(
+            "energy",
+            s["energy_ratio"] <= expect.max_energy_ratio,
+            f"x{s['energy_ratio']:.2f} the oracle's minimum",
+        )
+    counts = ((s.get("driver") or {}).get("commands")) or {}
+    for k, least in expect.min_rejected.items():
+        add(
+            f"rejected_{k}",
+            counts.get(k, 0) >= least,
+            f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
+        )
+    for reason in expect.stops:
+        seen = (s.get("controller_stops") or {}).get(reason, 0)
+        add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")
+    loop = s.get("loop") or {}
+    if expect.max_overruns is not None:
+        n = loop.get("overruns")
+        add(
+            "overruns",
+            n is not None and n <= expect.max_overruns,
+            f"{n} loop overruns (limit {expect.max_overruns})",
+            timing=True,
+        )
+    if expect.max_command_latency_p99_ms is not None:
+        p99 = (loop.get("sync_to_command") or {}).get("p99_ms")
+        add("command_latency", p99 is not None and p99 <= expect.max_command_latency_p99_ms,
+            f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
+            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=True)  # fmt: skip
+    if expect.watchdog_within_s is not None:
+        cycles = _watchdog_trip_cycles(frames)
+        t = None if cycles is None else cycles * CONTROL_DT
+        add("watchdog_trip", t is not None and t <= expect.watchdog_within_s,
+            f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last command "
+            f"(limit {expect.watchdog_within_s} s)")  # fmt: skip
+    if expect.stop_within_s is not None:
+        ok, detail = _stopped_after_last_command(truth, expect.stop_within_s)
+        add("watchdog_stop", ok, detail)
+    add("recorded", "can.log" in s["files"] and "truth.csv" in s["files"], "CAN log and truth recorded")
+    return out
+
+
+def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
+    """The largest |LeftSpeed| or |RightSpeed| of any wheel command among ``frames`` [rad/s]."""
+    from econav.errors import DecodeError
+    from econav.protocol.codec import FrameId, decode
+
+    best = 0.0
+    for fid, data in frames:
+        if fid == FrameId.WHEEL_COMMAND:
+            try:
+                sig = decode(fid, data)
+            except DecodeError:
+                continue  # a corrupted frame: the driver refused it too
+            best = max(best, abs(sig["LeftSpeed"]), abs(sig["RightSpeed"]))
+    return best
+
+
+def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:
+    """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
+    FaultWatchdog after it (None: not raised)."""
+    from econav.protocol.codec import FrameId, decode
+
+    last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
+    if last is None:
+        return None
+    syncs = 0
+    for fid, data in frames[last + 1 :]:
+        if fid == FrameId.SYNC:
+            syncs += 1
+        elif fid == FrameId.DRIVER_STATE and decode(fid, data)["FaultWatchdog"]:
+            return syncs
+    return None
+
+
+def _stopped_after_last_command(truth: np.ndarray, within_s: float) -> tuple[bool, str]:
+    """After the controller's last command (the first cycle from which the sim freewheels to the
+    end), all wheels below 0.3 rad/s within ``within_s`` of sim time, and stay there."""
+    if len(truth) < 2:
+        return False, "no truth recorded"
+    grew = np.diff(truth["freewheel"]) > 0  # cycle i freewheeled (no command accepted)
+    if not grew[-1]:
+        return False, "the sim still received commands at the end"
+    i = len(grew) - 1
+    while i > 0 and grew[i - 1]:
+        i -= 1
+    t = truth["t"]
+    t_last = t[i]
+    slow = np.abs(columns(truth[i:], WHEELS)).max(axis=1) < 0.3
+    if not slow[-1]:
+        return False, f"wheels still turning {t[-1] - t_last:.2f} s after the last command"
+    j = len(slow) - 1
+    while j > 0 and slow[j - 1]:
+        j -= 1
+    t_stop = t[i + j]
+    return (
+        t_stop - t_last <= within_s,
+        f"stopped {t_stop - t_last:.2f} s after the last command (limit {within_s} s)",
+    )

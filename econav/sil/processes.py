@@ -1,0 +1,81 @@
+"""The SIL's child processes (``python -m econav ...``, each with its own ``<name>.out``), all
+stopped when the run ends, and the waits that tell when one is ready: a port listening, a
+line in its output."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, proc: subprocess.Popen[bytes] | None = None, timeout: float = 20.0) -> None:
+    """Until something listens on 127.0.0.1:port; RuntimeError if ``proc`` exits first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[3]} exited early (rc {proc.returncode})")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
+
+
+def wait_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: float = 30.0) -> None:
+    """Until ``path`` (the controller's output) holds ``text``; RuntimeError if ``proc`` exits first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"the controller exited early: {path.read_text(errors='replace')[-800:]}")
+        time.sleep(0.05)
+    raise TimeoutError(f"no {text!r} in {path}")
+
+
+class Processes:
+    """Child processes that are all stopped (TERM, then KILL) when the block ends."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._files: list[Any] = []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        log = open(self.out / f"{name}.out", "wb")  # noqa: SIM115 - closed in stop_all
+        self._files.append(log)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        p = subprocess.Popen(
+            [sys.executable, "-m", "econav", *args], stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+        self.procs[name] = p
+        return p
+
+    def stop(self, name: str, timeout: float = 10.0) -> None:
+        p = self.procs.get(name)
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+        for f in self._files:
+            f.close()

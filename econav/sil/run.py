@@ -1,0 +1,141 @@
+"""One SIL run: :func:`run_scenario` starts the recorder, the hub, the controller and the sim
+(and the rogue node or the controller's kill when the scenario asks), waits for the drive to end,
+stops everything, and writes summary.json."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE
+from econav.protocol.timing import CONTROL_DT
+from econav.sil.processes import Processes, free_port, wait_line, wait_port
+from econav.sil.recorder import Recorder
+from econav.sil.rogue import rogue
+from econav.sil.scenario import Scenario
+from econav.sil.simclock import await_sim_cycle
+from econav.sil.summary import summarise
+
+KILL_SETTLE_S = 1.2
+"""Sim time the run goes on after the controller is killed [s]."""
+
+
+def run_scenario(
+    scn: Scenario, out: Path, progress: Callable[[str], None] | None = print, progress_every_s: float = 1.0
+) -> dict[str, Any]:
+    """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json)."""
+    from econav.controller.policy import OnnxPolicy
+
+    out.mkdir(parents=True, exist_ok=True)
+    OnnxPolicy(scn.policy_path)  # refuse a bad policy before starting anything (PolicyError)
+    can_port, z_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{z_port}"
+    f = scn.faults
+    procs = Processes(out)
+    recorder: Recorder | None = None
+    rogue_stop = threading.Event()
+    rogue_result: dict[str, int] = {}
+    interrupted = False
+    k_kill: int | None = None  # the SYNC cycle at which the controller was killed
+    try:
+        if f.zenoh:
+            recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
+        hub_args = ["bus", "--port", str(can_port), "--log", str(out / "can.log"), "--status-every", "0"]
+        hub_args += ["--max-seconds", str(scn.max_seconds + 60)]
+        for flag, value in (("--drop", f.drop), ("--delay", f.delay_ms), ("--corrupt", f.corrupt)):
+            if value:
+                hub_args += [flag, str(value)]
+        if f.delay_bursts:
+            hub_args += ["--delay-bursts", str(f.delay_bursts[0]), str(f.delay_bursts[1])]
+        if f.drop or f.corrupt:
+            hub_args += ["--seed", str(scn.noise_seed)]
+        wait_port(can_port, procs.start("bus", hub_args))
+        can_args = ["--can-interface", HUB_INTERFACE, "--can-host", HUB_HOST, "--can-port", str(can_port)]
+        can_args += ["--can-channel", CHANNEL]
+        ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
+        ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
+        ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
+        ctl = procs.start("controller", ctl_args)
+        wait_line(out / "controller.out", "ready:", ctl)
+        sim_args = [
+            "sim",
+            "--world",
+            scn.world,
+            "--truth",
+            str(out / "truth.csv"),
+            "--summary",
+            str(out / "sim.json"),
+        ]
+        if scn.world_seed is not None:
+            sim_args += ["--seed", str(scn.world_seed)]
+        sim_args += ["--noise-seed", str(scn.noise_seed), "--max-seconds", str(scn.max_seconds + 30)]
+        sim_args += ["--status-every", "0", "--realtime" if scn.realtime else "--lockstep", *can_args]
+        sim_args += ["--lockstep-timeout", str(scn.lockstep_timeout_s)]
+        if f.gps_outage:
+            sim_args += ["--gps-outage", str(f.gps_outage[0]), str(f.gps_outage[1])]
+        if f.driver_outage:
+            sim_args += ["--driver-outage", str(f.driver_outage[0]), str(f.driver_outage[1])]
+        if f.compass_noise_scale != 1.0:
+            sim_args += ["--compass-noise-scale", str(f.compass_noise_scale)]
+        sim = procs.start("sim", sim_args)
+        rogue_thread = None
+        if f.rogue:
+            rogue_thread = threading.Thread(
+                target=lambda: rogue_result.update(rogue(can_port, rogue_stop)), name="rogue", daemon=True
+            )
+            rogue_thread.start()
+        next_progress = time.monotonic() + progress_every_s
+        if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
+            at = round(f.kill_controller_at / CONTROL_DT)
+            k_kill = await_sim_cycle(
+                can_port, at, scn.max_seconds * 10, lambda: ctl.poll() is None and sim.poll() is None
+            )
+            if k_kill is not None:
+                ctl.kill()
+        while ctl.poll() is None and k_kill is None:
+            if sim.poll() is not None:
+                break
+            now = time.monotonic()
+            if progress and now >= next_progress and recorder is not None:
+                progress(_progress_line(recorder.latest))
+                next_progress += progress_every_s
+            time.sleep(0.05)
+        if k_kill is not None:
+            # the watchdog (0.2 s) and the brakes need ~1 s of sim time. Without a controller a
+            # lockstep sim freewheels a cycle per lockstep timeout, slower on a loaded machine, so
+            # the cycles are counted on the bus, not the wall clock (a fixed 3 s sleep gave
+            # 0.62 s of sim time under load, too little for the watchdog check)
+            settle = k_kill + round(KILL_SETTLE_S / CONTROL_DT)
+            await_sim_cycle(can_port, settle, 60.0, lambda: sim.poll() is None)
+        if ctl.poll() is None and k_kill is None:
+            ctl.wait(timeout=scn.max_seconds + 30)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        rogue_stop.set()
+        procs.stop("controller")
+        procs.stop("sim")
+        procs.stop("bus")
+        procs.stop_all()
+        if recorder is not None:
+            recorder.close()
+    summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _progress_line(latest: dict[str, Any]) -> str:
+    status = latest.get("status") or {}
+    energy = latest.get("energy") or {}
+    loop = latest.get("loop") or {}
+    d = status.get("goal_distance")
+    return (
+        f"t {status.get('t') or 0:6.1f} s  {status.get('status', '?'):<9} "
+        f"goal in {d if d is not None else float('nan'):5.1f} m  "
+        f"energy {energy.get('estimated', 0.0):6.2f} u  compute {1e3 * (loop.get('compute_s') or 0):.2f} ms  "
+        f"overruns {loop.get('overruns', 0)}"
+    )

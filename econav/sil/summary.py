@@ -1,0 +1,133 @@
+"""A SIL run's summary (summary.json): the outcome, true and estimated energy, the path, the
+oracle's minimum, loop figures, rejected frames and the estimator's error against the plant's
+truth, from what the processes recorded; it also draws path.png and runs the checks."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from econav.protocol.timing import CONTROL_DT
+from econav.sil.checks import check
+from econav.sil.records import POSITION, WHEELS, columns, read_json, read_truth
+from econav.sil.scenario import Scenario
+
+if TYPE_CHECKING:
+    from econav.sil.recorder import Recorder
+
+
+def summarise(
+    scn: Scenario,
+    out: Path,
+    interrupted: bool,
+    controller_killed: bool,
+    rogue: dict[str, int],
+    recorder: Recorder | None,
+) -> dict[str, Any]:
+    """The run's summary from what the processes recorded; checks scn.expect."""
+    from econav.controller.energy import path_energy
+    from econav.firmware_sim.plot import Overlay, draw_world
+    from econav.firmware_sim.worldgen import make_world
+    from econav.training.oracle import plan
+
+    world = make_world(scn.world, scn.world_seed)
+    truth = read_truth(out / "truth.csv")
+    ctl = read_json(out / "controller.json")
+    sim = read_json(out / "sim.json")
+    oracle = plan(world).min_energy
+    points = columns(truth, POSITION)
+    true_energy = path_energy(points) if len(points) > 1 else 0.0
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+    wheels = np.abs(columns(truth, WHEELS))
+    goal_dist = math.dist(points[-1, :2], world.goal) if len(points) else float("nan")
+    summary: dict[str, Any] = {
+        "scenario": scn.name,
+        "world": scn.world,
+        "policy": str(scn.policy_path),
+        "mode": "realtime" if scn.realtime else "lockstep",
+        "interrupted": interrupted,
+        "controller_killed": controller_killed,
+        "outcome": ctl.get("status", "unknown (no controller summary)"),
+        "reason": ctl.get("reason"),
+        "true_goal_distance_m": goal_dist,
+        "energy_true_u": true_energy,
+        "energy_estimated_u": ctl.get("energy_estimated"),
+        "path_length_m": length,
+        "sim_time_s": float(truth["t"][-1]) if len(truth) else 0.0,
+        "oracle_min_energy_u": oracle.energy,
+        "energy_ratio": true_energy / oracle.energy if oracle.energy > 0 else None,
+        "max_wheel_speed_rad_s": float(wheels.max()) if len(wheels) else 0.0,
+        "max_ground_speed_m_s": _max_ground_speed(truth),
+        "loop": ctl.get("loop"),
+        "controller_rejected_frames": ctl.get("rejected_frames"),
+        "controller_stops": ctl.get("stops"),
+        "driver": sim.get("driver"),
+        "sim": sim.get("sim"),
+        "rogue_sent": rogue or None,
+        "telemetry_samples": recorder.samples if recorder is not None else None,
+        "files": [],
+    }
+    if len(points) > 1:
+        cum = np.concatenate([[0.0], np.cumsum(_segment_energies(points))])
+        draw_world(
+            world,
+            out / "path.png",
+            [
+                Overlay(oracle.points, "oracle min-energy", "white", "--"),
+                Overlay(points, "driven", energy=cum),
+            ],
+            f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u (oracle {oracle.energy:.2f} u)",
+        )
+    summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
+    if recorder is not None and len(truth):
+        summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
+    summary["checks"] = check(scn.expect, summary, truth, out)
+    summary["passed"] = all(c["ok"] for c in summary["checks"])
+    return summary
+
+
+def estimator_errors(
+    truth: np.ndarray,
+    poses: dict[int, tuple[float, float, float]],
+    raw: dict[int, tuple[float, float, float]],
+) -> dict[str, Any]:
+    """Position and heading RMSE of the EKF estimate and of the raw sensors against the truth."""
+    by_cycle = {int(r["cycle"]): r for r in truth}
+    est_p, est_h, raw_p, raw_h = [], [], [], []
+    for k, (x, y, h) in poses.items():
+        t = by_cycle.get(k)
+        if t is None or k not in raw:
+            continue
+        gx, gy, ch = raw[k]
+        est_p.append(math.hypot(x - t["x"], y - t["y"]))
+        raw_p.append(math.hypot(gx - t["x"], gy - t["y"]))
+        est_h.append(math.remainder(h - t["yaw"], 2 * math.pi))
+        raw_h.append(math.remainder(ch - t["yaw"], 2 * math.pi))
+
+    def rmse(v: list[float]) -> float | None:
+        return float(np.sqrt(np.mean(np.square(v)))) if v else None
+
+    return {
+        "cycles": len(est_p),
+        "position_rmse_m": rmse(est_p),
+        "raw_gps_rmse_m": rmse(raw_p),
+        "heading_rmse_rad": rmse(est_h),
+        "raw_compass_rmse_rad": rmse(raw_h),
+    }
+
+
+def _max_ground_speed(truth: np.ndarray, cycles: int = 5) -> float:
+    """Largest planar speed of the true path over ``cycles``-cycle windows [m/s]."""
+    if len(truth) <= cycles:
+        return 0.0
+    p = columns(truth, ("x", "y"))
+    return float((np.linalg.norm(p[cycles:] - p[:-cycles], axis=1) / (cycles * CONTROL_DT)).max())
+
+
+def _segment_energies(points: np.ndarray) -> np.ndarray:
+    from econav.controller.energy import segment_energies
+
+    return segment_energies(points).energy

@@ -26,7 +26,8 @@ def wait_port(port: int, proc: subprocess.Popen[bytes] | None = None, timeout: f
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"{proc.args[3]} exited early (rc {proc.returncode})")
+            what = proc.args[3] if isinstance(proc.args, list) and len(proc.args) > 3 else proc.args
+            raise RuntimeError(f"{what!s} exited early (rc {proc.returncode})")
         with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
             return
         time.sleep(0.05)

@@ -54,5 +54,5 @@ class Recorder:
             self._closed = True
         self._session.close()
         with self._lock:
-            self._writer.finish()
+            self._writer.finish()  # type: ignore[no-untyped-call]  # mcap ships no annotation here
             self._file.close()

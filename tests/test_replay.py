@@ -147,3 +147,92 @@ def test_one_step_accumulator_is_plain_replay():
     acc = NStepAccumulator(1, 0.9)
     out = _steps(acc, [1.0, 2.0])
     assert [(a, r, g) for _, a, r, _, g in out] == [(0, 1.0, 0.9), (1, 2.0, pytest.approx(0.9))]
+
+
+# the buffer's entry of checkpoint.pt, as checkpoints already written hold it
+CHECKPOINT_KEYS = ["obs", "next_obs", "actions", "rewards", "discounts", "next_index", "priorities",
+                   "max_priority", "rng"]  # fmt: skip
+
+
+def _played(buf, rounds=20):
+    """Sample and reprioritise as training does (the rng advances)."""
+    for _ in range(rounds):
+        b = buf.sample(16, beta=0.5)
+        buf.update_priorities(b.indices, np.abs(b.rewards - 7.0))
+
+
+def _same_batches(a, b, rounds=10):
+    for _ in range(rounds):
+        x, y = a.sample(16, beta=0.7), b.sample(16, beta=0.7)
+        for field in ("indices", "weights", "obs", "actions", "rewards", "next_obs", "discounts"):
+            np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
+        a.update_priorities(x.indices, x.rewards * 0.1)
+        b.update_priorities(y.indices, y.rewards * 0.1)
+
+
+@pytest.mark.parametrize("n", [7, 25])  # part-filled, and a ring that has wrapped
+def test_uniform_state_dict_round_trip_samples_the_same(n):
+    buf = ReplayBuffer(10, 8, np.random.default_rng(6))
+    fill(buf, n)
+    _played(buf)
+    d = buf.state_dict()
+    assert list(d) == CHECKPOINT_KEYS and d["priorities"] is None and d["max_priority"] is None
+    loaded = ReplayBuffer(10, 8, np.random.default_rng(99))
+    fill(loaded, 3)  # whatever it held before is replaced
+    loaded.load_state_dict(d)
+    assert len(loaded) == len(buf) and loaded.next_index == buf.next_index
+    _same_batches(buf, loaded)
+
+
+@pytest.mark.parametrize("n", [7, 25])
+def test_prioritised_state_dict_round_trip_samples_the_same(n):
+    buf = PrioritizedReplayBuffer(10, 8, np.random.default_rng(7), alpha=0.6)
+    fill(buf, n)
+    _played(buf)
+    d = buf.state_dict()
+    assert list(d) == CHECKPOINT_KEYS and len(d["priorities"]) == len(buf)
+    loaded = PrioritizedReplayBuffer(10, 8, np.random.default_rng(99), alpha=0.6)
+    fill(loaded, 10)
+    loaded.update_priorities(np.arange(10), np.full(10, 50.0))  # trees and max priority to be replaced
+    loaded.load_state_dict(d)
+    np.testing.assert_array_equal(loaded.sum_tree, buf.sum_tree)
+    np.testing.assert_array_equal(loaded.min_tree, buf.min_tree)
+    assert loaded.max_priority == buf.max_priority and loaded.next_index == buf.next_index
+    _same_batches(buf, loaded)
+    i, j = buf.add(*_transition()), loaded.add(*_transition())  # enters at the same max priority
+    assert i == j and loaded.sum_tree[loaded.leaves + j] == buf.sum_tree[buf.leaves + i]
+
+
+def _transition():
+    return np.ones(8, np.float32), 1, 2.0, np.ones(8, np.float32), 0.99
+
+
+def test_a_buffer_payload_of_the_checkpoint_layout_loads():
+    # the buffer entry as checkpoint.pt has always held it, written here field by field
+    buf = PrioritizedReplayBuffer(10, 8, np.random.default_rng(8))
+    fill(buf, 25)
+    _played(buf)
+    n = len(buf)
+    payload = {
+        "obs": buf.obs[:n].copy(),
+        "next_obs": buf.next_obs[:n].copy(),
+        "actions": buf.actions[:n].copy(),
+        "rewards": buf.rewards[:n].copy(),
+        "discounts": buf.discounts[:n].copy(),
+        "next_index": buf.next_index,
+        "priorities": buf.sum_tree[buf.leaves : buf.leaves + n].copy(),
+        "max_priority": buf.max_priority,
+        "rng": buf.rng.bit_generator.state,
+    }
+    loaded = PrioritizedReplayBuffer(10, 8, np.random.default_rng(0))
+    loaded.load_state_dict(payload)
+    _same_batches(buf, loaded)
+
+
+def test_a_state_dict_of_another_shape_is_refused():
+    buf = ReplayBuffer(30, 8, np.random.default_rng(9))
+    fill(buf, 20)
+    with pytest.raises(ValueError, match="does not fit"):
+        ReplayBuffer(10, 8, np.random.default_rng(9)).load_state_dict(buf.state_dict())
+    with pytest.raises(ValueError, match="does not fit"):
+        ReplayBuffer(30, 4, np.random.default_rng(9)).load_state_dict(buf.state_dict())

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,6 +98,39 @@ class ReplayBuffer:
 
     def update_priorities(self, indices: NDArray[np.int64], td_errors: NDArray[np.float64]) -> None:
         """Uniform replay keeps no priorities."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """The buffer's content, as copies: the stored transitions (first ``len(self)`` slots),
+        ``next_index``, the rng's state (the generator may be shared: its state is the shared
+        one's) and, for prioritised replay, the slots' priorities p^alpha and ``max_priority``
+        (None here)."""
+        n = self.size
+        return {
+            "obs": self.obs[:n].copy(),
+            "next_obs": self.next_obs[:n].copy(),
+            "actions": self.actions[:n].copy(),
+            "rewards": self.rewards[:n].copy(),
+            "discounts": self.discounts[:n].copy(),
+            "next_index": self.next_index,
+            "priorities": None,
+            "max_priority": None,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Replace the content with a :meth:`state_dict` of a buffer of the same capacity and
+        observation size, the rng's state included: sampling then continues as it would have
+        from the buffer that wrote ``d``."""
+        n = len(d["actions"])
+        if n > self.capacity or d["obs"].shape[1:] != self.obs.shape[1:]:
+            raise ValueError(
+                f"a buffer of {n} transitions of shape {d['obs'].shape[1:]} does not fit one of capacity "
+                f"{self.capacity} and shape {self.obs.shape[1:]}"
+            )
+        self.obs[:n], self.next_obs[:n], self.actions[:n] = d["obs"], d["next_obs"], d["actions"]
+        self.rewards[:n], self.discounts[:n] = d["rewards"], d["discounts"]
+        self.size, self.next_index = n, d["next_index"]
+        self.rng.bit_generator.state = d["rng"]
 
 
 class PrioritizedReplayBuffer(ReplayBuffer):
@@ -183,6 +217,23 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         # a slot sampled twice in one batch: keep one value (numpy fancy assignment keeps the last)
         self._set(idx, priority**self.alpha)
         self.max_priority = max(self.max_priority, float(priority.max()))
+
+    def state_dict(self) -> dict[str, Any]:
+        """:meth:`ReplayBuffer.state_dict` with the priorities p^alpha and ``max_priority``."""
+        d = super().state_dict()
+        n = self.size
+        d["priorities"] = self.sum_tree[self.leaves : self.leaves + n].copy()  # p^alpha of each slot
+        d["max_priority"] = self.max_priority
+        return d
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """:meth:`ReplayBuffer.load_state_dict`, with both trees rebuilt from the priorities."""
+        super().load_state_dict(d)
+        n = self.size
+        self.sum_tree[:] = 0.0  # slots beyond n hold nothing
+        self.min_tree[:] = np.inf
+        self._set(np.arange(n), d["priorities"])
+        self.max_priority = d["max_priority"]
 
 
 def beta_schedule(step: int, beta0: float, anneal_steps: int) -> float:

@@ -143,16 +143,14 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
 
 
 def sync_latency(log: Path) -> None:
+    import can
+
     from econav.protocol.codec import FrameId
 
     t_sync: float | None = None
     lat = []
-    for line in log.read_text().splitlines():
-        parts = line.split()
-        if len(parts) < 3 or "#" not in parts[2]:
-            continue
-        t = float(parts[0].strip("()"))
-        fid = int(parts[2].split("#")[0], 16)
+    for msg in can.LogReader(str(log)):
+        t, fid = msg.timestamp, msg.arbitration_id
         if fid == FrameId.SYNC:
             t_sync = t
         elif fid == FrameId.WHEEL_COMMAND and t_sync is not None:

@@ -6,7 +6,9 @@ import torch
 from torch import nn
 
 from econav.errors import CheckpointError
-from econav.training.dqn import ALGOS, DQNConfig, policy_from_checkpoint, td_loss, train
+from econav.training.agent import ALGOS, DQNConfig
+from econav.training.checkpoint import policy_from_checkpoint
+from econav.training.dqn import td_loss, train
 from econav.training.networks import DuelingQNetwork, HadamardAttention, MlpQNetwork
 from econav.training.replay import Batch
 
@@ -201,3 +203,15 @@ def test_a_fresh_run_drops_the_evaluations_of_a_run_that_died_before_its_first_c
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps and steps == sorted(steps) and max(steps) <= 300
     assert policy_from_checkpoint(tmp_path / "best.pt")[0] == cfg
+
+
+def test_the_checkpoint_keeps_its_layout(tmp_path):
+    # checkpoints already written load: the same keys, in the same order
+    train(DQNConfig(algo="per-dueling", **FAST), tmp_path, progress=False, stop_after=150)
+    payload = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert list(payload) == ["config", "online", "target", "optimizer", "buffer", "state", "torch_rng"]
+    assert list(payload["buffer"]) == ["obs", "next_obs", "actions", "rewards", "discounts", "next_index",
+                                       "priorities", "max_priority", "rng"]  # fmt: skip
+    assert list(payload["state"]) == ["step", "episode", "updates", "wall_s", "recent", "last_eval",
+                                      "best_payload"]  # fmt: skip
+    assert len(payload["buffer"]["priorities"]) == len(payload["buffer"]["actions"]) >= 150

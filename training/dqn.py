@@ -1,17 +1,7 @@
 """One value-based training loop for DQN, Double DQN and the dueling variants (Dopamine-style
-switches, CleanRL-style readability), so the paper's ablation compares like with like.
-
-| algo          | double | dueling | attention | prioritised |
-|---------------|--------|---------|-----------|-------------|
-| dqn           |        |         |           |             |
-| ddqn          | x      |         |           |             |
-| dueling       | x      | x       |           |             |
-| attn-dueling  | x      | x       | x         |             |
-| per-dueling   | x      | x       |           | x           |
-| ad-dueling    | x      | x       | x         | x           |
-
-The dueling variants use Double-DQN targets, as the dueling paper did; the baselines DQN and
-Double DQN differ only in that switch.
+switches, CleanRL-style readability), so the paper's ablation compares like with like. The
+variants differ by the switches of :data:`econav.training.agent.ALGOS`: ``double`` (the target
+below), ``dueling`` and ``attention`` (the network), ``prioritized`` (the replay buffer).
 
     target  y = R + g Q_target(s', argmax_a Q_online(s', a))   (double)
             y = R + g max_a Q_target(s', a)                     (plain)
@@ -19,20 +9,19 @@ Double DQN differ only in that switch.
     loss      = mean_i w_i * Huber(Q_online(s_i, a_i) - y_i)      w_i = IS weights (Eq 25), 1 if uniform
     priority  = |delta_i| + eps                                   (Eq 5)
 
-Checkpoints are written at episode ends; each episode's reset seed is derived from the run's
-seed and the episode index, so a resumed run continues exactly as an uninterrupted one would.
+Checkpoints (:mod:`econav.training.checkpoint`) and the greedy evaluations
+(:mod:`econav.training.periodic_eval`) are taken at episode ends; each episode's reset seed is
+derived from the run's seed and the episode index, so a resumed run continues exactly as an
+uninterrupted one would. metrics.csv gets one row per episode.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import math
 import time
-from collections import deque
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import torch
@@ -40,132 +29,40 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
-from econav.errors import CheckpointError
-from econav.training.env import EconavEnv, EnvConfig, check_overrides
-from econav.training.networks import make_network
+from econav.training.agent import ALGOS, DQNConfig, build, greedy_action
+from econav.training.checkpoint import (
+    CHECKPOINT,
+    TrainState,
+    load_checkpoint,
+    policy_from_checkpoint,
+    restore_checkpoint,
+    save_checkpoint,
+    truncate_csv,
+)
+from econav.training.env import EconavEnv, EnvConfig
+from econav.training.periodic_eval import PeriodicEval
 from econav.training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 from econav.training.reward import RewardConfig
 
-ALGOS: dict[str, dict[str, bool]] = {
-    "dqn": {"double": False, "dueling": False, "attention": False, "prioritized": False},
-    "ddqn": {"double": True, "dueling": False, "attention": False, "prioritized": False},
-    "dueling": {"double": True, "dueling": True, "attention": False, "prioritized": False},
-    "attn-dueling": {"double": True, "dueling": True, "attention": True, "prioritized": False},
-    "per-dueling": {"double": True, "dueling": True, "attention": False, "prioritized": True},
-    "ad-dueling": {"double": True, "dueling": True, "attention": True, "prioritized": True},
-}
-CHECKPOINT = "checkpoint.pt"
-BEST = "best.pt"
+__all__ = [
+    "ALGOS",
+    "METRICS",
+    "METRIC_COLUMNS",
+    "DQNConfig",
+    "build",
+    "episode_seed",
+    "epsilon",
+    "greedy_action",
+    "load_checkpoint",
+    "policy_from_checkpoint",
+    "td_loss",
+    "train",
+]
+
 METRICS = "metrics.csv"
-EVALS = "eval.csv"
-EVAL_COLUMNS = (
-    "step", "wall_s", "episodes", "success_rate", "collision_rate", "energy_mean", "energy_ratio", "best",
-)  # fmt: skip
-EVAL_SEED = 1_000_000
-"""First reset seed of the in-training evaluations (``econav evaluate`` starts at 0)."""
 METRIC_COLUMNS = (
     "episode", "step", "return", "length", "outcome", "energy", "path_length", "success_rate_100", "epsilon",
 )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class DQNConfig:
-    """Hyperparameters of one training run (the paper's Table 2 is not in the text we have)."""
-
-    algo: str = "ad-dueling"
-    """One of ALGOS."""
-    world: str = "desert"
-    """World kind; the paper trains one policy per world."""
-    world_seed: int | None = None
-    """None = the kind's default world."""
-    seed: int = 0
-    """Seed of the network init, exploration, replay sampling and episode resets."""
-    total_steps: int = 150_000
-    """Environment steps (0.1 s decisions)."""
-    lr: float = 5e-4
-    """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount: a horizon of ~100 decisions (10 s), a third of a start-goal drive."""
-    n_step: int = 10
-    """Steps k of the n-step return R (1 = plain one-step DQN). With one-step targets and hard
-    target updates, value moves back about one decision per target update; a drive to the goal
-    is ~250 decisions (docs/design-notes.md)."""
-    batch_size: int = 64
-    buffer_size: int = 200_000
-    """Replay capacity [transitions]."""
-    learning_starts: int = 2_000
-    """Steps of random play before the first update."""
-    train_freq: int = 2
-    """Environment steps per gradient update."""
-    target_update: int = 1_000
-    """Steps between hard copies of the online network into the target network."""
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_fraction: float = 0.3
-    """Share of total_steps over which epsilon decays linearly."""
-    per_alpha: float = 0.6
-    """Prioritisation exponent alpha (Eq 4)."""
-    per_beta0: float = 0.4
-    """Initial IS exponent beta, annealed to 1 over total_steps (Eq 26)."""
-    per_eps: float = 1e-6
-    """eps of Eq 5."""
-    hidden: int = 128
-    """Width of the hidden layers."""
-    d_attn: int = 32
-    """d_attn of the input attention (Eq 21); the branch attention uses ``hidden``."""
-    heads: int = 4
-    """Attention heads h (Eq 22)."""
-    reward_scale: float = 0.01
-    """Rewards are multiplied by this before they enter the replay buffer: the paper's rewards
-    reach +1000, and a Huber loss (slope 1 beyond |delta| = 1) learns Q-values of that size only
-    slowly. Metrics report the unscaled returns."""
-    max_grad_norm: float = 10.0
-    checkpoint_every: int = 10_000
-    """Steps between checkpoints (taken at the next episode end)."""
-    eval_every: int = 0
-    """Steps between greedy evaluations (taken at the next episode end; 0 = none): eval_episodes
-    episodes from the default start (:func:`econav.training.evaluate.evaluate`, reset seeds from
-    EVAL_SEED, disjoint from ``econav evaluate``'s), one row of eval.csv each, and the network
-    with the best success rate so far (ties: the lower mean energy) kept as best.pt. DQN's greedy
-    policy swings between updates; SB3's EvalCallback keeps the best model the same way."""
-    eval_episodes: int = 20
-    """Episodes per greedy evaluation."""
-    env: dict[str, Any] = field(default_factory=dict)
-    """Overrides of :class:`econav.training.env.EnvConfig` fields."""
-    reward: dict[str, Any] = field(default_factory=dict)
-    """Overrides of :class:`econav.training.reward.RewardConfig` fields (default: the paper's)."""
-
-    def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        for name in (
-            "total_steps",
-            "batch_size",
-            "buffer_size",
-            "train_freq",
-            "target_update",
-            "checkpoint_every",
-            "n_step",
-            "eval_episodes",
-        ):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0 (0 = no evaluation), got {self.eval_every}")
-        if self.eval_every and self.world_seed is not None:
-            raise ValueError("eval_every evaluates on the kind's default world; it needs world_seed None")
-        if not self.reward_scale > 0:
-            raise ValueError(f"reward_scale must be > 0, got {self.reward_scale}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-        check_overrides(self.env, self.reward)
-
-    @property
-    def switches(self) -> dict[str, bool]:
-        return ALGOS[self.algo]
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def epsilon(cfg: DQNConfig, step: int) -> float:
@@ -175,36 +72,8 @@ def epsilon(cfg: DQNConfig, step: int) -> float:
 
 
 def episode_seed(cfg: DQNConfig, episode: int) -> int:
+    """Reset seed of episode ``episode`` (from 0) of the run."""
     return (cfg.seed * 1_000_003 + episode) % (2**31)
-
-
-def build(cfg: DQNConfig) -> tuple[nn.Module, nn.Module]:
-    s = cfg.switches
-    torch.manual_seed(cfg.seed)
-    online = make_network(
-        OBS_SIZE, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
-    )
-    target = make_network(
-        OBS_SIZE, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
-    )
-    target.load_state_dict(online.state_dict())
-    return online, target
-
-
-@dataclass
-class TrainState:
-    """Everything a resumed run needs beyond the networks."""
-
-    step: int = 0
-    episode: int = 0
-    updates: int = 0
-    wall_s: float = 0.0
-    recent: deque[dict[str, float]] = field(default_factory=lambda: deque(maxlen=100))
-    last_eval: int = 0
-    """Step of the last greedy evaluation."""
-    best_payload: dict[str, Any] | None = None
-    """best.pt's content (kept in the checkpoint, so a resumed run restores the best.pt that
-    belongs to it)."""
 
 
 def td_loss(
@@ -254,28 +123,13 @@ def train(
     else:
         buffer = ReplayBuffer(cfg.buffer_size, OBS_SIZE, rng)
     nstep = NStepAccumulator(cfg.n_step, cfg.gamma)
-    state = TrainState()
     ckpt_path = out / CHECKPOINT
     resumed = ckpt_path.exists()
-    if resumed:
-        state = _restore(ckpt_path, cfg, online, target, optimizer, buffer)
-        _truncate(out / METRICS, METRIC_COLUMNS, state.episode)
-        _truncate(out / EVALS, EVAL_COLUMNS, state.step)
-        if state.best_payload is not None:  # a best.pt written after the checkpoint is undone too
-            _write_best(out, state.best_payload)
-        else:
-            (out / BEST).unlink(missing_ok=True)
-    else:  # a fresh run: what a run that died before its first checkpoint evaluated goes
-        (out / EVALS).unlink(missing_ok=True)
-        (out / BEST).unlink(missing_ok=True)
+    state = restore_checkpoint(ckpt_path, cfg, online, target, optimizer, buffer) if resumed else TrainState()
+    evals = PeriodicEval(cfg, out)
+    evals.start(state if resumed else None)
     env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env), reward=RewardConfig(**cfg.reward))
-    # no checkpoint: a fresh run (rows of a run that died before its first checkpoint go)
-    metrics_path = out / METRICS
-    fresh = not resumed or not metrics_path.exists() or metrics_path.stat().st_size == 0
-    metrics_file = metrics_path.open("w" if not resumed else "a", newline="")
-    writer = csv.writer(metrics_file)
-    if fresh:
-        writer.writerow(METRIC_COLUMNS)
+    metrics_file = _open_metrics(out / METRICS, state.episode if resumed else None)
     bar = _progress(cfg.total_steps, state.step, progress)
     last_ckpt = state.step
     start_wall = time.monotonic() - state.wall_s
@@ -283,18 +137,21 @@ def train(
         while state.step < cfg.total_steps:
             obs, _ = env.reset(seed=episode_seed(cfg, state.episode))
             nstep.clear()
-            ep_return, done, info = 0.0, False, {}
+            ep_return, done = 0.0, False
+            info: dict[str, Any] = {}
             while not done and state.step < cfg.total_steps:
-                eps = epsilon(cfg, state.step)
+                eps = epsilon(cfg, state.step)  # act: epsilon-greedy
                 action = int(rng.integers(N_ACTIONS)) if rng.random() < eps else greedy_action(online, obs)
                 next_obs, reward, terminated, truncated, info = env.step(action)
                 for transition in nstep.push(
                     obs, action, reward * cfg.reward_scale, next_obs, terminated, truncated
                 ):
-                    buffer.add(*transition)  # truncation is not a terminal state: it bootstraps
+                    buffer.add(*transition)  # store; truncation is not a terminal state: it bootstraps
                 obs, ep_return, done = next_obs, ep_return + reward, terminated or truncated
                 state.step += 1
-                if state.step >= cfg.learning_starts and state.step % cfg.train_freq == 0:
+                if (
+                    state.step >= cfg.learning_starts and state.step % cfg.train_freq == 0
+                ):  # sample, TD update
                     batch = buffer.sample(
                         cfg.batch_size, beta_schedule(state.step, cfg.per_beta0, cfg.total_steps)
                     )
@@ -305,28 +162,20 @@ def train(
                     optimizer.step()
                     buffer.update_priorities(batch.indices, td)
                     state.updates += 1
-                if state.step % cfg.target_update == 0:
+                if state.step % cfg.target_update == 0:  # target sync
                     target.load_state_dict(online.state_dict())
                 bar.update(1)
             state.episode += 1
-            outcome = info.get("outcome", "running")
-            state.recent.append(
-                {"success": float(outcome == "goal"), "return": ep_return, "energy": info["energy_total"]}
-            )
-            success = float(np.mean([r["success"] for r in state.recent]))
-            row = [state.episode, state.step, f"{ep_return:.3f}", info["steps"], outcome]
-            row += [f"{info['energy_total']:.4f}", f"{info['path_length']:.3f}", f"{success:.3f}"]
-            writer.writerow([*row, f"{epsilon(cfg, state.step):.4f}"])
-            metrics_file.flush()
+            success = _log_episode(metrics_file, cfg, state, ep_return, info)
             bar.set_postfix(
                 ret=f"{ep_return:.0f}", success=f"{success:.0%}", energy=f"{info['energy_total']:.1f}"
             )
-            if cfg.eval_every and state.step - state.last_eval >= cfg.eval_every:
-                _evaluate_greedy(cfg, online, state, out, time.monotonic() - start_wall)
+            if evals.due(state):
+                evals.evaluate(online, state, time.monotonic() - start_wall)
             stopping = stop_after is not None and state.step >= stop_after
             if state.step - last_ckpt >= cfg.checkpoint_every or state.step >= cfg.total_steps or stopping:
                 state.wall_s = time.monotonic() - start_wall
-                _save(ckpt_path, cfg, online, target, optimizer, buffer, state)
+                save_checkpoint(ckpt_path, cfg, online, target, optimizer, buffer, state)
                 last_ckpt = state.step
             if stopping:
                 break
@@ -348,165 +197,37 @@ def train(
     return summary
 
 
-def _evaluate_greedy(cfg: DQNConfig, online: nn.Module, state: TrainState, out: Path, wall_s: float) -> None:
-    """One in-training evaluation (DQNConfig.eval_every): a row of eval.csv, best.pt if better.
-    ``wall_s``: the run's wall time so far [s], evaluations included."""
-    from econav.training.evaluate import evaluate
-
-    online.eval()
-    try:
-        r = evaluate(lambda obs: greedy_action(online, obs), cfg.world, cfg.eval_episodes, EVAL_SEED,
-                     EnvConfig(**cfg.env))  # fmt: skip
-    finally:
-        online.train()
-    figures = {"episodes": r.episodes, "seed": EVAL_SEED, "success_rate": r.success_rate,
-               "energy_mean": r.energy_mean}  # fmt: skip
-    best = state.best_payload
-    better = best is None or _score(figures) > _score(best["eval"])
-    if better:
-        weights = {k: v.detach().clone() for k, v in online.state_dict().items()}
-        state.best_payload = {"config": cfg.to_dict(), "online": weights, "step": state.step, "eval": figures}
-        _write_best(out, state.best_payload)
-    state.last_eval = state.step
-    path = out / EVALS
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(EVAL_COLUMNS)
-        rates = (r.success_rate, r.collision_rate, r.energy_mean, r.energy_ratio)
-        w.writerow([state.step, f"{wall_s:.1f}", r.episodes, *(f"{v:.4f}" for v in rates), int(better)])
+def _open_metrics(path: Path, resumed_episode: int | None) -> TextIO:
+    """metrics.csv, open for appending rows. Resuming after episode ``resumed_episode``: the rows
+    after it go. A fresh run (None): the file starts anew (rows of a run that died before its
+    first checkpoint go)."""
+    if resumed_episode is not None:
+        truncate_csv(path, METRIC_COLUMNS, resumed_episode)
+    fresh = resumed_episode is None or not path.exists() or path.stat().st_size == 0
+    f = path.open("w" if resumed_episode is None else "a", newline="")
+    if fresh:
+        csv.writer(f).writerow(METRIC_COLUMNS)
+    return f
 
 
-def _score(figures: dict[str, Any]) -> tuple[float, float]:
-    """Order of the evaluations: success rate first, then the lower mean energy."""
-    success = figures["success_rate"]
-    return success, -figures["energy_mean"] if success > 0 else -math.inf
-
-
-def _write_best(out: Path, payload: dict[str, Any]) -> None:
-    tmp = out / (BEST + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(out / BEST)  # never a half-written best.pt
-
-
-def _truncate(path: Path, columns: tuple[str, ...], last: int) -> None:
-    """Keep the rows of a run's CSV whose first column (episode or step) is at most ``last``:
-    what was logged after the checkpoint a run resumes from goes (so does a line cut off)."""
-    if not path.exists():
-        return
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    body = [r for r in rows if r and r[0].isdigit() and int(r[0]) <= last]
-    with path.open("w", newline="") as f:
-        csv.writer(f).writerows([list(columns), *body])
+def _log_episode(
+    metrics_file: TextIO, cfg: DQNConfig, state: TrainState, ep_return: float, info: dict[str, Any]
+) -> float:
+    """Add the episode that just ended to ``state.recent`` and a row to metrics.csv; returns the
+    success rate over the last 100 episodes."""
+    outcome = info.get("outcome", "running")
+    state.recent.append(
+        {"success": float(outcome == "goal"), "return": ep_return, "energy": info["energy_total"]}
+    )
+    success = float(np.mean([r["success"] for r in state.recent]))
+    row = [state.episode, state.step, f"{ep_return:.3f}", info["steps"], outcome]
+    row += [f"{info['energy_total']:.4f}", f"{info['path_length']:.3f}", f"{success:.3f}"]
+    csv.writer(metrics_file).writerow([*row, f"{epsilon(cfg, state.step):.4f}"])
+    metrics_file.flush()
+    return success
 
 
 def _progress(total: int, initial: int, enabled: bool) -> Any:
     from tqdm import tqdm
 
     return tqdm(total=total, initial=initial, disable=not enabled, unit="step", dynamic_ncols=True)
-
-
-def _save(
-    path: Path,
-    cfg: DQNConfig,
-    online: nn.Module,
-    target: nn.Module,
-    optimizer: Any,
-    buffer: ReplayBuffer,
-    state: TrainState,
-) -> None:
-    n = len(buffer)
-    payload = {
-        "config": cfg.to_dict(),
-        "online": online.state_dict(),
-        "target": target.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "buffer": {
-            "obs": buffer.obs[:n].copy(),
-            "next_obs": buffer.next_obs[:n].copy(),
-            "actions": buffer.actions[:n].copy(),
-            "rewards": buffer.rewards[:n].copy(),
-            "discounts": buffer.discounts[:n].copy(),
-            "next_index": buffer.next_index,
-            "priorities": buffer.sum_tree[buffer.leaves : buffer.leaves + n].copy()
-            if isinstance(buffer, PrioritizedReplayBuffer)
-            else None,
-            "max_priority": getattr(buffer, "max_priority", None),
-            "rng": buffer.rng.bit_generator.state,
-        },
-        "state": {
-            "step": state.step,
-            "episode": state.episode,
-            "updates": state.updates,
-            "wall_s": state.wall_s,
-            "recent": list(state.recent),
-            "last_eval": state.last_eval,
-            "best_payload": state.best_payload,
-        },
-        "torch_rng": torch.get_rng_state(),
-    }
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)  # never a half-written checkpoint
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint file; raises CheckpointError with the reason."""
-    try:
-        payload = torch.load(Path(path), map_location="cpu", weights_only=False)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no such checkpoint") from None
-    except Exception as e:
-        raise CheckpointError(f"{path}: not a readable econav checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(payload, dict) or "config" not in payload or "online" not in payload:
-        raise CheckpointError(f"{path}: not an econav checkpoint (no config or network)")
-    return payload
-
-
-def policy_from_checkpoint(path: str | Path) -> tuple[DQNConfig, nn.Module]:
-    """The config and the online Q-network of a checkpoint, in eval mode."""
-    payload = load_checkpoint(path)
-    cfg = DQNConfig(**payload["config"])
-    online, _ = build(cfg)
-    online.load_state_dict(payload["online"])
-    online.eval()
-    return cfg, online
-
-
-def _restore(
-    path: Path, cfg: DQNConfig, online: nn.Module, target: nn.Module, optimizer: Any, buffer: ReplayBuffer
-) -> TrainState:
-    payload = load_checkpoint(path)
-    defaults = DQNConfig().to_dict()  # a field added since the checkpoint was written: its default
-    diff = sorted(k for k in cfg.to_dict() if payload["config"].get(k, defaults[k]) != cfg.to_dict()[k])
-    if diff == ["total_steps"] and cfg.total_steps >= payload["state"]["step"]:
-        pass  # extending (or shortening to no less than done) a run: the schedules follow the new length
-    elif diff:
-        raise CheckpointError(
-            f"{path} belongs to another run (differs in: {', '.join(diff)}); use another --out"
-        )
-    online.load_state_dict(payload["online"])
-    target.load_state_dict(payload["target"])
-    optimizer.load_state_dict(payload["optimizer"])
-    b = payload["buffer"]
-    n = len(b["actions"])
-    buffer.obs[:n], buffer.next_obs[:n], buffer.actions[:n] = b["obs"], b["next_obs"], b["actions"]
-    buffer.rewards[:n], buffer.discounts[:n] = b["rewards"], b["discounts"]
-    buffer.size, buffer.next_index = n, b["next_index"]
-    buffer.rng.bit_generator.state = b["rng"]
-    if isinstance(buffer, PrioritizedReplayBuffer):
-        buffer._set(np.arange(n), b["priorities"])
-        buffer.max_priority = b["max_priority"]
-    torch.set_rng_state(payload["torch_rng"])
-    s = payload["state"]
-    state = TrainState(s["step"], s["episode"], s["updates"], s["wall_s"])
-    state.recent.extend(s["recent"])
-    state.last_eval, state.best_payload = s.get("last_eval", 0), s.get("best_payload")
-    return state
-
-
-def greedy_action(net: nn.Module, obs: np.ndarray) -> int:
-    with torch.no_grad():
-        return int(net(torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(0)).argmax(dim=1))

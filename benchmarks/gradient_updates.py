@@ -18,7 +18,8 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
-from econav.training.dqn import ALGOS, DQNConfig, build, td_loss
+from econav.training.agent import ALGOS, DQNConfig, build
+from econav.training.dqn import td_loss
 from econav.training.replay import Batch
 
 

@@ -30,7 +30,8 @@ from econav.controller.policy import (
     parse_metadata,
 )
 from econav.controller.state import OBS_SIZE
-from econav.training.dqn import DQNConfig, load_checkpoint, policy_from_checkpoint
+from econav.training.agent import DQNConfig
+from econav.training.checkpoint import load_checkpoint, policy_from_checkpoint
 from econav.training.env import EconavEnv, EnvConfig
 
 

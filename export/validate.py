@@ -138,7 +138,8 @@ def _check_against_checkpoint(
 ) -> None:
     from econav.errors import CheckpointError
     from econav.export.onnx_export import torch_q_values
-    from econav.training.dqn import greedy_action, policy_from_checkpoint
+    from econav.training.agent import greedy_action
+    from econav.training.checkpoint import policy_from_checkpoint
     from econav.training.env import EconavEnv, EnvConfig
 
     try:

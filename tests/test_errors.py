@@ -32,7 +32,7 @@ def test_read_toml_names_the_file_and_the_problem(tmp_path, content, says):
 
 
 def test_from_table_names_unknown_keys():
-    from econav.training.dqn import DQNConfig
+    from econav.training.agent import DQNConfig
 
     with pytest.raises(ConfigError, match=r"cfg\.toml: unknown settings: learning_rate"):
         from_table(DQNConfig, {"learning_rate": 0.1}, "cfg.toml")

@@ -14,7 +14,8 @@ from econav.controller.policy import OnnxPolicy, graph_digest, parse_metadata
 from econav.errors import PolicyError
 from econav.export.onnx_export import attach_metadata, export_checkpoint, to_onnx_bytes
 from econav.export.validate import validate
-from econav.training.dqn import DQNConfig, train
+from econav.training.agent import DQNConfig
+from econav.training.dqn import train
 
 FAST = {"total_steps": 300, "learning_starts": 100, "buffer_size": 1000, "target_update": 100}
 
@@ -57,7 +58,7 @@ def test_round_trip_passes_every_check(trained):
 
 
 def test_onnx_matches_torch_on_a_batch(trained):
-    from econav.training.dqn import policy_from_checkpoint
+    from econav.training.checkpoint import policy_from_checkpoint
 
     ckpt, result = trained
     _, net = policy_from_checkpoint(ckpt)

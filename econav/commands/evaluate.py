@@ -26,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from econav.errors import CommandError
-    from econav.training.dqn import greedy_action, policy_from_checkpoint
+    from econav.training.agent import greedy_action
+    from econav.training.checkpoint import policy_from_checkpoint
     from econav.training.env import EnvConfig
     from econav.training.evaluate import evaluate
 

@@ -26,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from econav.tomlfile import from_table, read_toml
-    from econav.training.dqn import DQNConfig, train
+    from econav.training.agent import DQNConfig
+    from econav.training.dqn import train
 
     values: dict[str, Any] = {}
     if args.config:

@@ -26,7 +26,6 @@ the earlier ones (docs/design-notes.md).
 from __future__ import annotations
 
 import argparse
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ import numpy as np
 from econav.controller.energy import path_energy
 from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import make_world
+from econav.tomlfile import read_toml
 from econav.training.env import EconavEnv, check_overrides
 from econav.training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
 from econav.training.reward import RewardConfig
@@ -80,10 +80,10 @@ def main() -> None:
     shaping: dict[str, RewardConfig] = {}
     for path in args.configs:
         try:
-            values = tomllib.loads(path.read_text())
+            values = read_toml(path)
             check_overrides(values.get("env", {}), values.get("reward", {}))
             reward = RewardConfig(**values.get("reward", {}))
-        except (OSError, tomllib.TOMLDecodeError, ValueError) as e:
+        except ValueError as e:  # ConfigError included
             parser.error(f"--configs {path}: {e}")
         if reward.progress_potential != "oracle" or not reward.progress_weight:
             parser.error(f"--configs {path}: its reward has no oracle potential, so no shaping route")

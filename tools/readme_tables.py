@@ -31,7 +31,7 @@ from econav.training.experiments import md_row, num
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-HEADER = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
+HEADER: tuple[str, ...] = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
 HEADER += ("AD-Dueling improvement", "train [min]")
 """The columns of report()'s tables."""
 BLOCK = re.compile(r"(<!-- tables: (?P<spec>[^>]*?) -->\n)(?P<body>.*?)(<!-- /tables -->)", re.DOTALL)

@@ -157,7 +157,7 @@ def train(
                     )
                     loss, td = td_loss(cfg, online, target, batch)
                     optimizer.zero_grad()
-                    loss.backward()
+                    loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
                     nn.utils.clip_grad_norm_(online.parameters(), cfg.max_grad_norm)
                     optimizer.step()
                     buffer.update_priorities(batch.indices, td)
@@ -228,6 +228,6 @@ def _log_episode(
 
 
 def _progress(total: int, initial: int, enabled: bool) -> Any:
-    from tqdm import tqdm
+    from tqdm import tqdm  # type: ignore[import-untyped]  # tqdm ships no annotations
 
     return tqdm(total=total, initial=initial, disable=not enabled, unit="step", dynamic_ncols=True)

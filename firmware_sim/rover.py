@@ -44,7 +44,7 @@ class RoverParams:
     """Largest wheel angular speed the motor driver allows [rad/s]."""
     wheel_torque_limit: float = 2.0
     """Largest torque one wheel motor delivers [N m]. From a standstill the rover climbs its rated
-    35 % grade at ~0.35 m/s with ~50 % wheel slip and slides back on 50 % (tests/test_plant.py)."""
+    35 % grade at ~0.27 m/s with ~58 % wheel slip and slides back on 50 % and 80 % (tests/test_plant.py)."""
     wheel_friction: float = 0.9
     """Tyre-ground Coulomb friction coefficient [-]."""
     wheel_axial_friction_scale: float = 0.5

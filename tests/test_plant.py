@@ -52,7 +52,7 @@ def test_full_forward_drives_at_wheel_speed_times_radius(flat):
 @pytest.mark.parametrize("action, sign, least_deg", [(2, 1, 60), (4, -1, 60), (3, 1, 2), (5, -1, 2)])
 def test_turn_actions_turn_the_right_way(flat, action, sign, least_deg):
     # skid steering scrubs: a spin turns ~90 deg/s (kinematics alone: 190; a real Pioneer 3-AT
-    # ~140), a slow turn ~3.5 deg/s. With isotropic tyre friction a spin managed 55 deg/s on
+    # ~140), a slow turn ~3 deg/s. With isotropic tyre friction a spin managed 69 deg/s on
     # level ground and none on the desert's dunes (wheel_axial_friction_scale).
     yaw0 = flat.truth().yaw
     t = drive(flat, action, 1.0)

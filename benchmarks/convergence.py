@@ -7,7 +7,7 @@ run as one long one only up to the epsilon and beta schedules, which follow ``--
 the run's total_steps is --max-steps from the start); after each chunk 20 greedy episodes from
 the default start are run, and when all of them succeed, 100. Prints the training wall time
 (evaluation excluded) at the first chunk whose 100-episode success is >= 95 %, or that it did
-not converge within --max-steps. Target (agents issue): <= 30 min on this 2-core machine.
+not converge within --max-steps. Target: <= 30 min on this 2-core machine.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-import tomllib
 
-from econav.training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
+from econav.tomlfile import read_toml
+from econav.training.agent import DQNConfig, greedy_action
+from econav.training.checkpoint import policy_from_checkpoint
+from econav.training.dqn import train
 from econav.training.env import EnvConfig
 from econav.training.evaluate import evaluate
 
@@ -30,8 +32,7 @@ def main() -> None:
     p.add_argument("--every", type=int, default=10_000)
     p.add_argument("--max-steps", type=int, default=150_000)
     args = p.parse_args()
-    with open(args.config, "rb") as f:
-        values = tomllib.load(f)
+    values = read_toml(args.config)
     # eval_every off: this benchmark evaluates itself, and its training time excludes evaluation
     cfg = DQNConfig(**{**values, "algo": "ad-dueling", "world": args.world, "seed": args.seed,
                        "total_steps": args.max_steps, "eval_every": 0})  # fmt: skip

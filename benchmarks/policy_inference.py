@@ -6,7 +6,7 @@ Each network (freshly initialised; latency does not depend on the weights) is ex
 the project's exporter, loaded through the controller's validating loader, and timed on one
 core with one thread in each runtime, alternating blocks of runs so both see the same machine
 state. Prints median and p99 [us] and the torch / onnxruntime ratio of medians.
-Target (export issue): onnxruntime median <= 50 us and >= 5x faster than torch.
+Target: onnxruntime median <= 50 us and >= 5x faster than torch.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import torch
 from econav.controller.policy import OnnxPolicy, PolicyWorld, current_metadata
 from econav.controller.state import DEFAULT_SPEC, OBS_SIZE
 from econav.export.onnx_export import attach_metadata, to_onnx_bytes
-from econav.training.dqn import ALGOS, DQNConfig, build
+from econav.training.agent import ALGOS, DQNConfig, build
 
 
 def timed(fn, runs: int) -> np.ndarray:

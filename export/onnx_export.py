@@ -71,7 +71,7 @@ def to_onnx_bytes(net: torch.nn.Module) -> bytes:
         torch.onnx.export(
             net,
             (dummy,),
-            buf,
+            buf,  # type: ignore[arg-type]  # torch.onnx.export writes to a file object too
             input_names=[INPUT_NAME],
             output_names=[OUTPUT_NAME],
             dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
@@ -86,7 +86,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> ExportResult:
     """Export a checkpoint's online Q-network to ``out`` (written atomically).
 
     Raises:
-        training.dqn.CheckpointError: the checkpoint is unreadable.
+        econav.errors.CheckpointError: the checkpoint is unreadable.
         onnx.checker.ValidationError: the exported graph fails the checker (a bug).
     """
     payload = load_checkpoint(checkpoint)
@@ -116,7 +116,7 @@ def attach_metadata(onnx_bytes: bytes, meta: PolicyMetadata, doc: str = "") -> b
     for key, value in meta.to_props().items():
         model.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(model, full_check=True)
-    data = model.SerializeToString()
+    data: bytes = model.SerializeToString()
     if graph_digest(data) != digest:  # the graph must serialize to the same bytes again
         raise RuntimeError("graph serialization is not stable; cannot fix the content hash")
     return data
@@ -128,4 +128,5 @@ def _props(data: bytes) -> dict[str, str]:
 
 def torch_q_values(net: torch.nn.Module, states: np.ndarray) -> np.ndarray:
     with torch.no_grad():
-        return net(torch.from_numpy(np.asarray(states, np.float32))).numpy()
+        q: np.ndarray = net(torch.from_numpy(np.asarray(states, np.float32))).numpy()
+        return q

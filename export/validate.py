@@ -177,14 +177,14 @@ def _check_against_checkpoint(
     env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env).without_training_aids())
     compared, mismatch = 0, None
     try:
-        for e in range(episodes):
-            obs, _ = env.reset(seed=seed + e)
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=seed + episode)
             done = False
             while not done:
                 a_torch, (a_onnx, _) = greedy_action(net, obs), policy.act(obs)
                 compared += 1
                 if a_torch != a_onnx:
-                    mismatch = (e, compared, a_torch, a_onnx)
+                    mismatch = (episode, compared, a_torch, a_onnx)
                     break
                 obs, _, terminated, truncated, _ = env.step(a_torch)
                 done = terminated or truncated
@@ -193,8 +193,8 @@ def _check_against_checkpoint(
     finally:
         env.close()
     if mismatch:
-        e, n, a, b = mismatch
-        report.add("closed_loop", False, f"episode {e}, decision {n}: torch chose {a}, onnxruntime {b}")
+        ep, n, a, b = mismatch
+        report.add("closed_loop", False, f"episode {ep}, decision {n}: torch chose {a}, onnxruntime {b}")
     else:
         report.add("closed_loop", True, f"{episodes} episodes, {compared} decisions, identical actions")
 

@@ -1,5 +1,6 @@
 import ast
 import importlib
+import os
 import pkgutil
 import shutil
 import subprocess
@@ -85,6 +86,15 @@ def test_ruff_is_clean():
     for args in (["check", "."], ["format", "--check", "."]):
         out = subprocess.run([ruff, *args], capture_output=True, text=True, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_mypy_is_clean():
+    mypy = Path(sys.executable).with_name("mypy")
+    if not mypy.exists():
+        pytest.fail("mypy is not installed: install the [dev] extra")
+    env = {**os.environ, "PATH": f"{mypy.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    out = subprocess.run(["bash", str(ROOT / ".ci" / "typecheck")], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_terrain_and_oracle_commands_write_pictures(tmp_path):

@@ -29,12 +29,10 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
-from econav.training.agent import ALGOS, DQNConfig, build, greedy_action
+from econav.training.agent import DQNConfig, build, greedy_action
 from econav.training.checkpoint import (
     CHECKPOINT,
     TrainState,
-    load_checkpoint,
-    policy_from_checkpoint,
     restore_checkpoint,
     save_checkpoint,
     truncate_csv,
@@ -43,21 +41,6 @@ from econav.training.env import EconavEnv, EnvConfig
 from econav.training.periodic_eval import PeriodicEval
 from econav.training.replay import NStepAccumulator, PrioritizedReplayBuffer, ReplayBuffer, beta_schedule
 from econav.training.reward import RewardConfig
-
-__all__ = [
-    "ALGOS",
-    "METRICS",
-    "METRIC_COLUMNS",
-    "DQNConfig",
-    "build",
-    "episode_seed",
-    "epsilon",
-    "greedy_action",
-    "load_checkpoint",
-    "policy_from_checkpoint",
-    "td_loss",
-    "train",
-]
 
 METRICS = "metrics.csv"
 METRIC_COLUMNS = (

@@ -43,7 +43,8 @@ import numpy as np
 
 from econav.errors import ExperimentError
 from econav.tomlfile import read_toml
-from econav.training.dqn import ALGOS, METRICS
+from econav.training.agent import ALGOS
+from econav.training.dqn import METRICS
 
 ALL_ALGOS = (*ALGOS, "ppo")
 
@@ -142,7 +143,8 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
     d = exp.cell_dir(world, algo, seed)
     done = d / "eval.json"
     if done.exists():
-        return json.loads(done.read_text())
+        recorded: dict[str, Any] = json.loads(done.read_text())
+        return recorded
     d.mkdir(parents=True, exist_ok=True)
     cfg = exp.cell_config(world)
     if algo == "ppo":
@@ -155,7 +157,9 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
         summary["evaluated"] = "ppo.zip"
         env_cfg = pcfg.env
     else:
-        from econav.training.dqn import DQNConfig, greedy_action, policy_from_checkpoint, train
+        from econav.training.agent import DQNConfig, greedy_action
+        from econav.training.checkpoint import policy_from_checkpoint
+        from econav.training.dqn import train
 
         dcfg = DQNConfig(**{**cfg, "algo": algo, "world": world, "seed": seed, "total_steps": exp.steps})
         summary = train(dcfg, d, progress=False)
@@ -269,11 +273,11 @@ def report(exp: Experiment) -> dict[str, Any]:
         'routes\' own ECEM energy; "driven": the cheapest drive of the minimum-energy route in the '
         "env by a pure-pursuit tracker that reads the true pose (training/tracker.py)."
     )
-    header = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
+    header: tuple[str, ...] = ("algorithm", "seeds", "energy [u]", "path [m]", "success", "collisions")
     header += ("AD-Dueling improvement", "train [min]")
     for w in exp.worlds:
         oracle = plan(make_world(w))
-        rows = {}
+        rows: dict[str, dict[str, Any]] = {}
         for a in exp.algos:
             got = cells.get((w, a), [])
             if got:

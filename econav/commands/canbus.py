@@ -1,4 +1,4 @@
-"""CAN bus options shared by every command that joins the bus (``econav sim``, tools, later ``run``).
+"""CAN bus options shared by every command that joins the bus (``econav sim``, ``econav run``).
 
 With none of the flags, python-can's own configuration applies (``CAN_INTERFACE``,
 ``CAN_CHANNEL``, ``CAN_CONFIG``, ``can.rc``); when that names no interface either, the

@@ -51,6 +51,8 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
 
     from econav.protocol.bus import hub_client
     from econav.protocol.codec import FrameEncoder, FrameId, NmtState, NodeId, heartbeat_id
+    from econav.protocol.secoc import DEVELOPMENT_KEY
+    from econav.protocol.sync import encode_sync
 
     other_core()
     bus = hub_client(port)
@@ -86,10 +88,11 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
                     ),
                     (heartbeat_id(NodeId.DRIVER), {"NmtState": int(NmtState.OPERATIONAL)}),
                 ]
+            payloads = [(fid, enc.encode(fid, sig)) for fid, sig in frames]
             if sync:  # the clock closes the cycle, as econav sim does
-                frames.append((FrameId.SYNC, {"SyncCounter": k % 256, "Cycle": k}))
-            for fid, sig in frames:
-                bus.send(can.Message(arbitration_id=fid, data=enc.encode(fid, sig), is_extended_id=False))
+                payloads.append((FrameId.SYNC, encode_sync(DEVELOPMENT_KEY, k)))
+            for fid, data in payloads:
+                bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
             k += 1
             delay = t0 + k * 0.02 - time.perf_counter()
             if delay > 0:

@@ -59,6 +59,8 @@ from econav.protocol.codec import (
     heartbeat_id,
 )
 from econav.protocol.e2e import USABLE
+from econav.protocol.nmt import encode_nmt
+from econav.protocol.sync import ACCEPTED, SyncVerifier
 from econav.protocol.timing import (
     CONTROL_DT,
     DECISION_DT,
@@ -68,12 +70,19 @@ from econav.protocol.timing import (
     NODE_LOST_S,
     SENSOR_TIMEOUT_S,
 )
+from econav.protocol.vehicle import MAX_GROUND_SPEED
 
 INPUT_FRAMES = frozenset(
     {FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE, FrameId.RANGE,
      FrameId.DRIVER_STATE, heartbeat_id(NodeId.DRIVER)}
 )  # fmt: skip
-"""The frames the controller reads; any other frame is counted and ignored."""
+"""The frames the controller reads; any other frame is ignored."""
+NEEDS_START = frozenset({NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL, NmtState.STOPPED})
+"""Driver NMT states the controller answers with a signed NMT START, every cycle until it is
+operational: after its boot, a restart, or a stop by another node."""
+OWN_FRAMES = frozenset({FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND, heartbeat_id(NodeId.CONTROLLER)})
+"""Frames only the controller sends: one received came from another node impersonating it, and
+is counted ("impersonation")."""
 
 
 class Policy(Protocol):
@@ -108,6 +117,12 @@ class LoopConfig:
     """GPS older than this -> stop [s]; until then the estimator coasts on odometry."""
     driver_lost_s: float = NODE_LOST_S
     """No driver heartbeat for this long -> stop [s]."""
+    attack_faults: int = 2
+    """Authentication faults the driver reports within ``attack_window_s`` that make the controller
+    stop for good with the reason "bus under attack": one is reset (a burst of noise), a second
+    means someone keeps forging commands, and resetting would only let the rover crawl."""
+    attack_window_s: float = 10.0
+    """Window of the authentication-fault count [s]."""
 
 
 @dataclass
@@ -170,7 +185,10 @@ class OnboardController:
         self.config = config
         self.estimator = PoseEstimator(estimator or EstimatorParams())
         self.slope = SlopeEstimator()
+        self.key = key
         self.commands = WheelCommandEncoder(key=key)
+        self.sync = SyncVerifier(key, period_s=config.period_s)
+        """Accepts SYNC only with a valid MAC and in order (:mod:`econav.protocol.sync`)."""
         self.frames_out = FrameEncoder()
         self.checker = FrameChecker()
         self.sensors = Sensors()
@@ -188,6 +206,10 @@ class OnboardController:
         self._new_gps = False
         """A GPS position fix came since the last cycle."""
         self._predicted = False
+        self._auth_faults: list[int] = []
+        """Cycles at which the driver raised an authentication fault (within the window)."""
+        self.attacked = False
+        """Latched: the bus is under attack; the rover stays stopped."""
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
@@ -204,11 +226,28 @@ class OnboardController:
         """3-D length of the estimated path so far [m] (the ledger's)."""
         return self.ledger.path_length
 
+    @property
+    def halted(self) -> bool:
+        """The run is over: goal, collision, or a latched stop under attack."""
+        return self.attacked or self.status in (Status.GOAL, Status.COLLISION)
+
     # ---- input -----------------------------------------------------------------------------
-    def receive(self, frame_id: int, data: bytes, k: int) -> None:
-        """One received frame, in cycle k; bad frames are counted, never raised."""
+    def on_sync(self, data: bytes, t: float) -> int | None:
+        """A SYNC frame received at time ``t`` [s] (the runner's clock): its cycle if accepted,
+        else None, counted by reason ("sync_bad_mac", "sync_jump", ...)."""
         self.counters.frames += 1
-        if frame_id in PROTECTED and frame_id != FrameId.WHEEL_COMMAND:
+        status, cycle = self.sync.verify(data, t)
+        if status not in ACCEPTED:
+            self._reject(f"sync_{status.value}")
+        return cycle
+
+    def receive(self, frame_id: int, data: bytes, k: int) -> None:
+        """One received frame, in cycle k; bad frames are counted by reason, never raised."""
+        self.counters.frames += 1
+        if frame_id in OWN_FRAMES:
+            self._reject("impersonation")
+            return
+        if frame_id in PROTECTED:
             status = self.checker.check(frame_id, data)
             if status not in USABLE:
                 self._reject(status.value)
@@ -217,8 +256,8 @@ class OnboardController:
             return
         try:
             sig = decode(frame_id, data)
-        except DecodeError:
-            self._reject("malformed")
+        except DecodeError as e:
+            self._reject(e.reason)
             return
         s = self.sensors
         if frame_id == FrameId.MOTOR_STATUS:
@@ -241,7 +280,9 @@ class OnboardController:
             s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
             s.bumper, s.range_k = bool(sig["Bumper"]), k
         elif frame_id == FrameId.DRIVER_STATE:
-            s.driver_state = DriverState(int(sig["State"]))
+            if sig["FaultAuthentication"] and not s.driver_faults.get("FaultAuthentication"):
+                self._auth_faults.append(k)
+            s.driver_state = DriverState(int(sig["State"]))  # decode checked the enum
             s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
             s.driver_state_k = k
         else:
@@ -251,8 +292,12 @@ class OnboardController:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
 
     # ---- one cycle -------------------------------------------------------------------------
-    def cycle(self, k: int, freshness: int | None = None) -> CycleOutput:
-        """Run cycle k (answering SYNC(k)); returns the frames to send and the telemetry."""
+    def cycle(self, k: int, freshness: int | None) -> CycleOutput:
+        """Run cycle k; returns the frames to send and the telemetry.
+
+        ``freshness``: the accepted SYNC cycle that the signed frames (NMT, wheel command) answer,
+        k itself when SYNC drives the loop; None while no SYNC has been accepted, and then
+        nothing is signed (the driver would refuse it)."""
         s = self.sensors
         gap = 1 if self._last_k is None else max(k - self._last_k, 1)
         self._last_k = k
@@ -261,14 +306,17 @@ class OnboardController:
         if k % self._heartbeat_every == 0:
             hb = heartbeat_id(NodeId.CONTROLLER)
             out.append((hb, self.frames_out.encode(hb, {"NmtState": int(NmtState.OPERATIONAL)})))
-        if s.driver_nmt in (NmtState.PRE_OPERATIONAL, NmtState.BOOT_UP):
-            cmd = {"NmtCommand": int(NmtCommand.START), "NmtNodeId": int(NodeId.DRIVER)}
-            out.append((FrameId.NMT_COMMAND, self.frames_out.encode(FrameId.NMT_COMMAND, cmd)))
         mode, left, right = self._decide(k)
-        # the wheel command goes last: a lockstep sim moves on when it arrives, so nothing of
-        # this cycle can interleave with the next one on the bus
-        fresh = k if freshness is None else freshness  # the SYNC cycle this command answers
-        out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, fresh)))
+        if freshness is not None:
+            if (
+                s.driver_nmt in (NmtState.PRE_OPERATIONAL, NmtState.BOOT_UP, NmtState.STOPPED)
+                and not self.attacked
+            ):
+                nmt = encode_nmt(self.key, NmtCommand.START, int(NodeId.DRIVER), freshness)
+                out.append((FrameId.NMT_COMMAND, nmt))
+            # the wheel command goes last: a lockstep sim moves on when it arrives, so nothing of
+            # this cycle can interleave with the next one on the bus
+            out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, freshness)))
         return CycleOutput(out, lambda: self._telemetry(k, mode, left, right))
 
     def _fuse(self, kind: str) -> None:
@@ -299,7 +347,8 @@ class OnboardController:
             missed = gap - 1 if self._predicted else gap
             if missed > 0:
                 est.predict(missed * self.config.period_s)
-            self.travelled += abs(float(est.x[3])) * gap * self.config.period_s
+            speed = min(abs(float(est.x[3])), MAX_GROUND_SPEED)
+            self.travelled += speed * gap * self.config.period_s
         self._predicted = False
         if new_gps and s.gps is not None and est.initialised:
             z = s.altitude if s.altitude is not None else 0.0
@@ -313,6 +362,8 @@ class OnboardController:
         cfg, s = self.config, self.sensors
         if self._stale(s.driver_hb_k, k, cfg.driver_lost_s):
             return "motor driver heartbeat lost"
+        if s.driver_nmt is not None and s.driver_nmt != NmtState.OPERATIONAL:
+            return f"motor driver not operational (nmt {s.driver_nmt.name.lower()})"
         if s.driver_state == DriverState.FAULT:
             faults = [n.removeprefix("Fault").lower() for n, v in s.driver_faults.items() if v]
             return f"motor driver fault ({', '.join(faults) or 'unspecified'})"
@@ -335,7 +386,7 @@ class OnboardController:
 
     def _decide(self, k: int) -> tuple[DriveMode, float, float]:
         cfg, s = self.config, self.sensors
-        if self.status in (Status.GOAL, Status.COLLISION):
+        if self.halted or self._under_attack(k):
             return DriveMode.STOP, 0.0, 0.0
         if s.bumper:
             self._set_status(Status.COLLISION, "bumper contact")
@@ -357,12 +408,30 @@ class OnboardController:
             return DriveMode.STOP, 0.0, 0.0
         if not self.estimator.initialised:
             return DriveMode.STOP, 0.0, 0.0
-        self._set_status(Status.DRIVING, "driving")
+        if s.driver_state == DriverState.ENABLED:
+            self._set_status(Status.DRIVING, "driving")
+        elif self.status is Status.DRIVING:  # the driver left "enabled" on its own
+            self._set_status(Status.STOPPED, f"motor driver not enabled ({_name(s.driver_state)})")
+        else:  # commanding enable; not driving until the driver says it is
+            self.reason = f"waiting for the motor driver to enable ({_name(s.driver_state)})"
         if self.action is None or k % self._decision_every == 0:
             self._decide_action()
         assert self.action is not None
         wheels = ACTION_TABLE[self.action]
         return DriveMode.ENABLE, float((wheels[0] + wheels[2]) / 2), float((wheels[1] + wheels[3]) / 2)
+
+    def _under_attack(self, k: int) -> bool:
+        """Latch a stop once the driver has raised ``attack_faults`` authentication faults within
+        ``attack_window_s``."""
+        if self.attacked:
+            return True
+        window = round(self.config.attack_window_s / self.config.period_s)
+        self._auth_faults = [c for c in self._auth_faults if k - c <= window]
+        if len(self._auth_faults) >= self.config.attack_faults:
+            self.attacked = True
+            self.action = None
+            self._set_status(Status.STOPPED, "bus under attack")
+        return self.attacked
 
     def _may_reset_fault(self, k: int) -> bool:
         """A watchdog fault alone (the driver missed our commands: a restart, a bus outage) is
@@ -417,4 +486,9 @@ class OnboardController:
             "command": {"mode": mode.name.lower(), "left": left, "right": right},
             "energy": {"estimated": self.energy, "path_length": self.path_length},
             "rejected": dict(self.counters.rejected),
+            "alarm": "bus under attack" if self.attacked else None,
         }
+
+
+def _name(state: DriverState | None) -> str:
+    return "unknown" if state is None else state.name.lower()

@@ -20,6 +20,7 @@ and the sleep are passed in; telemetry goes to a sink that must not block
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import time
@@ -30,9 +31,8 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from econav.controller.loop import CycleOutput, OnboardController, Status
-from econav.errors import DecodeError
-from econav.protocol.codec import FrameId, decode
+from econav.controller.loop import CycleOutput, OnboardController
+from econav.protocol.codec import DriveMode, FrameId
 from econav.protocol.timing import CONTROL_DT, CONTROL_HZ
 
 SPIN_S = 0.002
@@ -41,7 +41,8 @@ wait wakes up to a few ms late on a loaded machine (p99 start error 3.8 ms at 50
 GC_EVERY = 250
 """The collector is off inside the loop; every GC_EVERY cycles the youngest generation is swept."""
 STOP_HOLD_CYCLES = 25
-"""After the goal or a collision the loop keeps commanding stop this many cycles, then ends."""
+"""After the goal, a collision or a latched stop under attack the loop keeps commanding stop this
+many cycles, then ends."""
 
 
 class TelemetrySink(Protocol):
@@ -123,11 +124,10 @@ class ControllerRunner:
             return False
         data = bytes(msg.data)
         if msg.arbitration_id == FrameId.SYNC:
-            try:
-                self.sync_k = int(decode(FrameId.SYNC, data)["Cycle"])
-            except DecodeError:
-                self.controller._reject("malformed")
+            k = self.controller.on_sync(data, self.clock())
+            if k is None:  # refused: a forged, replayed, repeated or too early cycle
                 return False
+            self.sync_k = k
             return True
         self.controller.receive(msg.arbitration_id, data, self._k_now())
         return False
@@ -138,7 +138,7 @@ class ControllerRunner:
             return self._own_k
         return self.sync_k if self.sync_k is not None else 0
 
-    def _run_cycle(self, k: int, t_trigger: float, freshness: int | None = None) -> bool:
+    def _run_cycle(self, k: int, t_trigger: float, freshness: int | None) -> bool:
         """One cycle; False when the run is over (goal or collision held long enough)."""
         t0 = self.clock()
         self.stats.starts.append(t0)
@@ -160,10 +160,30 @@ class ControllerRunner:
                 self.on_cycle(out)
         if self.stats.cycles % GC_EVERY == 0:
             gc.collect(0)  # the youngest generation only: tens of microseconds
-        if self.controller.status in (Status.GOAL, Status.COLLISION):
+        if self.controller.halted:
             self._held += 1
             return self._held < STOP_HOLD_CYCLES
         return True
+
+    def final_stop(self, wait_s: float) -> None:
+        """Command stop once more before the controller goes away: answer the next accepted SYNC
+        (waiting at most ``wait_s`` [s]) with a signed stop, or without one repeat it for the last
+        accepted cycle (the driver refuses a repeat, but the bus then ends on a stop; its watchdog
+        brakes the wheels 0.2 s after their last accepted command in any case). Bus errors are
+        swallowed: this runs on the way out."""
+        cycle = self.sync_k
+        deadline = self.clock() + wait_s
+        with contextlib.suppress(can.CanError, OSError):
+            while (remaining := deadline - self.clock()) > 0:
+                msg = self.bus.recv(remaining)
+                if msg is not None and self._handle(msg):
+                    cycle = self.sync_k
+                    break
+            if cycle is not None:
+                data = self.controller.commands.encode_command(DriveMode.STOP, 0.0, 0.0, cycle)
+                self.bus.send(
+                    can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False)
+                )
 
     def run(self, max_cycles: int | None = None, max_seconds: float | None = None) -> LoopStats:
         """Run until the goal or a collision (plus STOP_HOLD_CYCLES), max_cycles or max_seconds."""
@@ -193,7 +213,7 @@ class ControllerRunner:
                 if self._last_sync_t is not None:
                     self.stats.start_error.append(t - self._last_sync_t - self.period)
                 self._last_sync_t = t
-                if not self._run_cycle(self.sync_k, t):
+                if not self._run_cycle(self.sync_k, t, self.sync_k):
                     return
 
     def _run_timer(self, max_cycles: int | None, deadline: float, start: float) -> None:

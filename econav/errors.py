@@ -29,8 +29,13 @@ class ExperimentError(ConfigError):
 
 
 class DecodeError(EconavError, ValueError):
-    """A CAN frame cannot be decoded: unknown id, wrong length, or a payload the DBC rejects
-    (:func:`econav.protocol.codec.decode`)."""
+    """A CAN frame cannot be decoded (:func:`econav.protocol.codec.decode`). ``reason`` says
+    why, for the receivers' counters: "unknown_id", "length", "payload" (bytes the DBC cannot
+    decode), "range" (a signal outside its DBC range) or "enum" (a value no state has)."""
+
+    def __init__(self, message: str, reason: str = "payload") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class ProtocolError(EconavError, ValueError):

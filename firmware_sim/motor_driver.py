@@ -1,7 +1,8 @@
 """Firmware of the simulated Pioneer motor driver (CAN node 0x10): a small state machine.
 
-Inputs: NMT commands, WHEEL_COMMAND frames (bytes), the time ``t`` [s] passed in by the caller
-(the simulator's cycle clock, never the wall clock), and the plant's measured wheel torques.
+Inputs: NMT_COMMAND and WHEEL_COMMAND frames (bytes), the cycle and time ``t`` [s] passed in
+by the caller (the simulator's cycle clock, never the wall clock), and the plant's measured
+wheel torques.
 Outputs: wheel speed setpoints with a torque limit for the plant, and the signals of
 DRIVER_STATE and DRIVER_DIAG.
 
@@ -16,6 +17,8 @@ DRIVER_STATE and DRIVER_DIAG.
   goes off and they coast (zero torque).
 * Watchdog: while enabled, no accepted command for ``watchdog_s`` -> fault (FaultWatchdog),
   braking, one more WatchdogTrips.
+* NMT commands act only when authenticated (:mod:`econav.protocol.nmt`): a forged, replayed
+  or malformed one is counted (``nmt_gate.counts``) and changes nothing.
 * Rejected commands (bad CRC, bad MAC, replay or stale, counter jump, wrong length) are counted
   and change nothing else, except that more than ``auth_fault_limit`` bad MACs within
   ``auth_fault_window_s`` raise FaultAuthentication: a forger guessing 24-bit MACs meets a
@@ -39,6 +42,7 @@ from econav.protocol.codec import (
     NodeId,
     WheelCommandReceiver,
 )
+from econav.protocol.nmt import NmtReceiver, NmtVerdict
 from econav.protocol.timing import WATCHDOG_S
 
 
@@ -90,6 +94,7 @@ class MotorDriver:
 
     def __post_init__(self) -> None:
         self.gate = WheelCommandReceiver(self.key)
+        self.nmt_gate = NmtReceiver(self.key)
         self.reset(0.0)
         self.watchdog_trips = 0
 
@@ -114,8 +119,15 @@ class MotorDriver:
         self.changed = True
 
     # ---- inputs ----------------------------------------------------------------------------
+    def on_nmt_frame(self, data: bytes, t: float, cycle: int) -> NmtVerdict:
+        """An NMT_COMMAND frame received at cycle ``cycle`` (time ``t``): authenticate, then act."""
+        verdict, target = self.nmt_gate.receive(data, cycle, self.params.freshness_max_age)
+        if target is not None:
+            self.on_nmt(target[0], target[1], t)
+        return verdict
+
     def on_nmt(self, command: int, node_id: int, t: float) -> None:
-        """An NMT_COMMAND frame."""
+        """An authenticated NMT command for ``node_id`` (0: every node)."""
         if node_id not in (0, int(self.node)):
             return
         if command == NmtCommand.START and self.nmt != NmtState.BOOT_UP:

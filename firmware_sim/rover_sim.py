@@ -4,8 +4,8 @@ One :class:`RoverSim` runs the motor driver (node 0x10), the GPS (0x20), compass
 range/bumper (0x22) nodes and the clock (0x05) that emits SYNC. Each 20 ms cycle k:
 
 1. the sensor nodes publish what is due at cycle k (rates from :mod:`econav.protocol.timing`),
-   then the clock publishes SYNC(k): SYNC closes the cycle's data, so the controller's answer
-   always follows it on the bus;
+   then the clock publishes SYNC(k), signed with the bus key (:mod:`econav.protocol.sync`):
+   SYNC closes the cycle's data, so the controller's answer always follows it on the bus;
 2. the sim reads the bus: NMT and wheel commands go to the driver, anything else is counted;
    in lockstep it waits until the wheel command answering SYNC(k) is accepted (its SecOC
    freshness is the cycle index, so a late answer to an earlier SYNC is refused as stale), or
@@ -41,10 +41,10 @@ from econav.protocol.codec import (
     NmtState,
     NodeId,
     WheelCommandReceiver,
-    decode,
     frame_length,
     heartbeat_id,
 )
+from econav.protocol.sync import encode_sync
 from econav.protocol.timing import CONTROL_DT, GPS_EVERY, HEARTBEAT_EVERY, NODE_LOST_S, PHYSICS_HZ, SLOW_EVERY
 
 log = logging.getLogger("econav.sim")
@@ -102,6 +102,8 @@ class RoverSim:
         self.plant.step(24)  # settle on the ground
         self.sensors = SensorSuite(self.plant, noise or SensorNoise(), np.random.default_rng(seed))
         params = driver_params or DriverParams(freshness_max_age=0 if lockstep else REALTIME_MAX_AGE)
+        self.key = key
+        """The bus key: the driver's gates and the SYNC this node signs as the time master."""
         self.driver = MotorDriver(key, params)
         self.encoder = FrameEncoder()
         self.k = 0
@@ -110,6 +112,9 @@ class RoverSim:
         self._controller_present = False
         self._gps = self.sensors.gps()
         self._sent_boot = False
+        self.accepted_commands: list[bytes] = []
+        """Every wheel command payload the driver accepted, in order (the SIL compares them with
+        what the controller sent: an accepted forgery would show here)."""
 
     @property
     def t(self) -> float:
@@ -185,7 +190,9 @@ class RoverSim:
 
     # ---- bus output ------------------------------------------------------------------------
     def _send(self, frame_id: int, signals: Mapping[str, float]) -> None:
-        data = self.encoder.encode(frame_id, signals)
+        self._send_raw(frame_id, self.encoder.encode(frame_id, signals))
+
+    def _send_raw(self, frame_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         self.counters.frames_sent += 1
 
@@ -239,7 +246,7 @@ class RoverSim:
                 self._send(FrameId.DRIVER_DIAG, d.diag_signals())
             for node in (NodeId.SIM, NodeId.GPS, NodeId.COMPASS, NodeId.RANGE):
                 self._send(heartbeat_id(node), {"NmtState": int(NmtState.OPERATIONAL)})
-        self._send(FrameId.SYNC, {"SyncCounter": k % 256, "Cycle": k})
+        self._send_raw(FrameId.SYNC, encode_sync(self.key, k))
 
     # ---- bus input -------------------------------------------------------------------------
     def _receive(self) -> None:
@@ -280,14 +287,12 @@ class RoverSim:
         if fid in (FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND) and self.driver_dead:
             return None  # nobody listens
         if fid == FrameId.WHEEL_COMMAND:
-            return self.driver.on_wheel_command(data, self.t, self.k)  # the driver counts verdicts
+            verdict = self.driver.on_wheel_command(data, self.t, self.k)  # the driver counts verdicts
+            if verdict is CommandVerdict.ACCEPTED:
+                self.accepted_commands.append(data)
+            return verdict
         if fid == FrameId.NMT_COMMAND:
-            try:
-                sig = decode(fid, data)
-            except DecodeError:
-                self.counters.malformed += 1
-                return None
-            self.driver.on_nmt(int(sig["NmtCommand"]), int(sig["NmtNodeId"]), self.t)
+            self.driver.on_nmt_frame(data, self.t, self.k)  # the driver counts verdicts
             return None
         if fid == heartbeat_id(NodeId.CONTROLLER):
             self.controller_heartbeat_t = self.wall_clock()

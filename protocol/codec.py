@@ -14,9 +14,9 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 from importlib import resources
-from typing import Any
+from typing import Any, Final
 
 import cantools
 import cantools.database
@@ -130,25 +130,69 @@ def frame_length(frame_id: int) -> int:
     try:
         return int(database().get_message_by_frame_id(frame_id).length)
     except KeyError:
-        raise DecodeError(f"unknown frame id 0x{frame_id:03X}") from None
+        raise DecodeError(f"unknown frame id 0x{frame_id:03X}", "unknown_id") from None
+
+
+def _enum_signals() -> dict[tuple[int, str], type[enum.IntEnum]]:
+    out: dict[tuple[int, str], type[enum.IntEnum]] = {
+        (FrameId.NMT_COMMAND, "NmtCommand"): NmtCommand,
+        (FrameId.WHEEL_COMMAND, "Mode"): DriveMode,
+        (FrameId.DRIVER_STATE, "State"): DriverState,
+    }
+    for node in NodeId:
+        out[(heartbeat_id(node), "NmtState")] = NmtState
+    return out
+
+
+ENUM_SIGNALS: Final[dict[tuple[int, str], type[enum.IntEnum]]] = _enum_signals()
+"""(frame id, signal) -> the enum its values must belong to: decode refuses any other value."""
+
+
+@cache
+def _limits(frame_id: int) -> tuple[tuple[str, float, float], ...]:
+    """(signal, lowest, highest) physical value the DBC allows, widened by half a scale step."""
+    msg = database().get_message_by_frame_id(frame_id)
+    out = []
+    for sig in msg.signals:
+        if sig.minimum is None or sig.maximum is None:
+            continue
+        half = abs(float(sig.scale)) / 2
+        out.append((sig.name, float(sig.minimum) - half, float(sig.maximum) + half))
+    return tuple(out)
+
+
+@cache
+def _enums(frame_id: int) -> tuple[tuple[str, type[enum.IntEnum]], ...]:
+    return tuple((name, kind) for (fid, name), kind in ENUM_SIGNALS.items() if fid == frame_id)
 
 
 def decode(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
-    """Physical signal values of a frame (E2E and MAC fields included as raw integers).
+    """Physical signal values of a frame (E2E and MAC fields included as raw integers), each
+    checked against its DBC range and, for a state or command, its enum (:data:`ENUM_SIGNALS`).
 
     Raises:
-        DecodeError: unknown id, a length other than the DBC's, or undecodable bytes.
+        DecodeError: unknown id, a length other than the DBC's, undecodable bytes, a value
+        outside its range or enum; ``reason`` names which.
     """
     length = frame_length(frame_id)
     if len(data) != length:
-        raise DecodeError(f"frame 0x{frame_id:03X} must be {length} bytes, got {len(data)}")
+        raise DecodeError(f"frame 0x{frame_id:03X} must be {length} bytes, got {len(data)}", "length")
     try:
         values = database().decode_message(frame_id, bytes(data), decode_choices=False, scaling=True)
     except Exception as e:  # cantools raises several types for bad payloads
         raise DecodeError(f"frame 0x{frame_id:03X}: {e}") from e
     if not isinstance(values, dict):  # a multiplexed container; the DBC declares none
         raise DecodeError(f"frame 0x{frame_id:03X} decodes to no signal values")
-    return {k: float(v) for k, v in values.items()}  # type: ignore[arg-type]  # numbers: decode_choices=False
+    out = {k: float(v) for k, v in values.items()}  # type: ignore[arg-type]  # numbers: decode_choices=False
+    for name, low, high in _limits(frame_id):
+        if not low <= out[name] <= high:
+            raise DecodeError(
+                f"frame 0x{frame_id:03X} {name} {out[name]:g} outside [{low:g}, {high:g}]", "range"
+            )
+    for (fid, name), kind in ENUM_SIGNALS.items():
+        if fid == frame_id and int(out[name]) not in kind._value2member_map_:
+            raise DecodeError(f"frame 0x{frame_id:03X} {name} {out[name]:g} is no {kind.__name__}", "enum")
+    return out
 
 
 def _encode_raw(frame_id: int, signals: Mapping[str, Any]) -> bytearray:

@@ -34,6 +34,11 @@ class VehicleSpec:
 VEHICLE: Final[VehicleSpec] = VehicleSpec()
 """The rover econav drives."""
 
+MAX_GROUND_SPEED: Final[float] = 1.5
+"""Fastest the rover can move over the ground [m/s]: twice its top speed on the level
+(6.4 rad/s x 0.11 m = 0.70 m/s), above the 0.90 m/s measured rolling down the rocky world's
+37 % slopes. The controller never counts distance faster than this, whatever its inputs say."""
+
 
 @dataclass(frozen=True)
 class RangeSensorSpec:

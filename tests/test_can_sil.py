@@ -12,11 +12,13 @@ from econav.protocol.codec import (
     DriverState,
     FrameEncoder,
     FrameId,
+    NmtCommand,
     NmtState,
     WheelCommandEncoder,
     decode,
 )
 from econav.protocol.e2e import protect
+from econav.protocol.nmt import encode_nmt
 from econav.protocol.secoc import DEVELOPMENT_KEY
 from econav.protocol.timing import CONTROL_DT
 
@@ -40,9 +42,7 @@ class Controller:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
     def nmt_start(self):
-        self.send(
-            FrameId.NMT_COMMAND, self.frames.encode(FrameId.NMT_COMMAND, {"NmtCommand": 1, "NmtNodeId": 0x10})
-        )
+        self.send(FrameId.NMT_COMMAND, encode_nmt(DEVELOPMENT_KEY, NmtCommand.START, 0x10, self.cycle))
 
     def cycles(self, n, mode=DriveMode.ENABLE, speed=6.0, before_command=None, answer=True, timeout=60.0):
         """Run n SYNC cycles, answering each with a command unless ``answer`` is False."""

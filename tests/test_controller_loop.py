@@ -12,11 +12,13 @@ from econav.protocol.codec import (
     DriverState,
     FrameEncoder,
     FrameId,
+    NmtCommand,
     NmtState,
     NodeId,
     decode,
     heartbeat_id,
 )
+from econav.protocol.nmt import NmtReceiver, NmtVerdict
 from econav.protocol.secoc import DEVELOPMENT_KEY
 
 GOAL = (5.0, 0.0)
@@ -69,7 +71,7 @@ class Rover:
             self.send(FrameId.DRIVER_STATE, {"State": int(self.driver_state), **faults, "BusVoltage": 12.0,
                                              "Current": 1.0, "CommandAge": 20})  # fmt: skip
             self.send(heartbeat_id(NodeId.DRIVER), {"NmtState": int(self.nmt)})
-        out = self.c.cycle(self.k)
+        out = self.c.cycle(self.k, self.k)
         self.k += 1
         return out
 
@@ -110,8 +112,9 @@ def test_nmt_start_while_the_driver_is_pre_operational():
     rover.nmt = NmtState.PRE_OPERATIONAL
     out = [rover.step() for _ in range(6)][-1]
     assert FrameId.NMT_COMMAND in [fid for fid, _ in out.frames]
-    nmt = decode(FrameId.NMT_COMMAND, dict(out.frames)[FrameId.NMT_COMMAND])
-    assert nmt == {"NmtCommand": 1, "NmtNodeId": NodeId.DRIVER}
+    data = dict(out.frames)[FrameId.NMT_COMMAND]
+    verdict, target = NmtReceiver(DEVELOPMENT_KEY).receive(data, now=rover.k - 1)
+    assert verdict is NmtVerdict.ACCEPTED and target == (NmtCommand.START, NodeId.DRIVER)
 
 
 def test_bumper_latches_a_collision_stop():
@@ -157,6 +160,11 @@ def test_driver_fault_stops_and_a_watchdog_fault_is_reset():
     assert c.status is Status.STOPPED and c.reason == "motor driver fault (watchdog)"
     assert command(outs[-1])[0] is DriveMode.FAULT_RESET
     rover.driver_state, rover.faults = DriverState.DISABLED, {}
+    outs = [rover.step(0.0) for _ in range(5)]
+    # commanding enable again, but not "driving" until the driver says it is enabled
+    assert command(outs[-1])[0] is DriveMode.ENABLE
+    assert c.status is Status.STOPPED and c.reason == "waiting for the motor driver to enable (disabled)"
+    rover.driver_state = DriverState.ENABLED
     [rover.step(0.0) for _ in range(5)]
     assert c.status is Status.DRIVING
 

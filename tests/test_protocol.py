@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from econav.errors import DecodeError
 from econav.protocol.codec import (
     DBC,
+    ENUM_SIGNALS,
     PROTECTED,
     CommandVerdict,
     DriveMode,
@@ -57,8 +58,8 @@ GOLDEN = [
         {"SpeedFL": 6.0, "SpeedFR": -6.0, "SpeedRL": 0.01, "SpeedRR": -0.01},
         "e2005882da01f0ff",
     ),
-    # SYNC: counter byte, then the full cycle index 263 = 0x107 LE
-    (FrameId.SYNC, {"SyncCounter": 7, "Cycle": 263}, "0707010000"),
+    # SYNC: counter byte, then the full cycle index 263 = 0x107 LE, then the MAC (0 unsigned)
+    (FrameId.SYNC, {"SyncCounter": 7, "Cycle": 263}, "0707010000000000"),
 ]
 
 
@@ -110,7 +111,9 @@ def signal_values(message):
     for s in message.signals:
         if s.name in ("E2E_CRC", "E2E_Counter", "FreshnessLsb", "Mac"):
             continue
-        if s.scale == 1 and s.offset == 0:
+        if (message.frame_id, s.name) in ENUM_SIGNALS:
+            strategies[s.name] = st.sampled_from([int(v) for v in ENUM_SIGNALS[(message.frame_id, s.name)]])
+        elif s.scale == 1 and s.offset == 0:
             strategies[s.name] = st.integers(int(s.minimum), int(s.maximum))
         else:
             strategies[s.name] = st.floats(float(s.minimum), float(s.maximum), allow_nan=False)

@@ -9,7 +9,8 @@ import pytest
 
 from econav.firmware_sim.rover_sim import RoverSim
 from econav.firmware_sim.worldgen import make_world
-from econav.protocol.codec import DriveMode, FrameEncoder, FrameId, WheelCommandEncoder, decode
+from econav.protocol.codec import DriveMode, DriverState, FrameId, NmtCommand, WheelCommandEncoder, decode
+from econav.protocol.nmt import encode_nmt
 from econav.protocol.secoc import DEVELOPMENT_KEY
 
 
@@ -56,7 +57,6 @@ class Responder(threading.Thread):
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended))
 
     def run(self):
-        nmt = FrameEncoder().encode(FrameId.NMT_COMMAND, {"NmtCommand": 1, "NmtNodeId": 0})
         while not self.stop.is_set():
             m = self.bus.recv(0.05)
             if m is None:
@@ -66,7 +66,7 @@ class Responder(threading.Thread):
                 continue
             k = int(decode(FrameId.SYNC, bytes(m.data))["Cycle"])
             if k == 6:
-                self.send(FrameId.NMT_COMMAND, nmt)
+                self.send(FrameId.NMT_COMMAND, encode_nmt(DEVELOPMENT_KEY, NmtCommand.START, 0, k))
             if self.junk:
                 self.send(0x7FF, b"\x01")  # unknown id
                 self.send(0x1A1, b"\x01")  # short compass
@@ -108,6 +108,8 @@ def test_lockstep_runs_with_one_seed_give_identical_traffic(world):
     assert a != c  # the sensor noise seed shows in the frames
     assert sim_a.driver.gate.counts["accepted"] == 60 - 6
     assert sim_a.counters.freewheel_cycles == 6  # no answers before NMT start at cycle 6
+    assert sim_a.driver.nmt_gate.counts["accepted"] == 1 and sim_a.driver.state == DriverState.ENABLED
+    assert len(sim_a.accepted_commands) == 54
 
 
 def test_a_late_answer_is_refused_and_the_next_cycle_waits_for_its_own(world):
@@ -124,7 +126,8 @@ def test_bad_frames_are_counted_and_ignored(world):
     # junk for cycle k is read while waiting for cycle k's command (from cycle 6 on) or
     # until the timeout, so every cycle's four junk frames are seen
     assert sim.counters.unknown == 2 * 20  # unknown id and the extended frame
-    assert sim.counters.malformed == 2 * 20  # short compass, long NMT
+    assert sim.counters.malformed == 20  # short compass
+    assert sim.driver.nmt_gate.counts["malformed"] == 20  # long NMT: the driver's gate refuses it
     assert sim.driver.gate.counts["accepted"] == 14
 
 

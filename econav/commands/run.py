@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 
 from econav.commands.canbus import add_can_arguments, open_bus
 
@@ -35,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="rover1", help="robot id in the telemetry keys")
     p.add_argument("--summary", metavar="FILE.json", help="write the run summary here too")
     add_can_arguments(p)
+
+
+FINAL_STOP_WAIT_S = 0.1
+"""On Ctrl-C or SIGTERM the controller waits this long for the next SYNC to answer with a stop [s]
+(five periods); see :meth:`econav.controller.runner.ControllerRunner.final_stop`."""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,62 +87,78 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise CommandError(str(e)) from e
     controller = OnboardController(policy, key, config)
-    telemetry = None
-    if not args.no_telemetry:
-        try:
-            from econav.controller.telemetry import Telemetry
-
-            if args.telemetry_connect:
-                telemetry = Telemetry(args.robot, listen=None, connect=args.telemetry_connect)
-            else:
-                telemetry = Telemetry(args.robot, listen=args.telemetry)
-        except Exception as e:  # Zenoh absent or the port taken: drive anyway, say so
-            log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
-    bus = open_bus(args)
-    runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
-    stopping: dict[str, int | None] = {"signal": None}
+    interrupted: dict[str, int | None] = {"signal": None}
+    closing = {"now": False}
 
     def stop(signum: int, _frame: object) -> None:
-        stopping["signal"] = signum
-        raise KeyboardInterrupt
+        """The first SIGINT or SIGTERM ends the run; later ones, and any once the run is closing,
+        are only noted, so the final stop and the summary are never cut short."""
+        first = interrupted["signal"] is None
+        if first:
+            interrupted["signal"] = signum
+        if first and not closing["now"]:
+            raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    log.info("ready: %s policy, goal %s, %s mode", meta.world.kind, goal, args.mode)
-    finished = False
+    signal.signal(signal.SIGINT, stop)
+    telemetry = None
+    bus = None
+    runner = None
     try:
+        if not args.no_telemetry:
+            try:
+                from econav.controller.telemetry import Telemetry
+
+                if args.telemetry_connect:
+                    telemetry = Telemetry(args.robot, listen=None, connect=args.telemetry_connect)
+                else:
+                    telemetry = Telemetry(args.robot, listen=args.telemetry)
+            except Exception as e:  # Zenoh absent or the port taken: drive anyway, say so
+                log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
+        bus = open_bus(args)
+        runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
+        log.info("ready: %s policy, goal %s, %s mode", meta.world.kind, goal, args.mode)
         runner.run(args.max_cycles, args.max_seconds)
-        finished = controller.status.value in ("goal", "collision")  # already commanded stop
     except KeyboardInterrupt:
         log.info("interrupted; commanding stop")
     finally:
-        import can
-
-        from econav.protocol.codec import DriveMode, FrameId
-
-        if not finished:  # a last stop, answering the next SYNC
-            k = (runner.sync_k or 0) + 1
-            data = controller.commands.encode_command(DriveMode.STOP, 0.0, 0.0, k)
-            with contextlib.suppress(can.CanError):
-                bus.send(can.Message(arbitration_id=FrameId.WHEEL_COMMAND, data=data, is_extended_id=False))
-        bus.shutdown()
+        closing["now"] = True
+        if bus is not None and runner is not None:
+            if not controller.halted:  # the goal, a collision or an attack already commanded stop
+                runner.final_stop(FINAL_STOP_WAIT_S)
+            bus.shutdown()
         if telemetry is not None:
             telemetry.close()
-    summary = {
-        "status": controller.status.value,
-        "reason": controller.reason,
-        "goal": goal,
-        "energy_estimated": controller.energy,
-        "path_length_estimated": controller.path_length,
-        "decisions": controller.counters.decisions,
-        "stops": controller.counters.stops,
-        "rejected_frames": controller.counters.rejected,
-        "estimator": vars(controller.estimator.counts),
-        "loop": runner.stats.summary(),
-        "telemetry_dropped": telemetry.dropped if telemetry else None,
-    }
-    text = json.dumps(summary, indent=2)
-    print(text)
-    if args.summary:
-        with open(args.summary, "w") as f:
-            f.write(text + "\n")
+        summary = {
+            "status": controller.status.value,
+            "reason": controller.reason,
+            "interrupted_by": None
+            if interrupted["signal"] is None
+            else signal.Signals(interrupted["signal"]).name,
+            "goal": goal,
+            "energy_estimated": controller.energy,
+            "path_length_estimated": controller.path_length,
+            "decisions": controller.counters.decisions,
+            "stops": controller.counters.stops,
+            "rejected_frames": controller.counters.rejected,
+            "sync": dict(controller.sync.counts),
+            "alarm": "bus under attack" if controller.attacked else None,
+            "estimator": vars(controller.estimator.counts),
+            "loop": runner.stats.summary() if runner is not None else None,
+            "telemetry_dropped": telemetry.dropped if telemetry else None,
+        }
+        text = json.dumps(summary, indent=2, allow_nan=False)
+        print(text)
+        if args.summary:
+            _write_atomically(args.summary, text + "\n")
     return 0
+
+
+def _write_atomically(path: str, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, so a reader never sees half of it."""
+    import os
+
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)

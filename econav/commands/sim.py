@@ -159,12 +159,14 @@ def run(args: argparse.Namespace) -> int:
                     "state": d.state.name.lower(),
                     "nmt": d.nmt.name.lower(),
                     "commands": dict(d.gate.counts),
+                    "nmt_commands": dict(d.nmt_gate.counts),
+                    "accepted_commands": [c.hex() for c in sim.accepted_commands],
                     "watchdog_trips": d.watchdog_trips,
                     "faults": {k: bool(v) for k, v in d.faults.items()},
                 },
             }
             with open(args.summary, "w") as f:
-                json.dump(report, f, indent=2)
+                json.dump(report, f, indent=2, allow_nan=False)
         sim.close()
         bus.shutdown()
         if truth_file is not None:

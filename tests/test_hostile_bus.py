@@ -1,0 +1,232 @@
+"""Any node can send any frame: what the controller, the driver and the sim make of hostile ones."""
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_controller_loop import GOAL, FixedPolicy, Rover, command
+
+from econav.controller.loop import LoopConfig, OnboardController, Status
+from econav.errors import DecodeError
+from econav.firmware_sim.motor_driver import MotorDriver
+from econav.firmware_sim.rover_sim import RoverSim
+from econav.firmware_sim.worldgen import make_world
+from econav.protocol.codec import (
+    DriveMode,
+    DriverState,
+    FrameEncoder,
+    FrameId,
+    NmtCommand,
+    NmtState,
+    NodeId,
+    WheelCommandEncoder,
+    decode,
+    heartbeat_id,
+)
+from econav.protocol.e2e import protect
+from econav.protocol.nmt import NmtReceiver, NmtVerdict, encode_nmt
+from econav.protocol.secoc import DEVELOPMENT_KEY
+from econav.protocol.sync import SyncStatus, SyncVerifier, encode_sync
+from econav.protocol.timing import CONTROL_DT
+from econav.protocol.vehicle import MAX_GROUND_SPEED
+
+KEY = DEVELOPMENT_KEY
+OTHER_KEY = b"\x13" * 16
+FRAMES = st.tuples(
+    st.one_of(
+        st.sampled_from([int(f) for f in FrameId] + [0x701, 0x705, 0x710, 0x720]), st.integers(0, 0x7FF)
+    ),
+    st.binary(min_size=0, max_size=8),
+)
+
+
+# ---- decode ------------------------------------------------------------------------------------
+def test_a_state_no_enum_has_is_refused_with_its_reason():
+    with pytest.raises(DecodeError) as e:
+        decode(0x710, b"\x01")  # a heartbeat with NMT state 1: no such state
+    assert e.value.reason == "enum"
+    state = {"State": 5, "FaultWatchdog": 0, "FaultOvercurrent": 0, "FaultUndervoltage": 0,
+             "FaultNotOperational": 0, "FaultAuthentication": 0, "BusVoltage": 12, "Current": 1,
+             "CommandAge": 20}  # fmt: skip
+    data = bytearray(FrameEncoder().encode(FrameId.DRIVER_STATE, state))
+    data[1] = (data[1] & 0x0F) | (6 << 4)  # State = 6, and a valid CRC over it
+    protect(FrameId.DRIVER_STATE, data, data[1] & 0x0F)
+    with pytest.raises(DecodeError) as e:
+        decode(FrameId.DRIVER_STATE, bytes(data))
+    assert e.value.reason == "range"
+
+
+@settings(max_examples=400, deadline=None)
+@given(FRAMES)
+def test_decode_raises_only_decode_error(frame):
+    fid, data = frame
+    try:
+        decode(fid, data)
+    except DecodeError as e:
+        assert e.reason in ("unknown_id", "length", "payload", "range", "enum")
+
+
+# ---- SYNC ----------------------------------------------------------------------------------------
+def test_sync_is_accepted_in_order_and_as_fast_as_time_passes():
+    v = SyncVerifier(KEY)
+    assert v.verify(encode_sync(KEY, 100), 0.0) == (SyncStatus.OK, 100)
+    assert v.verify(encode_sync(KEY, 101), 0.02)[0] is SyncStatus.OK
+    assert v.verify(encode_sync(KEY, 101), 0.03)[0] is SyncStatus.REPEAT
+    assert v.verify(encode_sync(KEY, 90), 0.04)[0] is SyncStatus.OLD
+    assert v.verify(encode_sync(OTHER_KEY, 102), 0.04)[0] is SyncStatus.BAD_MAC
+    assert v.verify(encode_sync(KEY, 190), 0.04)[0] is SyncStatus.JUMP  # 89 cycles in 20 ms
+    assert v.verify(encode_sync(KEY, 104), 0.04)[0] is SyncStatus.OK  # 101 + 1 + 1 period + 2 slack
+    assert v.verify(encode_sync(KEY, 150), 0.04 + 45 * CONTROL_DT)[0] is SyncStatus.OK  # after a pause
+    assert v.last == 150
+    forged = bytearray(encode_sync(KEY, 151))
+    forged[1] ^= 0x01  # cycle 150 with 151's MAC
+    assert v.verify(bytes(forged), 1.5)[0] is SyncStatus.BAD_MAC
+    assert v.verify(b"\x00" * 5, 1.5)[0] is SyncStatus.MALFORMED
+    assert v.last == 150
+
+
+def test_a_clock_that_really_jumped_is_followed_after_three_in_order_cycles():
+    v = SyncVerifier(KEY)
+    v.verify(encode_sync(KEY, 10), 0.0)
+    statuses = [v.verify(encode_sync(KEY, 5000 + i), 0.02 * (i + 1))[0] for i in range(4)]
+    assert statuses == [SyncStatus.JUMP, SyncStatus.JUMP, SyncStatus.RESYNC, SyncStatus.OK]
+    assert v.last == 5003
+    # a scattered burst of far cycles never resynchronises
+    w = SyncVerifier(KEY)
+    w.verify(encode_sync(KEY, 10), 0.0)
+    assert {w.verify(encode_sync(KEY, c), 0.02)[0] for c in (900, 5000, 901 + 300)} == {SyncStatus.JUMP}
+
+
+# ---- NMT -----------------------------------------------------------------------------------------
+def test_nmt_acts_only_when_authentic_and_once():
+    rx = NmtReceiver(KEY)
+    good = encode_nmt(KEY, NmtCommand.STOP, 0x10, 42)
+    assert rx.receive(good, now=42) == (NmtVerdict.ACCEPTED, (NmtCommand.STOP, 0x10))
+    assert rx.receive(good, now=42)[0] is NmtVerdict.REPLAY
+    assert rx.receive(encode_nmt(OTHER_KEY, NmtCommand.STOP, 0, 43), now=43)[0] is NmtVerdict.BAD_MAC
+    unsigned = bytes([int(NmtCommand.STOP), 0, 0, 0, 0, 0, 0, 0])  # 000#0200...: the old frame
+    assert rx.receive(unsigned, now=44)[0] is NmtVerdict.BAD_MAC
+    assert rx.receive(b"\x02\x00", now=44)[0] is NmtVerdict.MALFORMED
+    assert rx.counts == {"accepted": 1, "malformed": 1, "mac": 2, "replay": 1}
+
+
+def test_a_forged_nmt_stop_leaves_the_driver_operational():
+    d = MotorDriver(KEY)
+    d.update(0.2, CONTROL_DT, [0.0] * 4)  # booted: pre-operational
+    assert d.on_nmt_frame(encode_nmt(KEY, NmtCommand.START, 0x10, 10), 0.2, 10) is NmtVerdict.ACCEPTED
+    assert d.nmt == NmtState.OPERATIONAL
+    for forged in (
+        bytes([2, 0x10, 0, 0, 0, 0, 0, 0]),
+        bytes([2, 0]),
+        encode_nmt(OTHER_KEY, NmtCommand.STOP, 0, 11),
+    ):
+        d.on_nmt_frame(forged, 0.22, 11)
+    assert d.nmt == NmtState.OPERATIONAL
+    assert d.nmt_gate.counts["accepted"] == 1
+
+
+# ---- the controller --------------------------------------------------------------------------------
+def make(**cfg):
+    c = OnboardController(FixedPolicy(0), KEY, LoopConfig(goal=GOAL, **cfg))
+    return c, Rover(c)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(FRAMES, min_size=1, max_size=40))
+def test_no_frame_crashes_the_controller(frames):
+    c, rover = make()
+    for _ in range(12):
+        rover.step(0.3)
+    for fid, data in frames:
+        if fid == FrameId.SYNC:
+            assert c.on_sync(data, 1.0) is None  # no forged SYNC is accepted
+        else:
+            c.receive(fid, data, rover.k)
+    out = rover.step(0.3)
+    assert command(out)[0] in tuple(DriveMode)
+    assert c.energy >= 0 and c.path_length >= 0
+
+
+def test_frames_that_impersonate_the_controller_are_counted():
+    c, _ = make()
+    forged = WheelCommandEncoder(key=OTHER_KEY).encode_command(DriveMode.ENABLE, 6, 6, 3)
+    c.receive(FrameId.WHEEL_COMMAND, forged, 0)
+    c.receive(FrameId.NMT_COMMAND, bytes(8), 0)
+    c.receive(heartbeat_id(NodeId.CONTROLLER), b"\x05", 0)
+    assert c.counters.rejected["impersonation"] == 3
+
+
+def test_a_stopped_driver_is_restarted_and_never_reported_as_driving():
+    c, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    assert c.status is Status.DRIVING
+    rover.nmt, rover.driver_state = NmtState.STOPPED, DriverState.DISABLED  # someone stopped it
+    outs = [rover.step(0.0) for _ in range(6)]
+    assert c.status is Status.STOPPED and c.reason == "motor driver not operational (nmt stopped)"
+    starts = [d for fid, d in outs[-1].frames if fid == FrameId.NMT_COMMAND]
+    assert NmtReceiver(KEY).receive(starts[0], now=rover.k - 1)[1] == (NmtCommand.START, NodeId.DRIVER)
+    rover.nmt, rover.driver_state = NmtState.OPERATIONAL, DriverState.ENABLED
+    [rover.step(0.3) for _ in range(6)]
+    assert c.status is Status.DRIVING
+
+
+def test_repeated_authentication_faults_stop_the_rover_for_good():
+    c, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    rover.driver_state, rover.faults = DriverState.FAULT, {"Authentication": 1}
+    outs = [rover.step(0.0) for _ in range(60)]  # the first fault is reset within a second
+    assert any(command(o)[0] is DriveMode.FAULT_RESET for o in outs)
+    assert not c.attacked
+    rover.driver_state, rover.faults = DriverState.ENABLED, {}
+    [rover.step(0.3) for _ in range(10)]
+    rover.driver_state, rover.faults = DriverState.FAULT, {"Authentication": 1}  # again, 1.4 s later
+    outs = [rover.step(0.0) for _ in range(10)]
+    assert c.attacked and c.status is Status.STOPPED and c.reason == "bus under attack"
+    rover.driver_state, rover.faults = DriverState.ENABLED, {}
+    outs += [rover.step(0.3) for _ in range(100)]
+    assert all(command(o)[0] is DriveMode.STOP for o in outs[-100:])
+    assert c.halted and outs[-1].telemetry["alarm"] == "bus under attack"
+
+
+def test_wheel_speeds_no_rover_reaches_do_not_inflate_the_distance():
+    c, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    before, k0 = c.travelled, rover.k
+    enc = FrameEncoder()
+    for _ in range(50):
+        rover.step(0.0)
+        c.receive(FrameId.MOTOR_STATUS, enc.encode(FrameId.MOTOR_STATUS, dict.fromkeys(
+            ("SpeedFL", "SpeedFR", "SpeedRL", "SpeedRR"), 20.0)), rover.k)  # fmt: skip
+    assert c.travelled - before <= MAX_GROUND_SPEED * (rover.k - k0) * CONTROL_DT + 1e-9
+
+
+# ---- the driver and the sim ---------------------------------------------------------------------
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(min_size=0, max_size=8), min_size=1, max_size=30))
+def test_no_payload_crashes_the_driver_or_moves_it(payloads):
+    d = MotorDriver(KEY)
+    d.update(0.2, CONTROL_DT, [0.0] * 4)
+    for i, data in enumerate(payloads):
+        d.on_wheel_command(data, 0.2, 10 + i)
+        d.on_nmt_frame(data, 0.2, 10 + i)
+    assert d.gate.counts["accepted"] == 0 and d.nmt_gate.counts["accepted"] == 0
+    assert d.state == DriverState.PRE_OPERATIONAL and not d.target.any()
+
+
+@pytest.fixture(scope="module")
+def sim():
+    bus = can.Bus(interface="virtual", channel="hostile", receive_own_messages=False)
+    s = RoverSim(bus, make_world("desert"), KEY, lockstep=False)
+    yield s
+    s.close()
+    bus.shutdown()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.integers(0, 0x1FFFFFFF), st.binary(max_size=8), st.booleans()), max_size=20))
+def test_no_frame_crashes_the_sim(sim, frames):
+    for fid, data, extended in frames:
+        sim._handle(
+            can.Message(arbitration_id=fid if extended else fid & 0x7FF, data=data, is_extended_id=extended)
+        )
+    assert sim.driver.gate.counts["accepted"] == 0

@@ -117,6 +117,10 @@ class LoopConfig:
     """GPS older than this -> stop [s]; until then the estimator coasts on odometry."""
     driver_lost_s: float = NODE_LOST_S
     """No driver heartbeat for this long -> stop [s]."""
+    bumper_frames: int = 2
+    """Accepted RANGE frames in a row with contact that count as a collision (40 ms at 50 Hz): a
+    contact lasts, while a single forged frame that passes the E2E check is followed by a genuine
+    one, so one frame from another node cannot latch a collision."""
     attack_faults: int = 2
     """Authentication faults the driver reports within ``attack_window_s`` that make the controller
     stop for good with the reason "bus under attack": one is reset (a burst of noise), a second
@@ -138,6 +142,9 @@ class Sensors:
     altitude: float | None = None
     ranges: tuple[float, float] | None = None
     bumper: bool = False
+    """Bumper contact in the last ``bumper_frames`` accepted RANGE frames in a row."""
+    bumper_run: int = 0
+    """Accepted RANGE frames in a row that reported contact."""
     range_k: int | None = None
     driver_state: DriverState | None = None
     driver_faults: dict[str, int] = field(default_factory=dict)
@@ -278,7 +285,8 @@ class OnboardController:
                 self.ledger.add_fix(self.travelled, s.altitude)
         elif frame_id == FrameId.RANGE:
             s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
-            s.bumper, s.range_k = bool(sig["Bumper"]), k
+            s.bumper_run = s.bumper_run + 1 if sig["Bumper"] else 0
+            s.bumper, s.range_k = s.bumper_run >= self.config.bumper_frames, k
         elif frame_id == FrameId.DRIVER_STATE:
             if sig["FaultAuthentication"] and not s.driver_faults.get("FaultAuthentication"):
                 self._auth_faults.append(k)

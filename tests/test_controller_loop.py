@@ -122,6 +122,8 @@ def test_bumper_latches_a_collision_stop():
     [rover.step(0.3) for _ in range(20)]
     rover.bumper = 1
     rover.step(0.3)
+    assert c.status is Status.DRIVING  # one frame is not yet a collision
+    rover.step(0.3)
     rover.bumper = 0
     outs = [rover.step(0.0) for _ in range(20)]
     assert c.status is Status.COLLISION and c.reason == "bumper contact"

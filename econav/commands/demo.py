@@ -22,12 +22,14 @@ def run(args: argparse.Namespace) -> int:
     from econav.commands.sil import print_summary
     from econav.errors import CommandError
     from econav.sil import Scenario, run_scenario
+    from econav.tomlfile import check_range
 
-    if not args.max_seconds > 0:
-        raise CommandError(f"--max-seconds must be > 0, got {args.max_seconds}")
+    check_range(args.max_seconds, "--max-seconds", 0, lo_open=True, error=CommandError)
+    if args.policy is not None and not args.policy.strip():
+        raise CommandError("--policy: must be an ONNX policy file, got ''")
     scn = Scenario(name=f"demo-{args.world}", world=args.world, policy=args.policy, realtime=args.realtime,
                    max_seconds=args.max_seconds)  # fmt: skip
-    if not scn.policy_path.exists():
+    if not scn.policy_path.is_file():
         raise CommandError(f"no policy {scn.policy_path} (train and export one, or pass --policy)")
     out = Path(args.out or f"runs/demo-{args.world}-{time.strftime('%Y%m%d-%H%M%S')}")
     from econav.errors import PolicyError

@@ -24,7 +24,7 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     print(f"\n{s['scenario']}: {s['outcome']} ({s['reason']}) after {s['sim_time_s']:.1f} s of sim time")
     print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
           f"oracle minimum {s['oracle_min_energy_u']:.2f} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
-    print(f"  path {s['path_length_m']:.2f} m, ends {s['true_goal_distance_m']:.2f} m from the goal; "
+    print(f"  path {s['path_length_m']:.2f} m, ends {fmt(s['true_goal_distance_m'])} m from the goal; "
           f"max wheel {s['max_wheel_speed_rad_s']:.2f} rad/s, "
           f"max ground speed {s['max_ground_speed_m_s']:.2f} m/s")  # fmt: skip
     print(f"  loop: {loop.get('cycles', 0)} cycles, {loop.get('overruns', 0)} overruns, compute p50 "
@@ -51,15 +51,15 @@ def run(args: argparse.Namespace) -> int:
     from econav.sil import load_scenario, run_scenario
 
     scn = load_scenario(args.scenario)
-    if not scn.policy_path.exists():
-        raise CommandError(f"{args.scenario}: no policy {scn.policy_path}")
+    if not scn.policy_path.is_file():
+        raise CommandError(f"{args.scenario} policy: no policy file {scn.policy_path}")
     out = Path(args.out or f"runs/sil-{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
         summary = run_scenario(scn, out, progress=None if args.json else print)
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(summary, indent=2, allow_nan=False))
     else:
         print_summary(summary, out)
     return 0 if summary["passed"] else 1

@@ -124,7 +124,7 @@ def run_scenario(
         if recorder is not None:
             recorder.close()
     summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
 

@@ -10,7 +10,42 @@ from typing import Any
 
 from econav.errors import ScenarioError
 from econav.policies import policy_path
-from econav.tomlfile import from_table, read_toml
+from econav.tomlfile import check_choice, check_range, check_seed, from_table, read_toml
+
+NO_CONTROLLER_SUMMARY = "unknown (no controller summary)"
+"""The summary's outcome when the controller wrote no summary (it was killed)."""
+
+
+def worlds() -> tuple[str, ...]:
+    """The world kinds a scenario may name."""
+    from econav.firmware_sim.worldgen import KINDS
+
+    return KINDS
+
+
+def outcomes() -> tuple[str, ...]:
+    """The outcomes a run can end with: the controller's statuses, or NO_CONTROLLER_SUMMARY."""
+    from econav.controller.loop import Status
+
+    return (*(s.value for s in Status), NO_CONTROLLER_SUMMARY)
+
+
+def driver_counters() -> tuple[str, ...]:
+    """The motor driver's counters of rejected wheel commands (``min_rejected`` keys)."""
+    from econav.protocol.codec import CommandVerdict
+
+    return tuple(v.value for v in CommandVerdict if v is not CommandVerdict.ACCEPTED)
+
+
+def _check_interval(value: tuple[float, float] | None, name: str) -> None:
+    """A (t0, t1) pair [s] with 0 <= t0 < t1, both finite (None passes)."""
+    if value is None:
+        return
+    t0, t1 = value
+    check_range(t0, f"{name}[0]", 0)
+    check_range(t1, f"{name}[1]", 0)
+    if not t0 < t1:
+        raise ValueError(f"{name}: must be [t0, t1] with t0 < t1, got {list(value)}")
 
 
 @dataclass(frozen=True)
@@ -40,6 +75,18 @@ class ScenarioFaults:
     the rover moved)."""
     zenoh: bool = True
     """False: no telemetry side at all (the controller runs with --no-telemetry)."""
+
+    def __post_init__(self) -> None:
+        for name in ("drop", "corrupt"):
+            check_range(getattr(self, name), name, 0, 1)
+        for name in ("delay_ms", "compass_noise_scale", "kill_controller_at"):
+            check_range(getattr(self, name), name, 0)
+        if self.delay_bursts is not None:
+            every, length = self.delay_bursts
+            check_range(every, "delay_bursts[0]", 0, lo_open=True)
+            check_range(length, "delay_bursts[1]", 0, every)
+        _check_interval(self.gps_outage, "gps_outage")
+        _check_interval(self.driver_outage, "driver_outage")
 
 
 @dataclass(frozen=True)
@@ -72,11 +119,34 @@ class Expect:
     watchdog_within_s: float | None = None
     """After the last command on the bus, the driver reports FaultWatchdog within this [s of sim time]."""
 
+    def __post_init__(self) -> None:
+        if isinstance(self.outcome, list):
+            if not self.outcome:
+                raise ValueError("outcome: must name at least one outcome, got []")
+            for o in self.outcome:
+                check_choice(o, "outcome", outcomes())
+        elif self.outcome is not None:
+            check_choice(self.outcome, "outcome", outcomes())
+        check_range(self.max_energy_ratio, "max_energy_ratio", 0, lo_open=True)
+        for name in ("max_wheel_speed", "max_commanded_speed", "max_command_latency_p99_ms", "max_overruns",
+                     "stop_within_s", "watchdog_within_s"):  # fmt: skip
+            check_range(getattr(self, name), name, 0)
+        for k, least in self.min_rejected.items():
+            check_choice(k, "min_rejected", driver_counters())
+            check_range(least, f"min_rejected.{k}", 0)
+        for reason in self.stops:
+            if not reason.strip():
+                raise ValueError(f"stops: must be the stop reasons the controller reports, got {reason!r}")
+
 
 @dataclass(frozen=True)
 class Scenario:
+    """One SIL drive: the top-level settings of a scenario file, its faults and expectations."""
+
     name: str = "demo"
+    """Names the run folder (runs/sil-<name>-<time>); a file's name without .toml by default."""
     world: str = "desert"
+    """World kind: one of :func:`worlds`."""
     world_seed: int | None = None
     policy: str | None = None
     """ONNX policy file (default: policies/<world>.onnx)."""
@@ -85,11 +155,23 @@ class Scenario:
     max_seconds: float = 120.0
     """Wall-time limit of the drive [s]."""
     noise_seed: int = 0
+    """Seed of the sensor noise and the hub's fault draws."""
     lockstep_timeout_s: float = 0.5
     """Lockstep: the sim freewheels a cycle after this long without a command [s] (generous, so a
     busy machine never changes the traffic)."""
     faults: ScenarioFaults = field(default_factory=ScenarioFaults)
     expect: Expect = field(default_factory=Expect)
+
+    def __post_init__(self) -> None:
+        if not self.name.strip() or "/" in self.name or "\\" in self.name:
+            raise ValueError(f"name: must be a plain name (it names the run folder), got {self.name!r}")
+        check_choice(self.world, "world", worlds())
+        check_seed(self.world_seed, "world_seed")
+        check_seed(self.noise_seed, "noise_seed")
+        if self.policy is not None and not self.policy.strip():
+            raise ValueError("policy: must be an ONNX policy file, got ''")
+        check_range(self.max_seconds, "max_seconds", 0, lo_open=True)
+        check_range(self.lockstep_timeout_s, "lockstep_timeout_s", 0, lo_open=True)
 
     @property
     def policy_path(self) -> Path:
@@ -98,16 +180,12 @@ class Scenario:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML: top-level Scenario fields, [faults] and [expect] tables;
-    ScenarioError naming the file, the table and the setting at fault."""
-    raw = read_toml(path, ScenarioError)
-    parts: dict[str, Any] = {}
-    for name, cls in (("faults", ScenarioFaults), ("expect", Expect)):
-        table = raw.pop(name, {})
-        if not isinstance(table, dict):
-            raise ScenarioError(f"{path}: [{name}] must be a table, got {table!r}")
-        for k in ("gps_outage", "delay_bursts", "driver_outage"):
-            if isinstance(table.get(k), list):
-                table[k] = tuple(table[k])
-        parts[name] = from_table(cls, table, f"{path} [{name}]", ScenarioError)
+    ScenarioError naming the file, the table and the setting at fault. A scenario names its
+    world: a file without ``world`` (an empty one too) is refused, not driven on the defaults."""
+    raw: dict[str, Any] = read_toml(path, ScenarioError)
+    if not raw:
+        raise ScenarioError(f'{path}: an empty scenario: it names no world (e.g. world = "desert")')
+    if "world" not in raw:
+        raise ScenarioError(f"{path} world: missing; a scenario names its world ({', '.join(worlds())})")
     raw.setdefault("name", Path(path).stem)
-    return from_table(Scenario, {**raw, **parts}, str(path), ScenarioError)
+    return from_table(Scenario, raw, str(path), ScenarioError)

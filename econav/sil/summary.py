@@ -13,7 +13,7 @@ import numpy as np
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.checks import check
 from econav.sil.records import POSITION, WHEELS, columns, read_json, read_truth
-from econav.sil.scenario import Scenario
+from econav.sil.scenario import NO_CONTROLLER_SUMMARY, Scenario
 
 if TYPE_CHECKING:
     from econav.sil.recorder import Recorder
@@ -42,7 +42,7 @@ def summarise(
     true_energy = path_energy(points) if len(points) > 1 else 0.0
     length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
     wheels = np.abs(columns(truth, WHEELS))
-    goal_dist = math.dist(points[-1, :2], world.goal) if len(points) else float("nan")
+    goal_dist = math.dist(points[-1, :2], world.goal) if len(points) else None
     summary: dict[str, Any] = {
         "scenario": scn.name,
         "world": scn.world,
@@ -50,7 +50,7 @@ def summarise(
         "mode": "realtime" if scn.realtime else "lockstep",
         "interrupted": interrupted,
         "controller_killed": controller_killed,
-        "outcome": ctl.get("status", "unknown (no controller summary)"),
+        "outcome": ctl.get("status", NO_CONTROLLER_SUMMARY),
         "reason": ctl.get("reason"),
         "true_goal_distance_m": goal_dist,
         "energy_true_u": true_energy,
@@ -84,9 +84,21 @@ def summarise(
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
     if recorder is not None and len(truth):
         summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
+    summary = json_values(summary)  # the processes' own figures included: summary.json is strict JSON
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def json_values(x: Any) -> Any:
+    """``x`` (dicts, lists, numbers) with every NaN or infinity as None (a figure nothing measured)."""
+    if isinstance(x, dict):
+        return {k: json_values(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_values(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def estimator_errors(

@@ -24,8 +24,11 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
-from econav.training.env import check_overrides
+from econav.firmware_sim.worldgen import KINDS
+from econav.tomlfile import SCHEMA, check_choice, check_range, check_seed
+from econav.training.env import EnvConfig, check_overrides
 from econav.training.networks import make_network
+from econav.training.reward import RewardConfig
 
 ALGOS: dict[str, dict[str, bool]] = {
     "dqn": {"double": False, "dueling": False, "attention": False, "prioritized": False},
@@ -35,6 +38,13 @@ ALGOS: dict[str, dict[str, bool]] = {
     "per-dueling": {"double": True, "dueling": True, "attention": False, "prioritized": True},
     "ad-dueling": {"double": True, "dueling": True, "attention": True, "prioritized": True},
 }
+
+MAX_STEPS = 10**9
+"""Most environment steps of a run (10^9 decisions: three years of driving)."""
+MAX_BUFFER = 10**7
+"""Largest replay buffer [transitions]: its arrays are allocated up front (~1 GB at 10^7)."""
+MAX_WIDTH = 4096
+"""Widest hidden layer or attention dimension."""
 
 
 @dataclass(frozen=True)
@@ -100,34 +110,47 @@ class DQNConfig:
     the best model the same way."""
     eval_episodes: int = 20
     """Episodes per greedy evaluation."""
-    env: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, Any] = field(default_factory=dict, metadata={SCHEMA: EnvConfig})
     """Overrides of :class:`econav.training.env.EnvConfig` fields."""
-    reward: dict[str, Any] = field(default_factory=dict)
+    reward: dict[str, Any] = field(default_factory=dict, metadata={SCHEMA: RewardConfig})
     """Overrides of :class:`econav.training.reward.RewardConfig` fields (default: the paper's)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
-            raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+            raise ValueError(f"algo: unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        check_choice(self.world, "world", KINDS)
+        check_seed(self.world_seed, "world_seed")
+        check_seed(self.seed, "seed")
+        check_range(self.total_steps, "total_steps", 1, MAX_STEPS)
+        check_range(self.buffer_size, "buffer_size", 1, MAX_BUFFER)
         for name in (
-            "total_steps",
             "batch_size",
-            "buffer_size",
             "train_freq",
             "target_update",
             "checkpoint_every",
             "n_step",
             "eval_episodes",
         ):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0 (0 = no evaluation), got {self.eval_every}")
+            check_range(getattr(self, name), name, 1)
+        for name in ("hidden", "d_attn", "heads"):
+            check_range(getattr(self, name), name, 1, MAX_WIDTH)
+        check_range(self.learning_starts, "learning_starts", 0)
+        check_range(self.eval_every, "eval_every", 0)  # 0 = no evaluation
         if self.eval_every and self.world_seed is not None:
-            raise ValueError("eval_every evaluates on the kind's default world; it needs world_seed None")
-        if not self.reward_scale > 0:
-            raise ValueError(f"reward_scale must be > 0, got {self.reward_scale}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+            raise ValueError("eval_every: evaluates on the kind's default world; it needs world_seed unset")
+        check_range(self.lr, "lr", 0, 1, lo_open=True)
+        check_range(self.gamma, "gamma", 0, 1, lo_open=True)
+        for name in ("eps_start", "eps_end", "eps_fraction", "per_beta0"):
+            check_range(getattr(self, name), name, 0, 1)
+        check_range(self.per_alpha, "per_alpha", 0)
+        for name in ("per_eps", "reward_scale", "max_grad_norm"):
+            check_range(getattr(self, name), name, 0, lo_open=True)
+        if self.switches["attention"]:  # the input attention splits d_attn, the branch one hidden
+            for name in ("d_attn", "hidden"):
+                if getattr(self, name) % self.heads:
+                    raise ValueError(
+                        f"{name}: must be a multiple of heads ({self.heads}), got {getattr(self, name)}"
+                    )
         check_overrides(self.env, self.reward)
 
     @property

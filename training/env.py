@@ -69,6 +69,7 @@ from econav.firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
 from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import drivable_mask, make_world
 from econav.protocol.timing import DECISION_HZ, GPS_HZ, PHYSICS_STEPS_PER_DECISION
+from econav.tomlfile import check_choice, check_range
 from econav.training.reward import RewardConfig, reward_terms
 
 SETTLE_STEPS = 48
@@ -116,23 +117,41 @@ class EnvConfig:
         return replace(self, random_start_prob=0.0, route_start_prob=0.0)
 
     def __post_init__(self) -> None:
-        if self.route_start_route not in ("min_energy", "shaping"):
-            raise ValueError(
-                f"route_start_route must be 'min_energy' or 'shaping', got {self.route_start_route!r}"
-            )
+        check_range(self.t_max, "t_max", 1)
+        check_range(self.goal_radius, "goal_radius", 0, lo_open=True)
+        for name in ("start_jitter_m", "start_jitter_yaw", "edge_margin"):
+            check_range(getattr(self, name), name, 0)
+        check_range(self.tip_up_z, "tip_up_z", -1, 1)
+        check_choice(self.route_start_route, "route_start_route", ("min_energy", "shaping"))
         for name in ("random_start_prob", "route_start_prob"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+            check_range(getattr(self, name), name, 0, 1)
         if self.random_start_prob + self.route_start_prob > 1.0:
-            raise ValueError("random_start_prob + route_start_prob must be <= 1")
+            total = self.random_start_prob + self.route_start_prob
+            raise ValueError(
+                f"random_start_prob: random_start_prob + route_start_prob must be <= 1, got {total:g}"
+            )
 
 
 def check_overrides(env: dict[str, Any], reward: dict[str, Any]) -> None:
-    """Refuse override dicts that name fields EnvConfig or RewardConfig do not have."""
+    """Refuse override dicts that name fields EnvConfig or RewardConfig do not have, or values
+    they refuse ("env: ..." or "reward: ..."), or a route start the reward cannot lead."""
     for what, given, cls in (("env", env, EnvConfig), ("reward", reward, RewardConfig)):
         unknown = set(given) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown {what} settings: {', '.join(sorted(unknown))}")
+    try:
+        env_cfg = EnvConfig(**env)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"env: {e}") from None
+    try:
+        reward_cfg = RewardConfig(**reward)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"reward: {e}") from None
+    oracle_shaping = reward_cfg.progress_weight and reward_cfg.progress_potential == "oracle"
+    if env_cfg.route_start_prob and env_cfg.route_start_route == "shaping" and not oracle_shaping:
+        raise ValueError(
+            'env: route_start_route "shaping" needs reward progress_potential "oracle" and a progress_weight'
+        )
 
 
 class EconavEnv(gym.Env[NDArray[np.float32], int]):

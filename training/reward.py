@@ -40,6 +40,7 @@ from econav.controller.actions import V_MAX
 from econav.controller.energy import ETA_US
 from econav.firmware_sim.rover import PIONEER_3AT
 from econav.protocol.timing import DECISION_DT
+from econav.tomlfile import check_choice, check_range
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,19 @@ class RewardConfig:
     falling linearly to 0 at oracle_clearance_m."""
     shaping_gamma: float = 1.0
     """gamma of the shaping term F = gamma * Phi(s') - Phi(s); set it to the agent's discount."""
+
+    def __post_init__(self) -> None:
+        for name in ("energy_ref", "far_scale"):
+            check_range(getattr(self, name), name, 0, lo_open=True)
+        check_range(self.shaping_gamma, "shaping_gamma", 0, 1, lo_open=True)
+        check_range(self.theta_o, "theta_o", 0, 1)
+        for name in ("lambda_e", "lambda_p", "lambda_t", "lambda_o", "k", "d_alpha", "progress_weight",
+                     "oracle_length_cost", "oracle_clearance_m", "oracle_clearance_cost"):  # fmt: skip
+            check_range(getattr(self, name), name, 0)
+        for name in ("goal", "collision", "m", "abrupt", "smooth"):
+            check_range(getattr(self, name), name)
+        check_choice(self.path_penalty, "path_penalty", ("per_step", "increment"))
+        check_choice(self.progress_potential, "progress_potential", ("distance", "oracle"))
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)

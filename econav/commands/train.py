@@ -22,20 +22,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+FLAGS = {"algo": "--algo", "world": "--world", "seed": "--seed", "total_steps": "--steps"}
+"""DQNConfig field -> the flag that sets it."""
+
+
 def run(args: argparse.Namespace) -> int:
     import json
 
+    from econav.errors import CommandError
     from econav.tomlfile import from_table, read_toml
     from econav.training.agent import DQNConfig
     from econav.training.dqn import train
 
+    flags: dict[str, Any] = {"algo": args.algo, "world": args.world, "seed": args.seed}
+    if args.steps is not None:
+        flags["total_steps"] = args.steps
+    try:
+        DQNConfig(**flags)  # the flags alone, so that a refusal names the flag; then the file
+    except ValueError as e:
+        field, _, problem = str(e).partition(":")
+        raise CommandError(f"{FLAGS.get(field, field)}:{problem}") from None
     values: dict[str, Any] = {}
     if args.config:
         values = read_toml(args.config, label="--config")
-    values.update({"algo": args.algo, "world": args.world, "seed": args.seed})
-    if args.steps is not None:
-        values["total_steps"] = args.steps
-    cfg = from_table(DQNConfig, values, f"--config {args.config}" if args.config else "train")
+        # the file's own values (those the flags override included) with the flags' algorithm
+        from_table(DQNConfig, {**values, "algo": args.algo}, f"--config {args.config}")
+    cfg = from_table(DQNConfig, {**values, **flags}, f"--config {args.config}" if args.config else "train")
     summary = train(cfg, args.out, progress=not args.no_progress)
-    print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2, allow_nan=False))
     return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
@@ -36,7 +37,8 @@ class EvalResult:
     """energy_mean / oracle_min_energy."""
 
     def to_dict(self) -> dict[str, object]:
-        return asdict(self)
+        """The figures as JSON values: a mean over no successful episode (NaN) is None."""
+        return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in asdict(self).items()}
 
 
 def evaluate(

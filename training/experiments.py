@@ -42,8 +42,9 @@ from typing import Any
 import numpy as np
 
 from econav.errors import ExperimentError
-from econav.tomlfile import read_toml
-from econav.training.agent import ALGOS
+from econav.firmware_sim.worldgen import KINDS
+from econav.tomlfile import check_range, check_seed, from_table, read_toml
+from econav.training.agent import ALGOS, MAX_STEPS
 from econav.training.dqn import METRICS
 
 ALL_ALGOS = (*ALGOS, "ppo")
@@ -51,15 +52,49 @@ ALL_ALGOS = (*ALGOS, "ppo")
 
 @dataclass(frozen=True)
 class Experiment:
+    """A grid of cells (world x algorithm x seed) and the settings its cells share."""
+
     name: str
+    """Names the results folder: results/<name>/."""
     algos: tuple[str, ...]
+    """Algorithms, each one of ALL_ALGOS."""
     worlds: tuple[str, ...]
+    """World kinds."""
     seeds: tuple[int, ...]
+    """Training seeds, each in [0, 2**32)."""
     steps: int
+    """Env steps per cell."""
     eval_episodes: int
+    """Greedy evaluation episodes per cell."""
     config: dict[str, Any] = field(default_factory=dict)
+    """DQNConfig fields of every cell (its ``file`` already read)."""
     world_config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per world: DQNConfig fields over ``config`` (tables merged key by key)."""
     root: Path = Path("results")
+
+    def __post_init__(self) -> None:
+        if self.name.strip() in ("", ".", "..") or "/" in self.name or "\\" in self.name:
+            raise ValueError(f"name: must be a plain folder name (results/<name>/), got {self.name!r}")
+        for what, given, allowed in (("algos", self.algos, ALL_ALGOS), ("worlds", self.worlds, KINDS)):
+            if not given:
+                raise ValueError(f"{what}: must name at least one, got []")
+            bad = [x for x in given if x not in allowed]
+            if bad:
+                raise ValueError(f"{what}: unknown {what} {bad}; choose from {', '.join(allowed)}")
+        if not self.seeds:
+            raise ValueError("seeds: must name at least one, got []")
+        for s in self.seeds:
+            check_seed(s, "seeds")
+        lists: dict[str, tuple[object, ...]] = {
+            "algos": self.algos,
+            "worlds": self.worlds,
+            "seeds": self.seeds,
+        }
+        for what, items in lists.items():
+            if len(set(items)) < len(items):
+                raise ValueError(f"{what}: each at most once, got {list(items)}")
+        check_range(self.steps, "steps", 1, MAX_STEPS)
+        check_range(self.eval_episodes, "eval_episodes", 1)
 
     @property
     def out(self) -> Path:
@@ -82,19 +117,28 @@ class Experiment:
     def cell_config(self, world: str) -> dict[str, Any]:
         merged = {**self.config}
         for k, v in self.world_config.get(world, {}).items():
-            merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+            under = merged.get(k, {})
+            merged[k] = {**under, **v} if isinstance(v, dict) and isinstance(under, dict) else v
         return merged
 
 
-def _load_config_table(table: dict[str, Any], base: Path) -> dict[str, Any]:
+GRID_KEYS = ("algo", "seed", "total_steps")
+"""DQNConfig fields each cell takes from the grid (algos, seeds, steps; the world from worlds):
+an experiment's [config] tables may not set them."""
+
+
+def _load_config_table(table: dict[str, Any], base: Path, where: str) -> dict[str, Any]:
+    """A [config] table with its ``file`` read and merged under it."""
     table = dict(table)
+    for k in GRID_KEYS:
+        if k in table:
+            raise ExperimentError(f"{where} {k}: set by the grid (algos, seeds, steps), not by [config]")
     out: dict[str, Any] = {}
     if "file" in table:
-        path = (
-            (base / table.pop("file")).resolve()
-            if not Path(table["file"]).is_absolute()
-            else Path(table.pop("file"))
-        )
+        name = table.pop("file")
+        if not isinstance(name, str):
+            raise ExperimentError(f"{where} file: must be a string (a TOML file), got {name!r}")
+        path = Path(name) if Path(name).is_absolute() else (base / name).resolve()
         out = read_toml(path, ExperimentError, label="config file")
     for k, v in table.items():
         out[k] = {**out.get(k, {}), **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
@@ -102,7 +146,11 @@ def _load_config_table(table: dict[str, Any], base: Path) -> dict[str, Any]:
 
 
 def load_experiment(path: str | Path, root: str | Path = "results", base: str | Path = ".") -> Experiment:
-    """Read and check an experiment file (paths in it are relative to ``base``)."""
+    """Read and check an experiment file (paths in it are relative to ``base``): its settings, and
+    every cell's DQNConfig (PPO cells take its env, reward and gamma); ExperimentError naming the
+    file, the table and the setting at fault."""
+    from econav.training.agent import DQNConfig
+
     raw = read_toml(path, ExperimentError)
     known = {"name", "algos", "worlds", "seeds", "steps", "eval_episodes", "config"}
     unknown = set(raw) - known
@@ -111,28 +159,45 @@ def load_experiment(path: str | Path, root: str | Path = "results", base: str | 
     missing = {"algos", "worlds", "seeds", "steps"} - set(raw)
     if missing:
         raise ExperimentError(f"{path}: missing settings: {', '.join(sorted(missing))}")
-    bad = [a for a in raw["algos"] if a not in ALL_ALGOS]
-    if bad:
-        raise ExperimentError(f"{path}: unknown algos {bad}; choose from {', '.join(ALL_ALGOS)}")
-    bad = [w for w in raw["worlds"] if w not in ("desert", "forest", "rocky")]
-    if bad:
-        raise ExperimentError(f"{path}: unknown worlds {bad}")
-    if not (isinstance(raw["steps"], int) and raw["steps"] > 0):
-        raise ExperimentError(f"{path}: steps must be a positive integer")
-    cfg = dict(raw.get("config", {}))
+    cfg = raw.pop("config", {})
+    if not isinstance(cfg, dict):
+        raise ExperimentError(f"{path} config: must be a table ([config]), got {cfg!r}")
+    cfg = dict(cfg)
     per_world = cfg.pop("world", {})
+    if not (isinstance(per_world, dict) and all(isinstance(t, dict) for t in per_world.values())):
+        raise ExperimentError(
+            f"{path} [config] world: must hold per-world tables ([config.world.<world>]), got {per_world!r}"
+        )
+    bad = sorted(set(per_world) - set(KINDS))
+    if bad:
+        raise ExperimentError(f"{path} [config.world]: unknown worlds {bad}; choose from {', '.join(KINDS)}")
     base = Path(base)
-    return Experiment(
-        name=str(raw.get("name", Path(path).stem)),
-        algos=tuple(raw["algos"]),
-        worlds=tuple(raw["worlds"]),
-        seeds=tuple(int(s) for s in raw["seeds"]),
-        steps=int(raw["steps"]),
-        eval_episodes=int(raw.get("eval_episodes", 20)),
-        config=_load_config_table(cfg, base),
-        world_config={w: _load_config_table(t, base) for w, t in per_world.items()},
-        root=Path(root),
-    )
+    values = {
+        "name": Path(path).stem,
+        "eval_episodes": 20,
+        **raw,
+        "config": _load_config_table(cfg, base, f"{path} [config]"),
+        "world_config": {
+            w: _load_config_table(t, base, f"{path} [config.world.{w}]") for w, t in per_world.items()
+        },
+        "root": Path(root),
+    }
+    exp = from_table(Experiment, values, str(path), ExperimentError)
+    dqn_algos = [a for a in exp.algos if a in ALGOS] or ["dqn"]
+    for w in exp.worlds:
+        tables = ["config", *(["config.world." + w] if w in per_world else [])]
+        files = [t["file"] for t in (cfg, per_world.get(w, {})) if "file" in t]
+        where = f"{path} [{' + '.join(tables)}]" + (f" (with {', '.join(files)})" if files else "")
+        for a in dqn_algos:
+            cell = {
+                **exp.cell_config(w),
+                "algo": a,
+                "world": w,
+                "seed": exp.seeds[0],
+                "total_steps": exp.steps,
+            }
+            from_table(DQNConfig, cell, where, ExperimentError)
+    return exp
 
 
 def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any]:
@@ -181,7 +246,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
         **result.to_dict(),
     }
     report["path"] = path
-    done.write_text(json.dumps(report, indent=2))
+    done.write_text(json.dumps(_no_nan(report), indent=2, allow_nan=False))
     return report
 
 
@@ -239,7 +304,8 @@ def run_experiment(
 
 
 def _cell_line(w: str, a: str, s: int, r: dict[str, Any]) -> str:
-    return (f"  {w:<7} {a:<13} seed {s}: success {r['success_rate']:.0%}, energy {r['energy_mean']:.2f} u, "
+    energy = "-" if r["energy_mean"] is None else f"{r['energy_mean']:.2f}"
+    return (f"  {w:<7} {a:<13} seed {s}: success {r['success_rate']:.0%}, energy {energy} u, "
             f"{r['train']['wall_s'] / 60:.1f} min")  # fmt: skip
 
 
@@ -334,7 +400,8 @@ def report(exp: Experiment) -> dict[str, Any]:
 
 
 def _no_nan(x: Any) -> Any:
-    """``x`` with every NaN (a mean over no successful episode) as None: tables.json is strict JSON."""
+    """``x`` with every NaN (a mean over no successful episode) as None: tables.json and eval.json
+    are strict JSON."""
     if isinstance(x, dict):
         return {k: _no_nan(v) for k, v in x.items()}
     if isinstance(x, list):

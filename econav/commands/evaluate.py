@@ -6,6 +6,9 @@ import argparse
 
 HELP = "evaluate a trained policy (checkpoint) on a world: success, collisions, energy vs the oracle"
 
+MAX_EPISODES = 1_000_000
+"""Most episodes one evaluation runs (a day of compute at ~0.1 s each)."""
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
@@ -26,13 +29,14 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from econav.errors import CommandError
+    from econav.tomlfile import check_range, check_seed
     from econav.training.agent import greedy_action
     from econav.training.checkpoint import policy_from_checkpoint
     from econav.training.env import EnvConfig
     from econav.training.evaluate import evaluate
 
-    if args.episodes < 1:
-        raise CommandError(f"--episodes must be >= 1, got {args.episodes}")
+    check_range(args.episodes, "--episodes", 1, MAX_EPISODES, error=CommandError)
+    check_seed(args.seed, "--seed", error=CommandError)
     if args.policy.endswith(".onnx"):
         from econav.controller.policy import OnnxPolicy
         from econav.errors import PolicyError
@@ -58,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         env,  # evaluate() starts at the default start
     )
     if args.json:
-        print(json.dumps(result.to_dict(), indent=2))
+        print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
         return 0
     r = result
     print(f"{args.policy} ({label}) on {r.world}, {r.episodes} episodes")

@@ -6,6 +6,9 @@ import argparse
 
 HELP = "run a grid of algorithms x worlds x seeds (skipping finished cells) and write tables and figures"
 
+MAX_JOBS = 256
+"""Most local processes at once (each trains one cell)."""
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", metavar="EXPERIMENT.toml", help="e.g. configs/experiments/smoke.toml")
@@ -21,10 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from econav.errors import CommandError
+    from econav.tomlfile import check_range
     from econav.training.experiments import load_experiment, report, run_experiment
 
-    if args.jobs < 1:
-        raise CommandError(f"--jobs must be >= 1, got {args.jobs}")
+    check_range(args.jobs, "--jobs", 1, MAX_JOBS, error=CommandError)
     exp = load_experiment(args.config, root=args.results)
     only = exp.only(args.worlds, args.algos)
     if args.report_only:

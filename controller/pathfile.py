@@ -17,11 +17,13 @@ COLUMNS = ("x", "y", "z")
 def read_path_csv(path: str | Path) -> NDArray[np.float64]:
     """Read an (N, 3) path of x, y, z [m] from a CSV file with a header row.
 
-    Extra columns are ignored; column names are matched case-insensitively.
+    Extra columns are ignored; column names are matched case-insensitively; every row has as
+    many fields as the header.
 
     Raises:
         PathFileError: the file cannot be read, a column is missing, a value is not a finite
-            number, a row is short, or there are fewer than two points.
+            number, a row has more or fewer fields than the header, or there are fewer than two
+            points.
     """
     p = Path(path)
     try:
@@ -46,7 +48,7 @@ def read_path_csv(path: str | Path) -> NDArray[np.float64]:
         line = reader.line_num
         if not row or all(not cell.strip() for cell in row):
             continue
-        if len(row) <= max(idx):
+        if len(row) != len(names):
             raise PathFileError(f"{p}: line {line}: expected {len(names)} columns, found {len(row)}")
         values = []
         for c, i in zip(COLUMNS, idx, strict=True):

@@ -100,7 +100,10 @@ def test_energy_accepts_a_byte_order_mark(tmp_path, capsys):
         (["terrain", "--world", "desert", "--png", "out.txt"], "must end in .png"),
         (["terrain", "--world", "desert", "--png", "{file}/x.png"], "error: "),
         (["oracle", "--world", "desert", "--csv", "{file}/p"], "Not a directory"),
-        (["terrain", "--world", "desert", "--seed", "-3"], "seed must be >= 0"),
+        (
+            ["terrain", "--world", "desert", "--seed", "-3"],
+            "--seed: must be an integer in [0, 2**32), got -3",
+        ),
     ],
 )
 def test_bad_output_paths_and_seeds_exit_2(tmp_path, argv, message, capsys):

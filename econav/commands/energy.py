@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
 
     from econav.controller.energy import EcemParams, segment_energies
     from econav.controller.pathfile import read_path_csv
-    from econav.errors import CommandError
+    from econav.errors import CommandError, PathFileError
 
     for flag in ("eta_us", "eta_ds", "base_per_m"):
         v = getattr(args, flag)
@@ -41,7 +41,18 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f"--{flag.replace('_', '-')} must be a finite number >= 0, got {v}")
     params = EcemParams(args.eta_us, args.eta_ds, args.base_per_m, args.steep_descent)
     points = read_path_csv(args.path)
-    seg = segment_energies(points, params)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, not warned about
+        seg = segment_energies(points, params)
+        totals = np.array([seg.total_energy, seg.total_length])
+    finite = np.isfinite(seg.length) & np.isfinite(seg.energy)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        raise PathFileError(
+            f"{args.path}: segment {i} (points {i + 1} to {i + 2}): its length or energy overflows "
+            "a float (coordinates or rates too large)"
+        )
+    if not np.isfinite(totals).all():
+        raise PathFileError(f"{args.path}: the path's total length or energy overflows a float")
     slope_deg = np.degrees(seg.slope)
     report = {
         "path": args.path,
@@ -68,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         },
     }
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(report, indent=2, allow_nan=False))
         return 0
     e, s = report["segment_energy_u"], report["segment_slope_deg"]
     print(f"path           {args.path} ({report['points']} points, {report['segments']} segments)")

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             draw_world(world, args.png, overlays, f"{world.kind} (seed {world.seed}): oracle")
         )
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(report, indent=2, allow_nan=False))
         return 0
     print(f"world {world.kind} seed {world.seed}: start {world.start} -> goal {world.goal}")
     for name, r in routes.items():

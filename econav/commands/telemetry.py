@@ -54,6 +54,10 @@ def run(args: argparse.Namespace) -> int:
 
     from econav.controller.telemetry import subscribe
     from econav.errors import CommandError
+    from econav.tomlfile import check_range
+
+    check_range(args.seconds, "--seconds", 0, lo_open=True, error=CommandError)
+    check_range(args.every, "--every", 0, 3600, lo_open=True, error=CommandError)
 
     latest: dict[str, object] = {}
     lock = threading.Lock()

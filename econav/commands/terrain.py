@@ -36,7 +36,9 @@ def png_path(text: str | None) -> str | None:
 def load_world(args: argparse.Namespace) -> World:
     from econav.errors import CommandError
     from econav.firmware_sim.worldgen import make_world
+    from econav.tomlfile import check_seed
 
+    check_seed(args.seed, "--seed", error=CommandError)
     try:
         return make_world(args.world, args.seed)
     except ValueError as e:
@@ -54,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.png:
         report["png"] = str(draw_world(world, args.png))
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(report, indent=2, allow_nan=False))
         return 0
     print(f"world {world.kind} seed {world.seed}: {world.size[0]:.0f} m x {world.size[1]:.0f} m")
     print(f"  start {world.start}  goal {world.goal}  ({stats['start_goal_m']:.2f} m apart)")

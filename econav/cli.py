@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "econav.commands.evaluate",
     "export": "econav.commands.export",
     "validate": "econav.commands.validate",
+    "keygen": "econav.commands.keygen",
     "run": "econav.commands.run",
     "demo": "econav.commands.demo",
     "sil": "econav.commands.sil",

@@ -6,9 +6,12 @@ Checks, each reported with its own name and message:
 2. ``checker``    ``onnx.checker`` (full check) passes;
 3. ``opset``      the default domain's opset is :data:`econav.controller.policy.OPSET`, no other domain;
 4. ``ops``        every operator is one onnxruntime's CPU provider runs (a CPU session opens);
-5. ``metadata``   the ``econav.*`` fields parse and match this econav (state layout, action
-                  table, control period) and the content hash matches the graph;
-6. ``signature``  input ``state`` float32 [N, 8], output ``q_values`` float32 [N, 6];
+5. ``metadata``   the schema is this econav's; the content hash matches the graph and every
+                  ``econav.*`` field (a field changed, added or removed after export is named);
+                  the fields parse and match this econav (state layout, action table, control
+                  period);
+6. ``signature``  input ``state`` float32 [N, 8], output ``q_values`` float32 [N, 6]; with a
+                  trusted key, an Ed25519 signature of the content hash by that key;
 
 and with a checkpoint:
 
@@ -32,7 +35,7 @@ from typing import Any, Final
 import numpy as np
 import onnx
 
-from econav.controller.policy import OPSET, OnnxPolicy
+from econav.controller.policy import FIELDS, OPSET, OnnxPolicy
 from econav.controller.state import OBS_SIZE
 from econav.errors import PolicyError
 
@@ -80,8 +83,13 @@ def validate(
     episodes: int = 2,
     seed: int = 0,
     latency_runs: int = 2_000,
+    trusted_key: str | Path | bytes | None = None,
 ) -> ValidationReport:
-    """Run the checks of the module docstring; stops at the first failure that makes the rest moot."""
+    """Run the checks of the module docstring; stops at the first failure that makes the rest moot.
+
+    ``trusted_key`` (an Ed25519 public key's PEM file or PEM bytes) makes a file unsigned or
+    signed by another key fail the ``signature`` check.
+    """
     report = ValidationReport(str(path))
     try:
         data = Path(path).read_bytes()
@@ -109,19 +117,26 @@ def validate(
         report.add("opset", True, f"default domain, opset {OPSET}")
     ops = sorted({n.op_type for n in model.graph.node})
     try:
-        policy = OnnxPolicy(path)
+        policy = OnnxPolicy(path, trusted_key=trusted_key)
     except PolicyError as e:
         report.add(e.check, False, str(e))
         return report
     report.add("ops", True, f"onnxruntime CPU runs all of {', '.join(ops)}")
     meta = policy.metadata
+    signed = ""
+    if meta.signer and policy.verified_signer is None:
+        signed = f"; signed by {meta.signer[:19]}..., not checked (no trusted key)"
     report.add(
         "metadata",
         True,
         f"schema {meta.schema}, world {meta.world.kind} (seed {meta.world.seed}), goal {meta.world.goal}, "
-        f"decision {meta.decision_period_s} s, econav {meta.version}, {meta.content_hash[:19]}...",
+        f"decision {meta.decision_period_s} s, econav {meta.version}, content hash (graph, header, "
+        f"{len(FIELDS)} fields) {meta.content_hash[:19]}...{signed}",
     )
-    report.add("signature", True, "state float32 [batch, 8] -> q_values float32 [batch, 6]")
+    io = "state float32 [batch, 8] -> q_values float32 [batch, 6]"
+    if policy.verified_signer is not None:
+        io += f"; Ed25519-signed by the trusted key {policy.verified_signer[:19]}..."
+    report.add("signature", True, io)
     if checkpoint is not None:
         _check_against_checkpoint(report, policy, checkpoint, states, episodes, seed)
     report.latency_us = onnx_latency_us(policy, latency_runs)

@@ -10,9 +10,17 @@ import torch
 from onnx import numpy_helper
 
 from econav.cli import main
-from econav.controller.policy import OnnxPolicy, graph_digest, parse_metadata
+from econav.controller.policy import (
+    FIELDS,
+    OnnxPolicy,
+    content_hash,
+    graph_digest,
+    manifest,
+    parse_metadata,
+    read_model,
+)
 from econav.errors import PolicyError
-from econav.export.onnx_export import attach_metadata, export_checkpoint, to_onnx_bytes
+from econav.export.onnx_export import attach_metadata, export_checkpoint, set_metadata_props, to_onnx_bytes
 from econav.export.validate import validate
 from econav.training.agent import DQNConfig
 from econav.training.dqn import train
@@ -35,11 +43,16 @@ def props(path):
     return {p.key: p.value for p in onnx.load(path).metadata_props}
 
 
-def rewrite(src, dst, edit):
-    """Copy a policy file with ``edit(model)`` applied, keeping its stored hash."""
+def rewrite(src, dst, edit, restamp=False):
+    """Copy a policy file with ``edit(model)`` applied, keeping its stored hash, or with
+    ``restamp`` hashing the edited fields again (as an exporter with other constants would)."""
     model = onnx.load(src)
     edit(model)
-    onnx.save(model, dst)
+    if restamp:
+        fields = {p.key: p.value for p in model.metadata_props if p.key[len("econav.") :] in FIELDS}
+        dst.write_bytes(set_metadata_props(model, fields))
+    else:
+        onnx.save(model, dst)
     return dst
 
 
@@ -120,7 +133,13 @@ def test_metadata_mismatch_names_the_field(trained, tmp_path, field, value, mess
             if p.key == "econav." + field:
                 p.value = json.dumps(value)
 
-    report = validate(rewrite(result.path, tmp_path / "m.onnx", edit))
+    edited = validate(rewrite(result.path, tmp_path / "e.onnx", edit))
+    assert not edited.ok and edited.checks[-1].name == "metadata"
+    if field == "schema":
+        assert message in edited.checks[-1].detail
+    else:
+        assert f"econav.{field} changed after export (hash mismatch)" in edited.checks[-1].detail
+    report = validate(rewrite(result.path, tmp_path / "m.onnx", edit, restamp=True))
     assert not report.ok and report.checks[-1].name == "metadata" and message in report.checks[-1].detail
 
 
@@ -133,7 +152,7 @@ def _scale_first_weight(model):
 def test_altered_weights_break_the_content_hash(trained, tmp_path):
     _, result = trained
     report = validate(rewrite(result.path, tmp_path / "w.onnx", _scale_first_weight))
-    assert not report.ok and "content_hash does not match the graph" in report.checks[-1].detail
+    assert not report.ok and "the graph (weights or nodes) changed after export" in report.checks[-1].detail
 
 
 def test_altered_weights_with_a_recomputed_hash_fail_against_the_checkpoint(trained, tmp_path):
@@ -185,12 +204,18 @@ def test_checkpoint_of_another_run_is_refused(trained, tmp_path):
     )
 
 
-def test_content_hash_is_of_the_graph_only(trained):
+def test_content_hash_is_of_the_graph_the_header_and_every_field(trained):
     _, result = trained
+    parts, props = read_model(result.path.read_bytes())
+    digests = manifest(parts, props)
+    assert set(digests) == {"graph", "header", *(f"econav.{n}" for n in FIELDS)}
+    assert json.loads(props["econav.digests"]) == digests
+    assert content_hash(digests) == OnnxPolicy(result.path).metadata.content_hash
     model = onnx.load(result.path)
-    assert graph_digest(result.path.read_bytes()) == OnnxPolicy(result.path).metadata.content_hash
-    model.doc_string = "edited description"  # outside the graph: same hash
-    assert graph_digest(model.SerializeToString()) == graph_digest(result.path.read_bytes())
+    model.doc_string = "edited description"  # outside the graph, inside the header
+    edited, _ = read_model(model.SerializeToString())
+    assert graph_digest(model.SerializeToString()) == edited.graph == parts.graph
+    assert edited.header != parts.header
     assert dataclasses.is_dataclass(result.metadata)
 
 
@@ -208,6 +233,25 @@ def test_cli_export_and_validate(trained, tmp_path, capsys):
     assert "no such checkpoint" in capsys.readouterr().err
     assert main(["export", str(ckpt), "--out", str(tmp_path / "x.bin")]) == 2
     assert "ends in .onnx" in capsys.readouterr().err
+
+
+def test_cli_export_signs_and_validate_checks_the_signer(trained, tmp_path, capsys):
+    ckpt, _ = trained
+    key, pub = tmp_path / "k.pem", tmp_path / "k.pub.pem"
+    assert main(["keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "signed.onnx"
+    assert main(["export", str(ckpt), "--out", str(out), "--sign-key", str(key)]) == 0
+    assert "signed by sha256:" in capsys.readouterr().out
+    assert main(["validate", str(out), "--trusted-key", str(pub), "--states", "100", "--episodes", "0"]) == 0
+    assert "Ed25519-signed by the trusted key" in capsys.readouterr().out
+    other = tmp_path / "o.pem"
+    assert main(["keygen", "--out", str(other)]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(out), "--trusted-key", str(tmp_path / "o.pub.pem")]) == 1
+    assert "FAIL signature" in capsys.readouterr().out
+    assert main(["export", str(ckpt), "--out", str(out), "--sign-key", str(pub)]) == 2
+    assert "not a PEM private key" in capsys.readouterr().err
 
 
 def test_a_best_network_of_a_run_with_training_aids_exports_and_validates(tmp_path):

@@ -10,6 +10,11 @@ HELP = "check an ONNX policy: graph, opset, metadata, and (with --checkpoint) ou
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("policy", metavar="POLICY.onnx")
     p.add_argument("--checkpoint", metavar="CKPT", help="compare with the checkpoint it was exported from")
+    p.add_argument(
+        "--trusted-key",
+        metavar="PUB.pem",
+        help="require an Ed25519 signature by this public key (PEM); unsigned or wrongly signed files fail",
+    )
     p.add_argument("--states", type=int, default=10_000, help="random states for the Q-value comparison")
     p.add_argument("--episodes", type=int, default=2, help="closed-loop episodes with both networks")
     p.add_argument("--seed", type=int, default=0)
@@ -26,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--states must be >= 1, got {args.states}")
     if args.episodes < 0:
         raise CommandError(f"--episodes must be >= 0, got {args.episodes}")
-    report = validate(args.policy, args.checkpoint, args.states, args.episodes, args.seed)
+    report = validate(
+        args.policy, args.checkpoint, args.states, args.episodes, args.seed, trusted_key=args.trusted_key
+    )
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
     else:

@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 HELP = "check an ONNX policy: graph, opset, metadata, and (with --checkpoint) outputs against torch"
+
+MAX_STATES = 1_000_000
+"""Most random states of the Q-value comparison (both networks' outputs are held in memory)."""
+MAX_EPISODES = 10_000
+"""Most closed-loop episodes."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,16 +32,19 @@ def run(args: argparse.Namespace) -> int:
 
     from econav.errors import CommandError
     from econav.export.validate import validate
+    from econav.tomlfile import check_range, check_seed
 
-    if args.states < 1:
-        raise CommandError(f"--states must be >= 1, got {args.states}")
-    if args.episodes < 0:
-        raise CommandError(f"--episodes must be >= 0, got {args.episodes}")
+    check_range(args.states, "--states", 1, MAX_STATES, error=CommandError)
+    check_range(args.episodes, "--episodes", 0, MAX_EPISODES, error=CommandError)
+    check_seed(args.seed, "--seed", error=CommandError)
+    for flag, path in (("POLICY.onnx", args.policy), ("--checkpoint", args.checkpoint)):
+        if path is not None and not Path(path).is_file():
+            raise CommandError(f"{flag} {path}: {'a directory' if Path(path).is_dir() else 'no such file'}")
     report = validate(
         args.policy, args.checkpoint, args.states, args.episodes, args.seed, trusted_key=args.trusted_key
     )
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
+        print(json.dumps(report.to_dict(), indent=2, allow_nan=False))
     else:
         for c in report.checks:
             print(f"{'ok  ' if c.ok else 'FAIL'} {c.name:<12} {c.detail}")

@@ -66,3 +66,44 @@ def client(port: int, channel: str = CHANNEL) -> can.BusABC:
     bus = hub_client(port, channel)
     time.sleep(2 * RAW_MODE_DELAY_S)  # the hub starts forwarding to a new client after this
     return bus
+
+
+@contextlib.contextmanager
+def hub_process(
+    tmp_path: Path, *extra: str, max_seconds: float = 120.0
+) -> Iterator[tuple[int, subprocess.Popen]]:
+    """As :func:`hub`, also yielding the ``econav bus`` process; its output is :func:`hub_output`."""
+    port = free_port()
+    args = ["bus", "--port", str(port), "--max-seconds", str(max_seconds), "--status-every", "0", *extra]
+    with process(args, tmp_path / f"bus-{port}.out") as proc:
+        wait_for_port(port, proc)
+        yield port, proc
+
+
+def hub_output(tmp_path: Path, port: int) -> str:
+    """What the hub on ``port`` started by :func:`hub` or :func:`hub_process` printed so far."""
+    return (tmp_path / f"bus-{port}.out").read_text()
+
+
+def rss_mib(pid: int) -> float:
+    """Resident memory of process ``pid`` (VmRSS in /proc/<pid>/status) [MiB]."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024  # kB
+    raise RuntimeError(f"no VmRSS for process {pid}")
+
+
+def raw_socket(port: int, channel: str | None = CHANNEL, rawmode: bool = True) -> socket.socket:
+    """A bare TCP client of the hub, handshaken as far as asked (``channel`` None: only ``< hi >``)."""
+    from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
+
+    s = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+    assert s.recv(16) == b"< hi >"
+    if channel is not None:
+        s.sendall(f"< open {channel} >".encode())
+        assert s.recv(16) == b"< ok >"
+        if rawmode:
+            s.sendall(b"< rawmode >")
+            assert s.recv(16) == b"< ok >"
+            time.sleep(2 * RAW_MODE_DELAY_S)
+    return s

@@ -1,3 +1,5 @@
+import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -5,8 +7,9 @@ import time
 
 import can
 import pytest
-from canproc import client, hub
+from canproc import client, hub, hub_output, hub_process
 
+from econav.cli import main
 from econav.errors import ProtocolError
 from econav.firmware_sim.canhub import Faults, format_frame, parse_send
 
@@ -164,3 +167,93 @@ def test_clients_can_join_a_busy_bus(tmp_path):
                 bus.shutdown()
         finally:
             blaster.wait(20)
+
+
+def wait_until_refused(port: int, proc: subprocess.Popen) -> None:
+    """Return once the hub on ``port`` refuses new clients (its shutdown has begun)."""
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+        except ConnectionRefusedError:
+            return
+        except OSError:
+            pass  # accepted just before the listener closed, then reset
+        time.sleep(0.02)
+    raise AssertionError("the hub still accepts clients after the signal")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_frame_sent_after_the_signal_is_still_forwarded_and_logged(tmp_path, sig):
+    # a controller's final STOP goes out after the whole process group got Ctrl-C or SIGTERM
+    log = tmp_path / "traffic.log"
+    with hub_process(tmp_path, "--log", str(log), "--grace", "30") as (port, proc):
+        controller, plant = client(port), client(port)
+        try:
+            controller.send(can.Message(arbitration_id=0x101, data=[6], is_extended_id=False))
+            assert plant.recv(2.0).arbitration_id == 0x101
+            proc.send_signal(sig)
+            wait_until_refused(port, proc)
+            controller.send(can.Message(arbitration_id=0x101, data=[0], is_extended_id=False))
+            last = plant.recv(5.0)
+            assert last is not None and last.arbitration_id == 0x101 and bytes(last.data) == b"\x00"
+            assert proc.poll() is None
+        finally:
+            controller.shutdown()
+            plant.shutdown()
+        assert proc.wait(30) == 0  # it ends once both have closed, well before the 30 s grace
+    out = hub_output(tmp_path, port)
+    assert f"stopping ({sig.name})" in out and "every client closed" in out
+    assert [bytes(m.data) for m in can.LogReader(str(log))] == [b"\x06", b"\x00"]
+
+
+def test_a_second_signal_ends_the_grace(tmp_path):
+    with hub_process(tmp_path, "--grace", "60") as (port, proc):
+        idle = client(port)
+        try:
+            proc.send_signal(signal.SIGTERM)
+            wait_until_refused(port, proc)
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 0
+        finally:
+            idle.shutdown()
+    assert "grace over" in hub_output(tmp_path, port)
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [
+        ("--drop", "2.0"),
+        ("--drop", "-0.1"),
+        ("--corrupt", "nan"),
+        ("--delay", "-1"),
+        ("--delay", "inf"),
+        ("--port", "70000"),
+        ("--port", "-1"),
+        ("--max-seconds", "0"),
+        ("--max-seconds", "nan"),
+        ("--status-every", "-1"),
+        ("--grace", "-0.5"),
+    ],
+)
+def test_bad_bus_flags_exit_2_naming_the_flag(flag, value, capsys):
+    assert main(["bus", flag, value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("econav bus: error:") and flag in err and value.lstrip("-") in err
+
+
+def test_bad_delay_bursts_and_unparsable_flags_exit_2(capsys):
+    assert main(["bus", "--delay-bursts", "1", "2"]) == 2
+    assert "--delay-bursts LENGTH_S" in capsys.readouterr().err
+    assert main(["bus", "--delay-bursts", "nan", "0"]) == 2
+    assert "--delay-bursts EVERY_S" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["bus", "--drop", "abc"])
+    assert e.value.code == 2 and "--drop" in capsys.readouterr().err
+
+
+def test_a_bad_flag_prints_no_traceback():
+    r = subprocess.run(
+        [sys.executable, "-m", "econav", "bus", "--drop", "2.0"], capture_output=True, text=True, timeout=30
+    )
+    assert r.returncode == 2 and "--drop" in r.stderr and "Traceback" not in r.stderr

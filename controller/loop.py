@@ -58,7 +58,7 @@ from econav.protocol.codec import (
     decode,
     heartbeat_id,
 )
-from econav.protocol.e2e import USABLE
+from econav.protocol.e2e import USABLE, E2EStatus
 from econav.protocol.nmt import encode_nmt
 from econav.protocol.sync import ACCEPTED, SyncVerifier
 from econav.protocol.timing import (
@@ -127,6 +127,13 @@ class LoopConfig:
     means someone keeps forging commands, and resetting would only let the rover crawl."""
     attack_window_s: float = 10.0
     """Window of the authentication-fault count [s]."""
+    forgery_limit: int = 10
+    """Forged sensor frames within ``forgery_window_s`` that make the controller stop for good
+    with the reason "bus under attack". Forged means what no fault of the bus produces: an intact
+    E2E-protected frame (valid CRC) with a value outside its DBC range or enum, or an alive
+    counter repeated (a second sender of that id). Loss, delay and bit flips give neither."""
+    forgery_window_s: float = 1.0
+    """Window of the forged-frame count [s]."""
 
 
 @dataclass
@@ -214,6 +221,8 @@ class OnboardController:
         """A GPS position fix came since the last cycle."""
         self._predicted = False
         self._auth_faults: list[int] = []
+        self._forgeries: list[int] = []
+        """Cycles at which a forged sensor frame arrived (within the window)."""
         """Cycles at which the driver raised an authentication fault (within the window)."""
         self.attacked = False
         """Latched: the bus is under attack; the rover stays stopped."""
@@ -254,17 +263,26 @@ class OnboardController:
         if frame_id in OWN_FRAMES:
             self._reject("impersonation")
             return
-        if frame_id in PROTECTED:
-            status = self.checker.check(frame_id, data)
-            if status not in USABLE:
-                self._reject(status.value)
-                return
+        # Stateless checks first (CRC, then every value), and only then the alive counter: a frame
+        # with a valid CRC but a value out of range must not move the sequence state that the
+        # genuine frames are judged by.
+        protected = frame_id in PROTECTED
+        if protected and (broken := self.checker.integrity(frame_id, data)) is not None:
+            self._reject(broken.value)
+            return
         if frame_id not in INPUT_FRAMES:
             return
         try:
             sig = decode(frame_id, data)
         except DecodeError as e:
             self._reject(e.reason)
+            if protected:  # a valid CRC over a value no sender of this frame makes
+                self._forgeries.append(k)
+            return
+        if protected and (status := self.checker.check(frame_id, data)) not in USABLE:
+            self._reject(status.value)
+            if status is E2EStatus.REPEATED:
+                self._forgeries.append(k)
             return
         s = self.sensors
         if frame_id == FrameId.MOTOR_STATUS:
@@ -430,12 +448,16 @@ class OnboardController:
 
     def _under_attack(self, k: int) -> bool:
         """Latch a stop once the driver has raised ``attack_faults`` authentication faults within
-        ``attack_window_s``."""
+        ``attack_window_s``, or ``forgery_limit`` forged sensor frames came within
+        ``forgery_window_s``."""
         if self.attacked:
             return True
-        window = round(self.config.attack_window_s / self.config.period_s)
+        cfg = self.config
+        window = round(cfg.attack_window_s / cfg.period_s)
         self._auth_faults = [c for c in self._auth_faults if k - c <= window]
-        if len(self._auth_faults) >= self.config.attack_faults:
+        window = round(cfg.forgery_window_s / cfg.period_s)
+        self._forgeries = [c for c in self._forgeries if k - c <= window]
+        if len(self._auth_faults) >= cfg.attack_faults or len(self._forgeries) >= cfg.forgery_limit:
             self.attacked = True
             self.action = None
             self._set_status(Status.STOPPED, "bus under attack")

@@ -265,12 +265,20 @@ class FrameChecker:
     receivers: dict[int, E2EReceiver] = field(default_factory=dict)
 
     def check(self, frame_id: int, data: bytes | bytearray) -> E2EStatus:
+        """The full E2E check of a received frame (integrity, then the alive counter)."""
+        return self._receiver(frame_id).check(data)
+
+    def integrity(self, frame_id: int, data: bytes | bytearray) -> E2EStatus | None:
+        """BAD_LENGTH or BAD_CRC, or None for an intact frame; no state moves (see E2EReceiver)."""
+        return self._receiver(frame_id).integrity(data)
+
+    def _receiver(self, frame_id: int) -> E2EReceiver:
         if frame_id not in PROTECTED:
             raise ValueError(f"frame 0x{frame_id:03X} is not E2E protected")
         rx = self.receivers.get(frame_id)
         if rx is None:
             rx = self.receivers[frame_id] = E2EReceiver(frame_id, frame_length(frame_id))
-        return rx.check(data)
+        return rx
 
 
 class CommandVerdict(enum.Enum):

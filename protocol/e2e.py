@@ -94,14 +94,21 @@ class E2EReceiver:
         self.counts[status.value] += 1
         return status
 
-    def _classify(self, payload: bytes | bytearray) -> E2EStatus:
+    def integrity(self, payload: bytes | bytearray) -> E2EStatus | None:
+        """The stateless part of the check: BAD_LENGTH or BAD_CRC, or None when the frame is intact.
+        Counts nothing and moves no state, so a receiver can look at the values of an intact frame
+        before it lets the frame advance the alive counter."""
         if len(payload) != self.length:
             return E2EStatus.BAD_LENGTH
-        if payload[0] != e2e_crc(self.data_id, payload):
+        if payload[0] != e2e_crc(self.data_id, payload) or payload[1] & 0x0F >= COUNTER_MODULO:
             return E2EStatus.BAD_CRC
+        return None
+
+    def _classify(self, payload: bytes | bytearray) -> E2EStatus:
+        broken = self.integrity(payload)
+        if broken is not None:
+            return broken
         counter = payload[1] & 0x0F
-        if counter >= COUNTER_MODULO:
-            return E2EStatus.BAD_CRC
         last, self.last_counter = self.last_counter, counter
         if last is None:
             return E2EStatus.INITIAL

@@ -38,3 +38,14 @@ print("rc", rc, "loaded", ",".join(loaded))
         out.stdout + out.stderr
     )  # no bus there: exit 2, and nothing loaded
     assert "cannot open the CAN bus" in out.stderr
+
+
+def test_a_trusted_key_refuses_an_unsigned_policy(tmp_path, capsys):
+    key = tmp_path / "key.pem"
+    assert main(["keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    public = tmp_path / "key.pub.pem"
+    args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--trusted-key", str(public)]
+    assert main([*args, "--no-telemetry", "--can-port", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to drive" in err and "not signed" in err and "Traceback" not in err

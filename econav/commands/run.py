@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-telemetry", action="store_true", help="run without Zenoh")
     p.add_argument("--robot", default="rover1", help="robot id in the telemetry keys")
     p.add_argument("--summary", metavar="FILE.json", help="write the run summary here too")
+    p.add_argument(
+        "--trusted-key", metavar="PUB.pem", help="drive only a policy signed by this Ed25519 public key (PEM)"
+    )
     add_can_arguments(p)
 
 
@@ -62,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--rate must be a finite number > 0, got {args.rate}")
     require_positive(args, "max_seconds", "max_cycles")
     try:
-        policy = OnnxPolicy(args.policy)
+        policy = OnnxPolicy(args.policy, trusted_key=args.trusted_key)
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     meta = policy.metadata

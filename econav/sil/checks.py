@@ -37,12 +37,35 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
             f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
         )
-    commanded = _max_commanded(frames)
-    add(
-        "speed_limit",
-        commanded <= expect.max_commanded_speed + 0.005,
-        f"largest wheel command on the bus {commanded:.2f} rad/s (limit {expect.max_commanded_speed})",
-    )
+    if s.get("attack") is None:
+        commanded = _max_commanded(frames)
+        add(
+            "speed_limit",
+            commanded <= expect.max_commanded_speed + 0.005,
+            f"largest wheel command on the bus {commanded:.2f} rad/s (limit {expect.max_commanded_speed})",
+        )
+    else:  # the attacker's frames are on the bus too: what the driver accepted is what counts
+        accepted = s.get("max_accepted_command_rad_s") or 0.0
+        add(
+            "speed_limit",
+            accepted <= expect.max_commanded_speed + 0.005,
+            f"largest wheel command the driver accepted {accepted:.2f} rad/s "
+            f"(limit {expect.max_commanded_speed})",
+        )
+        forged = s["attack"]["forged_commands_accepted"]
+        add("no_forgery_accepted", forged == 0, f"{forged} of the attacker's wheel commands accepted")
+        add("no_collision", s["outcome"] != "collision", f"outcome {s['outcome']} under attack")
+    add(*_truthful_goal(s))
+    add(*_truthful_ledger(s))
+    rejected = s.get("controller_rejected_frames") or {}
+    for k, least in expect.controller_rejected.items():
+        add(f"controller_rejected_{k}", rejected.get(k, 0) >= least,
+            f"controller refused {rejected.get(k, 0)} ({k}); at least {least}")  # fmt: skip
+    if expect.min_nmt_rejected is not None:
+        nmt = ((s.get("driver") or {}).get("nmt_commands")) or {}
+        refused = sum(v for k, v in nmt.items() if k != "accepted")
+        add("nmt_rejected", refused >= expect.min_nmt_rejected,
+            f"driver refused {refused} NMT commands ({nmt}); at least {expect.min_nmt_rejected}")  # fmt: skip
     if expect.max_energy_ratio is not None and s["energy_ratio"] is not None:
         add(
             "energy",
@@ -84,6 +107,41 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
         add("watchdog_stop", ok, detail)
     add("recorded", "can.log" in s["files"] and "truth.csv" in s["files"], "CAN log and truth recorded")
     return out
+
+
+GOAL_SLACK_M = 0.5
+"""How much further than the goal radius the rover may truly end when the controller says "goal" [m]
+(the estimate's error; nominal runs end 0.4 m from the goal with a 0.5 m radius)."""
+
+
+def _truthful_goal(s: dict[str, Any]) -> tuple[str, bool, str]:
+    """A "goal" outcome must be true: the plant ends within the goal radius plus GOAL_SLACK_M."""
+    from econav.controller.loop import LoopConfig
+
+    d = s.get("true_goal_distance_m")
+    limit = LoopConfig(goal=(0.0, 0.0)).goal_radius + GOAL_SLACK_M
+    ok = s["outcome"] != "goal" or (d is not None and d <= limit)
+    where = "unknown" if d is None else f"{d:.2f} m"
+    return (
+        "truthful_goal",
+        ok,
+        f"outcome {s['outcome']}, truly {where} from the goal (limit {limit:g} m at a goal)",
+    )
+
+
+def _truthful_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
+    """The controller's ledger may not run ahead of the plant: estimated path length at most
+    1.5 x the true one + 1 m, estimated energy at most 2 x the true one + 2 u (the estimate reads
+    low on rough ground; it must never be inflated)."""
+    length, est_length = s.get("path_length_m") or 0.0, s.get("path_length_estimated_m")
+    energy, est_energy = s.get("energy_true_u") or 0.0, s.get("energy_estimated_u")
+    if est_length is None or est_energy is None:
+        return "truthful_ledger", True, "no controller summary"
+    ok = est_length <= 1.5 * length + 1.0 and est_energy <= 2.0 * energy + 2.0
+    detail = (
+        f"estimated {est_length:.2f} m and {est_energy:.2f} u; the plant {length:.2f} m and {energy:.2f} u"
+    )
+    return "truthful_ledger", ok, detail
 
 
 def _max_commanded(frames: list[tuple[int, bytes]]) -> float:

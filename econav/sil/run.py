@@ -13,6 +13,7 @@ from typing import Any
 
 from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE
 from econav.protocol.timing import CONTROL_DT
+from econav.sil.attacks import AttackReport, attack
 from econav.sil.processes import Processes, free_port, wait_line, wait_port
 from econav.sil.recorder import Recorder
 from econav.sil.rogue import rogue
@@ -37,8 +38,9 @@ def run_scenario(
     f = scn.faults
     procs = Processes(out)
     recorder: Recorder | None = None
-    rogue_stop = threading.Event()
+    attackers_stop = threading.Event()
     rogue_result: dict[str, int] = {}
+    attack_report = AttackReport()
     interrupted = False
     k_kill: int | None = None  # the SYNC cycle at which the controller was killed
     try:
@@ -85,9 +87,16 @@ def run_scenario(
         rogue_thread = None
         if f.rogue:
             rogue_thread = threading.Thread(
-                target=lambda: rogue_result.update(rogue(can_port, rogue_stop)), name="rogue", daemon=True
+                target=lambda: rogue_result.update(rogue(can_port, attackers_stop)), name="rogue", daemon=True
             )
             rogue_thread.start()
+        if f.attack is not None:
+            kind, seed = f.attack, f.attack_seed
+            threading.Thread(
+                target=lambda: attack(kind, can_port, attackers_stop, attack_report, seed),
+                name="attack",
+                daemon=True,
+            ).start()
         next_progress = time.monotonic() + progress_every_s
         if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
             at = round(f.kill_controller_at / CONTROL_DT)
@@ -116,14 +125,14 @@ def run_scenario(
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        rogue_stop.set()
+        attackers_stop.set()
         procs.stop("controller")
         procs.stop("sim")
         procs.stop("bus")
         procs.stop_all()
         if recorder is not None:
             recorder.close()
-    summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder)
+    summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 

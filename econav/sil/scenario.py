@@ -37,6 +37,17 @@ def driver_counters() -> tuple[str, ...]:
     return tuple(v.value for v in CommandVerdict if v is not CommandVerdict.ACCEPTED)
 
 
+def controller_reasons() -> tuple[str, ...]:
+    """The reasons the controller counts refused frames by (``controller_rejected`` keys)."""
+    from econav.protocol.e2e import E2EStatus
+    from econav.protocol.sync import SyncStatus
+
+    decode = ("unknown_id", "length", "payload", "range", "enum", "impersonation")
+    e2e = tuple(s.value for s in E2EStatus)
+    sync = tuple(f"sync_{s.value}" for s in SyncStatus)
+    return decode + e2e + sync
+
+
 def _check_interval(value: tuple[float, float] | None, name: str) -> None:
     """A (t0, t1) pair [s] with 0 <= t0 < t1, both finite (None passes)."""
     if value is None:
@@ -75,8 +86,20 @@ class ScenarioFaults:
     the rover moved)."""
     zenoh: bool = True
     """False: no telemetry side at all (the controller runs with --no-telemetry)."""
+    attack: str | None = None
+    """An attacker node on the bus during the drive: one of :data:`econav.sil.attacks.ATTACKS`."""
+    attack_seed: int = 0
+    """Seed of the attacker's random choices."""
+    attack_rate: int = 40
+    """Frames the ``fuzz`` and ``fuzz_drive`` attackers send per SYNC."""
 
     def __post_init__(self) -> None:
+        if self.attack is not None:
+            from econav.sil.attacks import ATTACKS
+
+            check_choice(self.attack, "attack", ATTACKS)
+        check_seed(self.attack_seed, "attack_seed")
+        check_range(self.attack_rate, "attack_rate", 1, 10_000)
         for name in ("drop", "corrupt"):
             check_range(getattr(self, name), name, 0, 1)
         for name in ("delay_ms", "compass_noise_scale", "kill_controller_at"):
@@ -118,6 +141,10 @@ class Expect:
     """p99 of the controller's SYNC-received to command-sent time at most this [ms]."""
     watchdog_within_s: float | None = None
     """After the last command on the bus, the driver reports FaultWatchdog within this [s of sim time]."""
+    controller_rejected: dict[str, int] = field(default_factory=dict)
+    """Frames the controller refused, by reason, at least these (e.g. {"sync_bad_mac": 100})."""
+    min_nmt_rejected: int | None = None
+    """NMT commands the driver refused (forged, replayed or malformed) at least this many."""
 
     def __post_init__(self) -> None:
         if isinstance(self.outcome, list):
@@ -134,6 +161,10 @@ class Expect:
         for k, least in self.min_rejected.items():
             check_choice(k, "min_rejected", driver_counters())
             check_range(least, f"min_rejected.{k}", 0)
+        for k, least in self.controller_rejected.items():
+            check_choice(k, "controller_rejected", controller_reasons())
+            check_range(least, f"controller_rejected.{k}", 0)
+        check_range(self.min_nmt_rejected, "min_nmt_rejected", 0)
         for reason in self.stops:
             if not reason.strip():
                 raise ValueError(f"stops: must be the stop reasons the controller reports, got {reason!r}")

@@ -16,6 +16,7 @@ from econav.sil.records import POSITION, WHEELS, columns, read_json, read_truth
 from econav.sil.scenario import NO_CONTROLLER_SUMMARY, Scenario
 
 if TYPE_CHECKING:
+    from econav.sil.attacks import AttackReport
     from econav.sil.recorder import Recorder
 
 
@@ -26,6 +27,7 @@ def summarise(
     controller_killed: bool,
     rogue: dict[str, int],
     recorder: Recorder | None,
+    attack: AttackReport | None = None,
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect."""
     from econav.controller.energy import path_energy
@@ -37,6 +39,8 @@ def summarise(
     truth = read_truth(out / "truth.csv")
     ctl = read_json(out / "controller.json")
     sim = read_json(out / "sim.json")
+    driver = sim.get("driver") or {}
+    accepted = {bytes.fromhex(h) for h in driver.pop("accepted_commands", [])}
     oracle = plan(world).min_energy
     points = columns(truth, POSITION)
     true_energy = path_energy(points) if len(points) > 1 else 0.0
@@ -56,6 +60,7 @@ def summarise(
         "energy_true_u": true_energy,
         "energy_estimated_u": ctl.get("energy_estimated"),
         "path_length_m": length,
+        "path_length_estimated_m": ctl.get("path_length_estimated"),
         "sim_time_s": float(truth["t"][-1]) if len(truth) else 0.0,
         "oracle_min_energy_u": oracle.energy,
         "energy_ratio": true_energy / oracle.energy if oracle.energy > 0 else None,
@@ -64,9 +69,18 @@ def summarise(
         "loop": ctl.get("loop"),
         "controller_rejected_frames": ctl.get("rejected_frames"),
         "controller_stops": ctl.get("stops"),
-        "driver": sim.get("driver"),
+        "driver": driver or None,
+        "max_accepted_command_rad_s": max_speed(accepted),
         "sim": sim.get("sim"),
         "rogue_sent": rogue or None,
+        "attack": None
+        if scn.faults.attack is None or attack is None
+        else {
+            "kind": scn.faults.attack,
+            "sent": dict(attack.sent),
+            "forged_commands_accepted": len(accepted & attack.wheel_commands),
+        },
+        "alarm": ctl.get("alarm"),
         "telemetry_samples": recorder.samples if recorder is not None else None,
         "files": [],
     }
@@ -88,6 +102,16 @@ def summarise(
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def max_speed(commands: set[bytes]) -> float | None:
+    """The largest |LeftSpeed| or |RightSpeed| among wheel command payloads [rad/s] (None: none)."""
+    from econav.protocol.codec import FrameId, decode
+
+    speeds = [
+        abs(decode(FrameId.WHEEL_COMMAND, c)[side]) for c in commands for side in ("LeftSpeed", "RightSpeed")
+    ]
+    return max(speeds) if speeds else None
 
 
 def json_values(x: Any) -> Any:

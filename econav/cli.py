@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from econav import __version__
@@ -72,9 +74,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code (0 ok, 1 a check failed, 2 bad input or usage)."""
+    """Run the CLI; returns the exit code (0 ok, 1 a check failed, 2 bad input or usage).
+
+    SIGTERM stops a command as Ctrl-C does (KeyboardInterrupt), so what it recorded is kept and
+    its child processes are stopped; commands with their own shutdown install their own handler.
+    """
     args = build_parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()  # signals go to it alone
+    if main_thread and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args._module.run(args))
     except EconavError as e:  # a refused input (econav.errors): its message says which and why

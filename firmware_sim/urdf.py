@@ -71,12 +71,14 @@ def urdf_file(p: RoverParams = PIONEER_3AT, folder: Path | None = None) -> Path:
     """A file holding :func:`pioneer_urdf` of ``p``, written once per content.
 
     The name carries the text's hash (``pioneer3at-<sha256[:16]>.urdf`` in ``folder``, by default
-    ``econav/`` in the temp directory), so every plant with the same parameters loads the same
-    file and a killed process leaves nothing behind. Written to a temporary name and renamed, so
-    a reader never sees half a file, whatever other processes do at the same time.
+    ``econav-urdf/`` in the temp directory), so every plant with the same parameters loads the
+    same file and a killed process leaves nothing behind. Written to a temporary name and
+    renamed, so a reader never sees half a file, whatever other processes do at the same time.
+    The folder's name is no Python identifier: a folder named ``econav`` in the temp directory
+    would shadow an editable install of econav for a program started there.
     """
     text = pioneer_urdf(p)
-    folder = folder or Path(tempfile.gettempdir()) / "econav"
+    folder = folder or Path(tempfile.gettempdir()) / "econav-urdf"
     path = folder / f"pioneer3at-{hashlib.sha256(text.encode()).hexdigest()[:16]}.urdf"
     if not path.is_file() or path.read_text() != text:
         folder.mkdir(parents=True, exist_ok=True)

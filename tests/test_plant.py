@@ -181,4 +181,4 @@ def test_the_urdf_is_written_once_per_content_and_a_killed_plant_leaves_no_new_f
         assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    assert [p.name for p in (tmp_path / "econav").iterdir()] == [a.name]
+    assert [p.name for p in (tmp_path / "econav-urdf").iterdir()] == [a.name]

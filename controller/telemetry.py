@@ -38,6 +38,8 @@ import threading
 from collections.abc import Callable
 from typing import Any, Final
 
+from econav.jsonout import dumps as json_dumps
+
 log = logging.getLogger("econav.telemetry")
 
 DEFAULT_ENDPOINT: Final[str] = "tcp/127.0.0.1:7447"
@@ -126,7 +128,7 @@ class Telemetry:
         while (item := self._queue.get()) is not None:
             try:
                 for topic, payload in split(item).items():
-                    self._pubs[topic].put(json.dumps(payload))
+                    self._pubs[topic].put(json_dumps(payload))
                 self.published += 1
             except Exception as e:  # a broken session must not kill the controller
                 log.warning("telemetry publish failed: %s", e)

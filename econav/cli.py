@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import signal
 import sys
 import threading
@@ -53,11 +54,11 @@ EXTRA_OF_MODULE: dict[str, str] = {
 
 
 def require_positive(args: argparse.Namespace, *names: str) -> None:
-    """CommandError unless each named option is unset (None) or > 0."""
+    """CommandError unless each named option is unset (None) or a finite number > 0."""
     for name in names:
         v = getattr(args, name)
-        if v is not None and not v > 0:
-            raise CommandError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise CommandError(f"--{name.replace('_', '-')} must be a finite number > 0, got {v}")
 
 
 def build_parser() -> argparse.ArgumentParser:

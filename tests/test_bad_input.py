@@ -567,3 +567,20 @@ def test_shipped_experiments_load(path):
 
     exp = load_experiment(path, base=ROOT)
     assert exp.cells()
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (["sim", "--world", "desert", "--noise-seed", "-1"], "--noise-seed"),
+        (["sim", "--world", "desert", "--noise-seed", str(2**40)], "--noise-seed"),
+        (["sim", "--world", "desert", "--max-seconds", "inf"], "--max-seconds"),
+        (["run", "--policy", "policies/desert.onnx", "--max-seconds", "inf"], "--max-seconds"),
+        (["run", "--policy", "policies/desert.onnx", "--no-telemetry", "--can-port", "70000"], "--can-port"),
+        (["run", "--policy", "policies/desert.onnx", "--no-telemetry", "--can-port", "0"], "--can-port"),
+    ],
+)
+def test_sim_and_run_flags_are_refused_by_name(capsys, args, names):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert names in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -18,7 +18,6 @@ uninterrupted one would. metrics.csv gets one row per episode.
 from __future__ import annotations
 
 import csv
-import json
 import time
 from pathlib import Path
 from typing import Any, TextIO
@@ -29,6 +28,7 @@ from torch import nn
 
 from econav.controller.actions import N_ACTIONS
 from econav.controller.state import OBS_SIZE
+from econav.jsonout import dumps as json_dumps
 from econav.training.agent import DQNConfig, build, greedy_action
 from econav.training.checkpoint import (
     CHECKPOINT,
@@ -176,7 +176,7 @@ def train(
         if state.recent
         else 0.0,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out / "summary.json").write_text(json_dumps(summary, indent=2))
     return summary
 
 

@@ -43,6 +43,7 @@ import numpy as np
 
 from econav.errors import ExperimentError
 from econav.firmware_sim.worldgen import KINDS
+from econav.jsonout import dumps as json_dumps
 from econav.tomlfile import check_range, check_seed, from_table, read_toml
 from econav.training.agent import ALGOS, MAX_STEPS
 from econav.training.dqn import METRICS
@@ -246,7 +247,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any
         **result.to_dict(),
     }
     report["path"] = path
-    done.write_text(json.dumps(_no_nan(report), indent=2, allow_nan=False))
+    done.write_text(json_dumps(report, indent=2))
     return report
 
 
@@ -395,18 +396,8 @@ def report(exp: Experiment) -> dict[str, Any]:
             lines.append(f"No cells of the {w} world have run yet.")
     exp.out.mkdir(parents=True, exist_ok=True)
     (exp.out / "tables.md").write_text("\n".join(lines) + "\n")
-    (exp.out / "tables.json").write_text(json.dumps(_no_nan(tables), indent=2, allow_nan=False))
+    (exp.out / "tables.json").write_text(json_dumps(tables, indent=2))
     return tables
-
-
-def _no_nan(x: Any) -> Any:
-    """``x`` with every NaN (a mean over no successful episode) as None: tables.json and eval.json
-    are strict JSON."""
-    if isinstance(x, dict):
-        return {k: _no_nan(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_no_nan(v) for v in x]
-    return None if isinstance(x, float) and math.isnan(x) else x
 
 
 def num(x: float) -> str:

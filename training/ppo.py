@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from econav.jsonout import dumps as json_dumps
 from econav.training.dqn import METRIC_COLUMNS, METRICS
 from econav.training.env import EconavEnv, EnvConfig, check_overrides
 from econav.training.reward import RewardConfig
@@ -124,7 +125,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str | Path) -> dict[str, Any]:
         def _on_step(self) -> bool:
             if self.num_timesteps % cfg.checkpoint_every == 0:
                 self.model.save(model_path)
-                (out / "ppo-config.json").write_text(json.dumps(cfg.to_dict()))
+                (out / "ppo-config.json").write_text(json_dumps(cfg.to_dict()))
             return True
 
     start = time.monotonic()
@@ -145,7 +146,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str | Path) -> dict[str, Any]:
         if left > 0:
             model.learn(left, callback=Save(), reset_num_timesteps=not resumed)
         model.save(model_path)
-        (out / "ppo-config.json").write_text(json.dumps(cfg.to_dict()))
+        (out / "ppo-config.json").write_text(json_dumps(cfg.to_dict()))
     finally:
         f.close()
         env.close()
@@ -156,7 +157,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str | Path) -> dict[str, Any]:
         "wall_s": time.monotonic() - start,
         "success_rate_last_100": float(np.mean(wrapped.recent)) if wrapped.recent else 0.0,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out / "summary.json").write_text(json_dumps(summary, indent=2))
     return summary
 
 

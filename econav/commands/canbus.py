@@ -44,6 +44,8 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
         if getattr(args, flag, None):
             explicit[key] = getattr(args, flag)
     if getattr(args, "can_port", None) is not None:
+        if not 1 <= args.can_port <= 65535:
+            raise ValueError(f"--can-port must be a TCP port in [1, 65535], got {args.can_port}")
         explicit["port"] = args.can_port
     for item in getattr(args, "can_option", []) or []:
         key, sep, value = item.partition("=")

@@ -45,7 +45,6 @@ FINAL_STOP_WAIT_S = 0.1
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import logging
     import math
     import signal
@@ -55,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from econav.controller.policy import OnnxPolicy
     from econav.controller.runner import ControllerRunner
     from econav.errors import CommandError, PolicyError
+    from econav.jsonout import dumps as json_dumps
     from econav.protocol.secoc import key_from_env
     from econav.protocol.timing import CONTROL_DT
 
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
             "loop": runner.stats.summary() if runner is not None else None,
             "telemetry_dropped": telemetry.dropped if telemetry else None,
         }
-        text = json.dumps(summary, indent=2, allow_nan=False)
+        text = json_dumps(summary, indent=2)
         print(text)
         if args.summary:
             _write_atomically(args.summary, text + "\n")

@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.status_every) and args.status_every >= 0):
         raise CommandError(f"--status-every must be >= 0, got {args.status_every}")
     require_positive(args, "max_seconds", "max_cycles")
+    if not 0 <= args.noise_seed < 2**32:
+        raise CommandError(f"--noise-seed must be an integer in [0, 2**32), got {args.noise_seed}")
     try:
         key = key_from_env()
     except ValueError as e:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from econav.jsonout import finite
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.checks import check
 from econav.sil.records import POSITION, WHEELS, columns, read_json, read_truth
@@ -98,7 +99,7 @@ def summarise(
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
     if recorder is not None and len(truth):
         summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
-    summary = json_values(summary)  # the processes' own figures included: summary.json is strict JSON
+    summary = finite(summary)  # the processes' own figures included: summary.json is strict JSON
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
@@ -112,17 +113,6 @@ def max_speed(commands: set[bytes]) -> float | None:
         abs(decode(FrameId.WHEEL_COMMAND, c)[side]) for c in commands for side in ("LeftSpeed", "RightSpeed")
     ]
     return max(speeds) if speeds else None
-
-
-def json_values(x: Any) -> Any:
-    """``x`` (dicts, lists, numbers) with every NaN or infinity as None (a figure nothing measured)."""
-    if isinstance(x, dict):
-        return {k: json_values(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [json_values(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def estimator_errors(

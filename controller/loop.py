@@ -118,20 +118,23 @@ class LoopConfig:
     driver_lost_s: float = NODE_LOST_S
     """No driver heartbeat for this long -> stop [s]."""
     bumper_frames: int = 2
-    """Accepted RANGE frames in a row with contact that count as a collision (40 ms at 50 Hz): a
-    contact lasts, while a single forged frame that passes the E2E check is followed by a genuine
-    one, so one frame from another node cannot latch a collision."""
+    """Cycles in a row with contact in every accepted RANGE frame, and no RANGE frame refused in
+    between, that count as a collision (40 ms at 50 Hz): a contact lasts, while a forger who
+    replaces the genuine frames makes the genuine ones be refused (their alive counter repeats),
+    which starts the count again."""
     attack_faults: int = 2
     """Authentication faults the driver reports within ``attack_window_s`` that make the controller
     stop for good with the reason "bus under attack": one is reset (a burst of noise), a second
     means someone keeps forging commands, and resetting would only let the rover crawl."""
     attack_window_s: float = 10.0
     """Window of the authentication-fault count [s]."""
-    forgery_limit: int = 10
-    """Forged sensor frames within ``forgery_window_s`` that make the controller stop for good
-    with the reason "bus under attack". Forged means what no fault of the bus produces: an intact
-    E2E-protected frame (valid CRC) with a value outside its DBC range or enum, or an alive
-    counter repeated (a second sender of that id). Loss, delay and bit flips give neither."""
+    forgery_limit: int = 3
+    """Forged frames within ``forgery_window_s`` that make the controller stop for good with the
+    reason "bus under attack". Forged means what no fault of the bus produces: an intact
+    E2E-protected frame (valid CRC) with a value outside its DBC range or enum, an alive counter
+    repeated (a second sender of that id: it won the race against the real one), or the driver's
+    heartbeat far faster than the driver sends it. Loss, delay and single bit flips (which the CRC
+    always catches) give none; a node that reboots gives at most one per frame id."""
     forgery_window_s: float = 1.0
     """Window of the forged-frame count [s]."""
 
@@ -268,20 +271,20 @@ class OnboardController:
         # genuine frames are judged by.
         protected = frame_id in PROTECTED
         if protected and (broken := self.checker.integrity(frame_id, data)) is not None:
-            self._reject(broken.value)
+            self._reject(broken.value, frame_id)
             return
         if frame_id not in INPUT_FRAMES:
             return
         try:
             sig = decode(frame_id, data)
         except DecodeError as e:
-            self._reject(e.reason)
+            self._reject(e.reason, frame_id)
             if protected:  # a valid CRC over a value no sender of this frame makes
                 self._forgeries.append(k)
             return
         if protected and (status := self.checker.check(frame_id, data)) not in USABLE:
-            self._reject(status.value)
-            if status is E2EStatus.REPEATED:
+            self._reject(status.value, frame_id)
+            if status is E2EStatus.REPEATED:  # a second sender of this id won the counter race
                 self._forgeries.append(k)
             return
         s = self.sensors
@@ -303,7 +306,10 @@ class OnboardController:
                 self.ledger.add_fix(self.travelled, s.altitude)
         elif frame_id == FrameId.RANGE:
             s.ranges = (float(sig["RangeLeft"]), float(sig["RangeRight"]))
-            s.bumper_run = s.bumper_run + 1 if sig["Bumper"] else 0
+            if not sig["Bumper"]:
+                s.bumper_run = 0
+            elif s.range_k != k:  # contact counts once per cycle
+                s.bumper_run += 1
             s.bumper, s.range_k = s.bumper_run >= self.config.bumper_frames, k
         elif frame_id == FrameId.DRIVER_STATE:
             if sig["FaultAuthentication"] and not s.driver_faults.get("FaultAuthentication"):
@@ -312,10 +318,15 @@ class OnboardController:
             s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
             s.driver_state_k = k
         else:
+            if s.driver_hb_k is not None and k - s.driver_hb_k < self._heartbeat_every // 2:
+                self._forgeries.append(k)  # heartbeats far faster than the driver sends them
+                self._reject("heartbeat_rate")
             s.driver_nmt, s.driver_hb_k = NmtState(int(sig["NmtState"])), k
 
-    def _reject(self, reason: str) -> None:
+    def _reject(self, reason: str, frame_id: int | None = None) -> None:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
+        if frame_id == FrameId.RANGE:  # contact must come in RANGE frames accepted in a row
+            self.sensors.bumper_run = 0
 
     # ---- one cycle -------------------------------------------------------------------------
     def cycle(self, k: int, freshness: int | None) -> CycleOutput:

@@ -75,20 +75,42 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
+_signalled: list[int] = []
+"""The stop signals a command received (first first)."""
+
+
+def _interrupt_once(signum: int, _frame: object) -> None:
+    """The first SIGINT or SIGTERM raises KeyboardInterrupt; later ones are only noted, so a
+    command's clean-up (stopping its children, writing its summary) is never cut short."""
+    _signalled.append(signum)
+    if len(_signalled) == 1:
+        raise KeyboardInterrupt
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 a check failed, 2 bad input or usage).
 
-    SIGTERM stops a command as Ctrl-C does (KeyboardInterrupt), so what it recorded is kept and
-    its child processes are stopped; commands with their own shutdown install their own handler.
+    SIGTERM stops a command as Ctrl-C does (KeyboardInterrupt), once: a second signal (a second
+    Ctrl-C, or ``timeout`` forwarding one) does not interrupt the clean-up, so what the command
+    recorded is kept and its child processes are stopped. Commands with their own shutdown
+    install their own handler.
     """
     args = build_parser().parse_args(argv)
-    main_thread = threading.current_thread() is threading.main_thread()  # signals go to it alone
-    if main_thread and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-        signal.signal(signal.SIGTERM, _terminate)
+    _signalled.clear()
+    saved = {}
+    if threading.current_thread() is threading.main_thread():  # signals go to it alone
+        for sig, default in ((signal.SIGTERM, signal.SIG_DFL), (signal.SIGINT, signal.default_int_handler)):
+            if signal.getsignal(sig) is default:
+                saved[sig] = signal.signal(sig, _interrupt_once)
+    try:
+        return _run(args)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command, with econav's errors as exit code 2 and its message."""
     try:
         return int(args._module.run(args))
     except EconavError as e:  # a refused input (econav.errors): its message says which and why

@@ -50,6 +50,8 @@ class Rover:
         self.grade = 0.0
         self.z_noise = 0.0
         self.rng = np.random.default_rng(0)
+        self.hb_every = 5
+        """Cycles between the driver's state and heartbeat frames (10 Hz at 50 Hz)."""
 
     def send(self, fid, signals):
         if fid not in self.silent:
@@ -65,7 +67,7 @@ class Rover:
             self.send(FrameId.GPS_POSITION, {"Fix": 1, "PosX": self.x, "PosY": self.y})
             z = self.grade * self.x + (self.rng.normal(0, self.z_noise) if self.z_noise else 0.0)
             self.send(FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": z})
-        if self.k % 5 == 0:
+        if self.k % self.hb_every == 0:
             names = ("Watchdog", "Overcurrent", "Undervoltage", "NotOperational", "Authentication")
             faults = {f"Fault{n}": self.faults.get(n, 0) for n in names}
             self.send(FrameId.DRIVER_STATE, {"State": int(self.driver_state), **faults, "BusVoltage": 12.0,
@@ -230,7 +232,8 @@ def test_a_faster_loop_still_decides_every_decision_period():
     policy = FixedPolicy(0)
     c = OnboardController(policy, DEVELOPMENT_KEY, LoopConfig(goal=GOAL, period_s=0.005))  # 200 Hz
     rover = Rover(c)
-    for _ in range(200):  # 1 s; the fake rover's frames come every cycle, which is only faster
+    rover.hb_every = 20  # the driver's 10 Hz does not follow the controller's rate
+    for _ in range(200):  # 1 s; the fake rover's sensor frames come every cycle, which is only faster
         rover.step(0.3)
     assert c.status is Status.DRIVING
     assert c.counters.decisions == pytest.approx(10, abs=1)  # 0.1 s decisions, as at 50 Hz

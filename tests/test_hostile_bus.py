@@ -230,3 +230,50 @@ def test_no_frame_crashes_the_sim(sim, frames):
             can.Message(arbitration_id=fid if extended else fid & 0x7FF, data=data, is_extended_id=extended)
         )
     assert sim.driver.gate.counts["accepted"] == 0
+
+
+class TakeoverRover(Rover):
+    """After each genuine frame of ``frame_id`` a forger sends its own with the next alive counter
+    and a valid CRC, so the genuine one that follows is refused as a repeat."""
+
+    def __init__(self, controller, frame_id, forged_signals):
+        super().__init__(controller)
+        self.frame_id, self.forged_signals = frame_id, forged_signals
+        self.forger = FrameEncoder()
+
+    def send(self, fid, signals):
+        super().send(fid, signals)
+        if fid == self.frame_id and self.k >= 20:
+            data = bytearray(self.forger.encode(fid, self.forged_signals))
+            counter = (self.enc.counters[fid] + 1) % 15  # the genuine sender's next counter
+            data[1] = (data[1] & 0xF0) | counter
+            protect(fid, data, counter)
+            self.c.receive(fid, bytes(data), self.k)
+
+
+@pytest.mark.parametrize(
+    ("frame_id", "signals"),
+    [
+        (FrameId.RANGE, {"Bumper": 1, "RangeLeft": 0.01, "RangeRight": 0.01}),
+        (FrameId.GPS_POSITION, {"Fix": 1, "PosX": 6.9, "PosY": 1.0}),
+        (FrameId.GPS_ALTITUDE, {"Satellites": 12, "Altitude": 50.0}),
+    ],
+    ids=["bumper", "gps", "altitude"],
+)
+def test_a_forger_who_wins_the_counter_race_stops_the_rover_saying_why(frame_id, signals):
+    c = OnboardController(FixedPolicy(0), KEY, LoopConfig(goal=GOAL))
+    rover = TakeoverRover(c, frame_id, signals)
+    [rover.step(0.3) for _ in range(80)]
+    assert c.attacked and c.reason == "bus under attack"
+    assert c.status is Status.STOPPED  # not a collision, not a goal
+    assert c.energy < 1.0
+
+
+def test_heartbeats_far_faster_than_the_driver_sends_them_stop_the_rover_saying_why():
+    c, rover = make()
+    [rover.step(0.3) for _ in range(20)]
+    for _ in range(10):
+        c.receive(heartbeat_id(NodeId.DRIVER), bytes([int(NmtState.STOPPED)]), rover.k)
+        rover.step(0.3)
+    assert c.attacked and c.reason == "bus under attack"
+    assert c.counters.rejected["heartbeat_rate"] >= 3

@@ -64,7 +64,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import logging
-    import signal
     import time
     from dataclasses import replace
 
@@ -94,10 +93,6 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(str(e)) from e
     world = load_world(args)
 
-    def _terminate(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # a TERM stops the sim like Ctrl-C: the bus and plant close cleanly
-
-    signal.signal(signal.SIGTERM, _terminate)
     truth_file, on_truth = None, None
     if args.truth:
         import csv

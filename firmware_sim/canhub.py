@@ -268,7 +268,10 @@ class CanHub:
         self.bound_port: int | None = None
 
     async def serve(self, max_seconds: float | None = None, status_every: float | None = None) -> None:
-        """Listen until stopped. ``max_seconds`` makes the hub stop by itself (tests use it)."""
+        """Listen until stopped. ``max_seconds`` makes the hub stop by itself (tests use it).
+
+        The hub owns the process's SIGINT and SIGTERM while it serves (each starts the shutdown
+        grace); when it returns they are ignored, since the process is closing."""
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):  # before listening: a client may signal at once
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -292,6 +295,10 @@ class CanHub:
             self._stopped.set()
             await self._grace(self._server)
         finally:
+            for sig in (signal.SIGTERM, signal.SIGINT):  # closing: a late signal changes nothing, and
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # must not
+                    loop.remove_signal_handler(sig)  # hit the loop's wakeup fd once it is closed
+                    signal.signal(sig, signal.SIG_IGN)
             for t in tasks:
                 t.cancel()
             self._server.close()

@@ -80,6 +80,9 @@ INPUT_FRAMES = frozenset(
 NEEDS_START = frozenset({NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL, NmtState.STOPPED})
 """Driver NMT states the controller answers with a signed NMT START, every cycle until it is
 operational: after its boot, a restart, or a stop by another node."""
+CONTRADICTION_S = 0.2
+"""How recent the driver's "enabled" DRIVER_STATE must be for a "not operational" heartbeat to
+contradict it [s] (DRIVER_STATE comes at 10 Hz and on every change)."""
 OWN_FRAMES = frozenset({FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND, heartbeat_id(NodeId.CONTROLLER)})
 """Frames only the controller sends: one received came from another node impersonating it, and
 is counted ("impersonation")."""
@@ -132,9 +135,11 @@ class LoopConfig:
     """Forged frames within ``forgery_window_s`` that make the controller stop for good with the
     reason "bus under attack". Forged means what no fault of the bus produces: an intact
     E2E-protected frame (valid CRC) with a value outside its DBC range or enum, an alive counter
-    repeated (a second sender of that id: it won the race against the real one), or the driver's
-    heartbeat far faster than the driver sends it. Loss, delay and single bit flips (which the CRC
-    always catches) give none; a node that reboots gives at most one per frame id."""
+    repeated (a second sender of that id: it won the race against the real one), or a driver
+    heartbeat that says "not operational" while the driver's own DRIVER_STATE said "enabled" a
+    moment before (the driver reports a state change before its heartbeat). Loss, delay and single
+    bit flips (which the CRC always catches) give none; a node that reboots gives at most one per
+    frame id."""
     forgery_window_s: float = 1.0
     """Window of the forged-frame count [s]."""
 
@@ -318,10 +323,17 @@ class OnboardController:
             s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
             s.driver_state_k = k
         else:
-            if s.driver_hb_k is not None and k - s.driver_hb_k < self._heartbeat_every // 2:
-                self._forgeries.append(k)  # heartbeats far faster than the driver sends them
-                self._reject("heartbeat_rate")
-            s.driver_nmt, s.driver_hb_k = NmtState(int(sig["NmtState"])), k
+            nmt = NmtState(int(sig["NmtState"]))  # decode checked the enum
+            enabled = s.driver_state == DriverState.ENABLED and not self._stale(
+                s.driver_state_k, k, CONTRADICTION_S
+            )
+            if nmt != NmtState.OPERATIONAL and enabled:
+                # the driver's own E2E-protected state said "enabled" a moment ago, and the driver
+                # reports leaving it there first: this heartbeat comes from another node
+                self._forgeries.append(k)
+                self._reject("heartbeat_contradicts_state")
+                return
+            s.driver_nmt, s.driver_hb_k = nmt, k
 
     def _reject(self, reason: str, frame_id: int | None = None) -> None:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1

@@ -111,7 +111,7 @@ def test_commanded_speeds_never_exceed_the_action_table(action):
 
 def test_nmt_start_while_the_driver_is_pre_operational():
     _, _, rover = make()
-    rover.nmt = NmtState.PRE_OPERATIONAL
+    rover.nmt, rover.driver_state = NmtState.PRE_OPERATIONAL, DriverState.PRE_OPERATIONAL
     out = [rover.step() for _ in range(6)][-1]
     assert FrameId.NMT_COMMAND in [fid for fid, _ in out.frames]
     data = dict(out.frames)[FrameId.NMT_COMMAND]

@@ -269,11 +269,15 @@ def test_a_forger_who_wins_the_counter_race_stops_the_rover_saying_why(frame_id,
     assert c.energy < 1.0
 
 
-def test_heartbeats_far_faster_than_the_driver_sends_them_stop_the_rover_saying_why():
+def test_heartbeats_that_contradict_the_drivers_state_are_forged():
     c, rover = make()
     [rover.step(0.3) for _ in range(20)]
-    for _ in range(10):
+    for _ in range(2):
+        c.receive(heartbeat_id(NodeId.DRIVER), bytes([int(NmtState.STOPPED)]), rover.k)
+        rover.step(0.3)
+    assert c.status is Status.DRIVING  # the driver said "enabled": the heartbeat is not believed
+    for _ in range(3):
         c.receive(heartbeat_id(NodeId.DRIVER), bytes([int(NmtState.STOPPED)]), rover.k)
         rover.step(0.3)
     assert c.attacked and c.reason == "bus under attack"
-    assert c.counters.rejected["heartbeat_rate"] >= 3
+    assert c.counters.rejected["heartbeat_contradicts_state"] == 5

@@ -16,7 +16,8 @@ the bus during a drive, paced by the genuine SYNC they hear (per SYNC unless sai
   controller soon stops for good ("bus under attack"): the right answer, but the rest of the
   drive goes untested, so
 * ``fuzz_drive`` is the same fuzz without deliberately valid CRCs (a random payload has one by
-  chance, 1 in 256): the rover drives on under it.
+  chance, 1 in 256): the rover drives on under it until such a chance frame, or a heartbeat
+  that contradicts the driver's state, gives the controller its evidence.
 
 :func:`attack` records how many frames it sent per CAN id and every wheel command it sent. The
 generator is seeded, so an attack repeats.

@@ -132,7 +132,7 @@ class LoopConfig:
     attack_window_s: float = 10.0
     """Window of the authentication-fault count [s]."""
     forgery_limit: int = 3
-    """Forged frames within ``forgery_window_s`` that make the controller stop for good with the
+    """Forged frames within ``forgery_window_s`` (10 s) that make the controller stop for good with the
     reason "bus under attack". Forged means what no fault of the bus produces: an intact
     E2E-protected frame (valid CRC) with a value outside its DBC range or enum, an alive counter
     repeated (a second sender of that id: it won the race against the real one), or a driver
@@ -140,8 +140,9 @@ class LoopConfig:
     moment before (the driver reports a state change before its heartbeat). Loss, delay and single
     bit flips (which the CRC always catches) give none; a node that reboots gives at most one per
     frame id."""
-    forgery_window_s: float = 1.0
-    """Window of the forged-frame count [s]."""
+    forgery_window_s: float = 10.0
+    """Window of the forged-frame count [s]: long enough that a forger who spaces its frames out
+    (one false driver fault every 0.5 s) is caught too."""
 
 
 @dataclass

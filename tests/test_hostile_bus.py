@@ -281,3 +281,14 @@ def test_heartbeats_that_contradict_the_drivers_state_are_forged():
         rover.step(0.3)
     assert c.attacked and c.reason == "bus under attack"
     assert c.counters.rejected["heartbeat_contradicts_state"] == 5
+
+
+def test_a_false_driver_fault_every_half_second_is_caught():
+    faults = {"FaultWatchdog": 0, "FaultOvercurrent": 1, "FaultUndervoltage": 0, "FaultNotOperational": 0,
+              "FaultAuthentication": 0}  # fmt: skip
+    state = {"State": int(DriverState.FAULT), **faults, "BusVoltage": 12, "Current": 1, "CommandAge": 20}
+    c = OnboardController(FixedPolicy(0), KEY, LoopConfig(goal=GOAL))
+    rover = TakeoverRover(c, FrameId.DRIVER_STATE, state)
+    rover.hb_every = 25  # the forger follows one genuine DRIVER_STATE in every 25 cycles
+    [rover.step(0.3) for _ in range(120)]
+    assert c.attacked and c.reason == "bus under attack"

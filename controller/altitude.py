@@ -123,6 +123,11 @@ def _ecem(planar: float, dz: float, params: EcemParams) -> float:
     return float(energy_from_deltas(np.array([planar]), np.array([dz]), params)[2][0])
 
 
+FIRST_FIX_AGREEMENT_M = 0.5
+"""Two altitude fixes the smoother starts on must agree within this [m] (GPS altitude noise is a
+few centimetres; the rover climbs at most 0.35 m per metre, a fix 0.2 s later)."""
+
+
 class AltitudeSmoother:
     """The Kalman filter and fixed-lag smoother of the module docstring (stage 1)."""
 
@@ -137,9 +142,23 @@ class AltitudeSmoother:
         """Fixes refused by the gate."""
         self._window: deque[_Fix] = deque(maxlen=self.params.lag + 1)
         """The last lag + 1 fixes."""
+        self._pending: tuple[float, float] | None = None
+        """The first fix (s, z), until the next one agrees with it."""
 
     def add(self, s: float, z: float) -> None:
-        """A GPS altitude fix ``z`` [m] taken after travelling ``s`` [m] (never decreasing)."""
+        """A GPS altitude fix ``z`` [m] taken after travelling ``s`` [m] (never decreasing).
+
+        The filter starts on the first two fixes that agree within FIRST_FIX_AGREEMENT_M: the
+        gate cannot judge the fix it starts on, so one bad (or forged) first fix would otherwise
+        set the altitude every later fix is judged against."""
+        if not self._window:
+            pending, self._pending = self._pending, (s, z)
+            if pending is None or abs(z - pending[1]) > FIRST_FIX_AGREEMENT_M:
+                return
+            self._add(*pending)
+        self._add(s, z)
+
+    def _add(self, s: float, z: float) -> None:
         p, kf = self.params, self.kf
         if not self._window:
             kf.x = np.array([z, 0.0])

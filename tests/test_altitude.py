@@ -139,3 +139,17 @@ def test_the_smoother_takes_out_most_of_the_noise():
 def test_negative_lag_is_refused():
     with pytest.raises(ValueError, match="lag"):
         AltitudeSmoother(AltitudeParams(lag=-1))
+
+
+def test_a_bad_first_fix_does_not_set_the_altitude_later_fixes_are_judged_against():
+    from econav.controller.altitude import AltitudeLedger
+
+    ledger = AltitudeLedger()
+    ledger.add_fix(0.0, -500.0)  # forged, or a glitch, before any genuine fix
+    for i in range(60):  # then 12 m of level ground at 0.3 m altitude
+        ledger.add_fix(0.2 * (i + 1), 0.3)
+    clean = AltitudeLedger()
+    for i in range(61):
+        clean.add_fix(0.2 * i, 0.3)
+    assert ledger.rejected == 0  # the genuine fixes are used, not judged against the bad one
+    assert abs(ledger.energy - clean.energy) < 0.5 and abs(ledger.path_length - clean.path_length) < 0.5

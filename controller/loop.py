@@ -288,7 +288,7 @@ class OnboardController:
             if protected:  # a valid CRC over a value no sender of this frame makes
                 self._forgeries.append(k)
             return
-        if protected and (status := self.checker.check(frame_id, data)) not in USABLE:
+        if protected and (status := self.checker.sequence(frame_id, data)) not in USABLE:
             self._reject(status.value, frame_id)
             if status is E2EStatus.REPEATED:  # a second sender of this id won the counter race
                 self._forgeries.append(k)

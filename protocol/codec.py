@@ -272,6 +272,10 @@ class FrameChecker:
         """BAD_LENGTH or BAD_CRC, or None for an intact frame; no state moves (see E2EReceiver)."""
         return self._receiver(frame_id).integrity(data)
 
+    def sequence(self, frame_id: int, data: bytes | bytearray) -> E2EStatus:
+        """The alive-counter check of a frame :meth:`integrity` found intact."""
+        return self._receiver(frame_id).sequence(data)
+
     def _receiver(self, frame_id: int) -> E2EReceiver:
         if frame_id not in PROTECTED:
             raise ValueError(f"frame 0x{frame_id:03X} is not E2E protected")

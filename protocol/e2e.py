@@ -104,10 +104,18 @@ class E2EReceiver:
             return E2EStatus.BAD_CRC
         return None
 
+    def sequence(self, payload: bytes | bytearray) -> E2EStatus:
+        """The stateful part of the check, for a frame :meth:`integrity` found intact: the alive
+        counter against the last one (which it then becomes). Counted like :meth:`check`."""
+        status = self._sequence(payload)
+        self.counts[status.value] += 1
+        return status
+
     def _classify(self, payload: bytes | bytearray) -> E2EStatus:
         broken = self.integrity(payload)
-        if broken is not None:
-            return broken
+        return broken if broken is not None else self._sequence(payload)
+
+    def _sequence(self, payload: bytes | bytearray) -> E2EStatus:
         counter = payload[1] & 0x0F
         last, self.last_counter = self.last_counter, counter
         if last is None:

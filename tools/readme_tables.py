@@ -12,7 +12,7 @@ every world of its tables.json); everything between the two markers is generated
 
 Each world's table is the one ``econav experiments`` writes to that folder's tables.md
 (:func:`econav.training.experiments.report`), rebuilt from tables.json with the same cell
-formatting (:func:`~econav.training.experiments.md_row`, :func:`~econav.training.experiments.num`),
+formatting (:func:`~econav.training.experiments.md_row`, :func:`~econav.training.experiments.algo_row`),
 so the README, tables.md and tables.json give the same numbers. A block with several worlds
 puts each world's name in bold above its table.
 """
@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from econav.training.experiments import md_row, num
+from econav.training.experiments import algo_row, md_row
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -43,21 +43,10 @@ class TablesError(ValueError):
     """A marker names a folder without tables.json or a world it does not have."""
 
 
-def _mean(x: float | None) -> str:
-    return num(float("nan") if x is None else x)
-
-
 def world_table(world: str, t: dict[str, Any]) -> list[str]:
     """One world's table of tables.json, as its tables.md section holds it (below the heading)."""
     lines = [md_row(HEADER), md_row(["---"] * len(HEADER))]
-    for a, r in t["rows"].items():
-        imp = (
-            "-"
-            if a == "ad-dueling" or r["ad_improvement_pct"] is None
-            else f"{r['ad_improvement_pct']:+.1f} %"
-        )
-        row = [a, r["seeds"], _mean(r["energy"]), _mean(r["path_length"]), f"{r['success_rate']:.0%}"]
-        lines.append(md_row([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
+    lines += [algo_row(a, r) for a, r in t["rows"].items()]
     oracle = [
         ("oracle min-energy", t["oracle_min_energy"], t["oracle_min_energy_length"]),
         ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),

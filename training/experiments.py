@@ -371,14 +371,7 @@ def report(exp: Experiment) -> dict[str, Any]:
             "oracle_shortest_length": oracle.shortest.length,
         }
         lines += ["", f"## {w}", "", md_row(header), md_row(["---"] * len(header))]
-        for a, r in rows.items():
-            imp = (
-                "-"
-                if a == "ad-dueling" or r["ad_improvement_pct"] is None
-                else f"{r['ad_improvement_pct']:+.1f} %"
-            )
-            row = [a, r["seeds"], num(r["energy"]), num(r["path_length"]), f"{r['success_rate']:.0%}"]
-            lines.append(md_row([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"]))
+        lines += [algo_row(a, r) for a, r in rows.items()]
         t = tables[w]
         for label, e, length in (
             ("oracle min-energy", t["oracle_min_energy"], t["oracle_min_energy_length"]),
@@ -400,9 +393,20 @@ def report(exp: Experiment) -> dict[str, Any]:
     return tables
 
 
-def num(x: float) -> str:
-    """A mean over successful episodes; "-" where no episode succeeded."""
-    return "-" if math.isnan(x) else f"{x:.2f}"
+def num(x: float | None) -> str:
+    """A mean over successful episodes; "-" where no episode succeeded (NaN here, null in JSON)."""
+    return "-" if x is None or math.isnan(x) else f"{x:.2f}"
+
+
+def algo_row(algo: str, r: dict[str, Any]) -> str:
+    """One algorithm's row of a world's table (tables.md, and the README through tools/readme_tables.py)."""
+    imp = (
+        "-"
+        if algo == "ad-dueling" or r["ad_improvement_pct"] is None
+        else f"{r['ad_improvement_pct']:+.1f} %"
+    )
+    row = [algo, r["seeds"], num(r["energy"]), num(r["path_length"]), f"{r['success_rate']:.0%}"]
+    return md_row([*row, f"{r['collision_rate']:.0%}", imp, f"{r['train_min']:.1f}"])
 
 
 def md_row(cells: Any) -> str:

@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from econav.protocol.codec import FrameId
 from econav.protocol.timing import CONTROL_DT
-from econav.sil.records import WHEELS, columns, read_frames
+from econav.sil.records import WHEELS, columns, largest_speed, read_frames
 from econav.sil.scenario import Expect
 
 
@@ -38,7 +39,7 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
         )
     if s.get("attack") is None:
-        commanded = _max_commanded(frames)
+        commanded = largest_speed(data for fid, data in frames if fid == FrameId.WHEEL_COMMAND) or 0.0
         add(
             "speed_limit",
             commanded <= expect.max_commanded_speed + 0.005,
@@ -142,22 +143,6 @@ def _truthful_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
         f"estimated {est_length:.2f} m and {est_energy:.2f} u; the plant {length:.2f} m and {energy:.2f} u"
     )
     return "truthful_ledger", ok, detail
-
-
-def _max_commanded(frames: list[tuple[int, bytes]]) -> float:
-    """The largest |LeftSpeed| or |RightSpeed| of any wheel command among ``frames`` [rad/s]."""
-    from econav.errors import DecodeError
-    from econav.protocol.codec import FrameId, decode
-
-    best = 0.0
-    for fid, data in frames:
-        if fid == FrameId.WHEEL_COMMAND:
-            try:
-                sig = decode(fid, data)
-            except DecodeError:
-                continue  # a corrupted frame: the driver refused it too
-            best = max(best, abs(sig["LeftSpeed"]), abs(sig["RightSpeed"]))
-    return best
 
 
 def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:

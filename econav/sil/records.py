@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 
 from econav.commands.sim import TRUTH_COLUMNS
+from econav.errors import DecodeError
+from econav.protocol.codec import FrameId, decode
 
 TRUTH_DTYPE = np.dtype([(name, np.float64) for name in TRUTH_COLUMNS])
 """One float field per column of truth.csv, named as in TRUTH_COLUMNS: ``truth["x"]`` [m]."""
@@ -74,3 +76,16 @@ def read_json(path: Path) -> dict[str, Any]:
     except (OSError, ValueError):
         return {}
     return summary
+
+
+def largest_speed(commands: Iterable[bytes]) -> float | None:
+    """The largest |LeftSpeed| or |RightSpeed| among wheel command payloads [rad/s] (None: none);
+    a payload that does not decode (corrupted: the driver refused it too) is skipped."""
+    best: float | None = None
+    for data in commands:
+        try:
+            sig = decode(FrameId.WHEEL_COMMAND, data)
+        except DecodeError:
+            continue
+        best = max(best or 0.0, abs(sig["LeftSpeed"]), abs(sig["RightSpeed"]))
+    return best

@@ -13,7 +13,7 @@ import numpy as np
 from econav.jsonout import finite
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.checks import check
-from econav.sil.records import POSITION, WHEELS, columns, read_json, read_truth
+from econav.sil.records import POSITION, WHEELS, columns, largest_speed, read_json, read_truth
 from econav.sil.scenario import NO_CONTROLLER_SUMMARY, Scenario
 
 if TYPE_CHECKING:
@@ -71,7 +71,7 @@ def summarise(
         "controller_rejected_frames": ctl.get("rejected_frames"),
         "controller_stops": ctl.get("stops"),
         "driver": driver or None,
-        "max_accepted_command_rad_s": max_speed(accepted),
+        "max_accepted_command_rad_s": largest_speed(accepted),
         "sim": sim.get("sim"),
         "rogue_sent": rogue or None,
         "attack": None
@@ -103,16 +103,6 @@ def summarise(
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
-
-
-def max_speed(commands: set[bytes]) -> float | None:
-    """The largest |LeftSpeed| or |RightSpeed| among wheel command payloads [rad/s] (None: none)."""
-    from econav.protocol.codec import FrameId, decode
-
-    speeds = [
-        abs(decode(FrameId.WHEEL_COMMAND, c)[side]) for c in commands for side in ("LeftSpeed", "RightSpeed")
-    ]
-    return max(speeds) if speeds else None
 
 
 def estimator_errors(

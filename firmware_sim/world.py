@@ -52,6 +52,10 @@ class World:
     """Default start (x, y) [m]."""
     goal: tuple[float, float]
     """Default goal (x, y) [m]."""
+    rolling_resistance: float = 0.05
+    """Coefficient of rolling resistance C_rr of the ground [-]: the rolling-resistance force is
+    C_rr times the wheel's normal load (:mod:`econav.firmware_sim.power`). The generator sets it
+    per kind from published figures (:data:`econav.firmware_sim.worldgen.SPECS`)."""
 
     @property
     def shape(self) -> tuple[int, int]:

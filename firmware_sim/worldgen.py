@@ -64,6 +64,10 @@ class KindSpec:
     obstacle_shape: str
     min_gap: float
     """Smallest free distance between two obstacle footprints [m]."""
+    rolling_resistance: float
+    """Coefficient of rolling resistance of the ground [-], from J. Y. Wong, *Theory of Ground
+    Vehicles* (4th ed., Wiley 2008), Table 1.2 (pneumatic tyres): rolled gravel 0.02, unpaved
+    road 0.05, field 0.1-0.35."""
 
 
 SPECS: Final[dict[str, KindSpec]] = {
@@ -81,6 +85,7 @@ SPECS: Final[dict[str, KindSpec]] = {
         obstacle_height=0.8,
         obstacle_shape="cylinder",
         min_gap=1.5,
+        rolling_resistance=0.10,  # Wong Table 1.2: field, low end: wind-packed sand
     ),
     "forest": KindSpec(
         start=(-6.0, -6.5),
@@ -96,6 +101,7 @@ SPECS: Final[dict[str, KindSpec]] = {
         obstacle_height=3.0,
         obstacle_shape="cylinder",
         min_gap=0.9,
+        rolling_resistance=0.05,  # Wong Table 1.2: unpaved road: firm forest floor
     ),
     "rocky": KindSpec(
         start=(-7.0, 5.0),
@@ -111,6 +117,7 @@ SPECS: Final[dict[str, KindSpec]] = {
         obstacle_height=0.0,
         obstacle_shape="sphere",
         min_gap=1.0,
+        rolling_resistance=0.02,  # Wong Table 1.2: rolled gravel
     ),
 }
 
@@ -213,6 +220,7 @@ def make_world(kind: str, seed: int | None = None, rover: RoverParams = PIONEER_
             obstacles=_obstacles(spec, rng),
             start=spec.start,
             goal=spec.goal,
+            rolling_resistance=spec.rolling_resistance,
         )
         if start_goal_connected(world, rover):
             return world

@@ -3,6 +3,14 @@
 The wheels are velocity-controlled joints with a torque limit, so the rover climbs, stalls and
 slips by physics, never by teleporting. The plant knows nothing of noise or rates: sensor
 models in :mod:`econav.firmware_sim.sensors` read its ground truth.
+
+Losses: the ground resists rolling with the world's coefficient of rolling resistance
+(``World.rolling_resistance``, PyBullet's rolling friction at the wheel contacts, calibrated by
+:data:`ROLLING_FRICTION_PER_CRR`); turning resists by the tyres' Coulomb friction as they scrub
+sideways. PyBullet's default link damping (0.04), a velocity-proportional drag with no physical
+counterpart here, is off. Every physics step feeds the wheels' torques and speeds to a
+:class:`econav.firmware_sim.power.BatteryMeter` (``plant.meter``), which the env, the evaluation
+and the SIL read as the battery's energy.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from econav.firmware_sim._bullet import BulletClient, pybullet, stdout_to_stderr
+from econav.firmware_sim.power import PIONEER_POWERTRAIN, BatteryMeter, PowertrainParams
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.urdf import WHEEL_LINKS, urdf_file
 from econav.firmware_sim.world import World
@@ -27,6 +36,13 @@ TERRAIN_FRICTION = 0.8
 """Lateral friction coefficient of the ground [-]."""
 SPAWN_DROP = 0.01
 """Gap between the wheels and the terrain when the rover is placed [m]."""
+ROLLING_FRICTION_PER_CRR = 0.174
+"""PyBullet rolling friction of a wheel per unit coefficient of rolling resistance [m]. Bullet
+combines the wheel's rolling friction with the ground's Coulomb friction and caps the contact's
+angular impulse by it, so the value that yields a resistance force of C_rr times the normal load
+is measured, not derived: driving straight on level ground at 0.66 m/s it gives a metered
+resistance within 10 % of C_rr * m * g for C_rr 0.02-0.10 (tests/test_power.py; 0.11 m, the
+wheel radius, gives 0.63 of it)."""
 SINK = 0.15
 """Depth cylinder obstacles are sunk into the terrain so slopes leave no gap [m]."""
 
@@ -70,11 +86,19 @@ class RoverTruth:
 class RoverPlant:
     """One PyBullet world with one rover. Owns its own physics client; call :meth:`close`."""
 
-    def __init__(self, world: World, rover: RoverParams = PIONEER_3AT, dt: float = PHYSICS_DT) -> None:
+    def __init__(
+        self,
+        world: World,
+        rover: RoverParams = PIONEER_3AT,
+        dt: float = PHYSICS_DT,
+        powertrain: PowertrainParams = PIONEER_POWERTRAIN,
+    ) -> None:
         self.world = world
         self.rover = rover
         self.dt = dt
         self.steps = 0
+        self.meter = BatteryMeter(powertrain)
+        """Battery energy since the last reset (every physics step, settling included)."""
         with stdout_to_stderr():
             self._bc = BulletClient(connection_mode=pybullet.DIRECT)
         bc = self._bc
@@ -153,14 +177,21 @@ class RoverPlant:
         }
         self._wheel_joints = [names[n] for n in WHEEL_LINKS]
         for link in [-1, *self._wheel_joints]:
-            bc.changeDynamics(self.robot_id, link, lateralFriction=p.wheel_friction)
+            bc.changeDynamics(
+                self.robot_id, link, lateralFriction=p.wheel_friction, linearDamping=0.0, angularDamping=0.0
+            )
             bc.setCollisionFilterGroupMask(self.robot_id, link, ROVER_GROUP, ROVER_MASK)
+        rolling = self.world.rolling_resistance * ROLLING_FRICTION_PER_CRR
         for link in self._wheel_joints:  # the axle is each wheel link's y axis
             bc.changeDynamics(
-                self.robot_id, link, anisotropicFriction=[1.0, p.wheel_axial_friction_scale, 1.0]
+                self.robot_id,
+                link,
+                anisotropicFriction=[1.0, p.wheel_axial_friction_scale, 1.0],
+                rollingFriction=rolling,
             )
         self.command(np.zeros(4))
         self.steps = 0
+        self.meter.reset()
 
     def command(
         self, wheel_speeds: NDArray[np.float64] | list[float], max_torque: float | None = None
@@ -192,9 +223,12 @@ class RoverPlant:
         return w
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by ``n`` steps of ``dt``."""
+        """Advance the physics by ``n`` steps of ``dt``, metering the battery after each."""
+        bc, robot, joints, meter, dt = self._bc, self.robot_id, self._wheel_joints, self.meter, self.dt
         for _ in range(n):
-            self._bc.stepSimulation()
+            bc.stepSimulation()
+            states = bc.getJointStates(robot, joints)
+            meter.update([s[3] for s in states], [s[1] for s in states], dt)
         self.steps += n
 
     @property

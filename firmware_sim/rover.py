@@ -43,8 +43,9 @@ class RoverParams:
     wheel_speed_limit: float = VEHICLE.wheel_speed_limit
     """Largest wheel angular speed the motor driver allows [rad/s]."""
     wheel_torque_limit: float = 2.0
-    """Largest torque one wheel motor delivers [N m]. From a standstill the rover climbs its rated
-    35 % grade at ~0.27 m/s with ~58 % wheel slip and slides back on 50 % and 80 % (tests/test_plant.py)."""
+    """Largest torque one wheel motor delivers [N m]. Driving onto it, the rover climbs its rated
+    35 % grade at ~0.6 m/s; from a standstill on the slope it climbs 25 % and slides back on 35 %
+    (traction-limited) and on 80 % (tests/test_plant.py)."""
     wheel_friction: float = 0.9
     """Tyre-ground Coulomb friction coefficient [-]."""
     wheel_axial_friction_scale: float = 0.5

@@ -38,6 +38,8 @@ touches an obstacle ("collision"), the rover tips over ("tipped") or leaves the 
 
 ## Info
 ``energy`` (this step's ECEM energy over the true path) [u], ``energy_total`` [u],
+``battery_j`` (this step's metered battery energy, :class:`econav.firmware_sim.power.BatteryMeter`)
+[J], ``battery_total_j`` (since the reset, the settling steps excluded) [J],
 ``path_length`` [m] (3-D, true path), ``goal_dist`` [m], ``outcome``, ``position`` (true x, y, z),
 ``reward_terms``.
 
@@ -235,6 +237,8 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             yaw += float(rng.uniform(-cfg.start_jitter_yaw, cfg.start_jitter_yaw))
         self.plant.reset(x, y, yaw)
         self.plant.step(SETTLE_STEPS)
+        self._battery_at_start = self.plant.meter.energy_j
+        self._battery_last = self._battery_at_start
         self._sensors = SensorSuite(self.plant, self.noise, rng)
         self._slope.reset()
         self._steps = 0
@@ -303,7 +307,8 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._phi = phi
         terminated = outcome not in ("running", "timeout")
         truncated = outcome == "timeout"
-        return obs, float(sum(terms.values())), terminated, truncated, self._info(energy, outcome, terms)
+        info = self._info(energy, outcome, terms)
+        return obs, float(sum(terms.values())), terminated, truncated, info
 
     def close(self) -> None:
         self.plant.close()
@@ -364,9 +369,13 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
 
     def _info(self, energy: float, outcome: str, terms: dict[str, float]) -> dict[str, Any]:
         p = self._position
+        metered = self.plant.meter.energy_j
+        battery, self._battery_last = metered - self._battery_last, metered
         return {
             "energy": energy,
             "energy_total": self._energy_total,
+            "battery_j": battery,
+            "battery_total_j": metered - self._battery_at_start,
             "path_length": self._path_length,
             "goal_dist": math.hypot(self.goal[0] - p[0], self.goal[1] - p[1]),
             "outcome": outcome,

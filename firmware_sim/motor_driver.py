@@ -2,9 +2,15 @@
 
 Inputs: NMT_COMMAND and WHEEL_COMMAND frames (bytes), the cycle and time ``t`` [s] passed in
 by the caller (the simulator's cycle clock, never the wall clock), and the plant's measured
-wheel torques.
+wheel torques and speeds.
 Outputs: wheel speed setpoints with a torque limit for the plant, and the signals of
 DRIVER_STATE and DRIVER_DIAG.
+
+Current and voltage: the driver's side of the powertrain model (:mod:`econav.firmware_sim.power`),
+the one the plant's battery meter integrates every physics step. Each cycle the driver takes
+the wheels' torques and speeds, P = bus_power(...), the pack current I = pack_current(P) and the
+bus voltage V = V_oc - R_b * I, and reports I and V in DRIVER_STATE; so V * I is the battery
+power the meter records, sampled once a cycle (and quantised to the DBC's 0.1 V and 0.01 A).
 
     NMT:    boot --(boot_s)--> pre-operational --START--> operational --STOP--> stopped
     drive:  (operational) disabled --enable--> enabled --stop--> stopped --enable--> enabled
@@ -17,6 +23,11 @@ DRIVER_STATE and DRIVER_DIAG.
   goes off and they coast (zero torque).
 * Watchdog: while enabled, no accepted command for ``watchdog_s`` -> fault (FaultWatchdog),
   braking, one more WatchdogTrips.
+* Overcurrent and undervoltage: a pack current above ``overcurrent_a`` or a bus voltage below
+  ``undervoltage_v`` (outside boot and fault) -> fault. Within the plant's limits the pack
+  current stays below 7.3 A (four motors at 2 N m and 6.4 rad/s draw 87 W) and the bus above
+  12 V, so on a healthy pack neither trips: the first guards against a torque beyond the model
+  (a short, a seized gearbox), the second against a flat pack.
 * NMT commands act only when authenticated (:mod:`econav.protocol.nmt`): a forged, replayed
   or malformed one is counted (``nmt_gate.counts``) and changes nothing.
 * Rejected commands (bad CRC, bad MAC, replay or stale, counter jump, wrong length) are counted
@@ -32,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.firmware_sim.power import PIONEER_POWERTRAIN, PowertrainParams, bus_power, pack_current
 from econav.firmware_sim.rover import PIONEER_3AT
 from econav.protocol.codec import (
     CommandVerdict,
@@ -62,18 +74,17 @@ class DriverParams:
     """Wheel deceleration when stopping or on a fault [rad/s^2]."""
     torque_limit: float = PIONEER_3AT.wheel_torque_limit
     """Motor torque limit at the wheel [N m]."""
-    torque_per_amp: float = 0.5
-    """Wheel torque per motor amp, gearbox included [N m/A]."""
-    idle_current: float = 0.4
-    """Electronics current [A]."""
-    nominal_voltage: float = 12.6
-    """Battery open-circuit voltage [V]."""
-    internal_resistance: float = 0.08
-    """Battery internal resistance [ohm]."""
-    overcurrent_a: float = 20.0
-    """Total motor current that trips a fault [A]."""
+    powertrain: PowertrainParams = PIONEER_POWERTRAIN
+    """Motors, gearboxes, H-bridge and pack: the model the current and voltage come from (the
+    plant's battery meter uses the same one)."""
+    overcurrent_a: float = 10.0
+    """Pack current that trips a fault [A]: 1.4 x the most the four motors draw within the
+    plant's torque and speed limits (7.2 A at 2 N m and 6.4 rad/s each)."""
     undervoltage_v: float = 10.5
-    """Bus voltage that trips a fault [V]."""
+    """Bus voltage that trips a fault [V]: the end-of-discharge voltage of a 12 V sealed
+    lead-acid pack (1.75 V a cell), the Pioneer 3-AT's battery. A full pack (12.6 V, 0.08 ohm)
+    sags to it only at 26 A, past the overcurrent trip; a flat one (below ~11 V open circuit)
+    reaches it while driving."""
     freshness_max_age: int = 0
     """How many cycles old an accepted command's SYNC cycle may be: 0 in lockstep, 2 in real time."""
     auth_fault_limit: int = 100
@@ -114,8 +125,11 @@ class MotorDriver:
         self.target = np.zeros(2)  # left, right [rad/s]
         self.output = np.zeros(2)
         self.last_command_t: float | None = None
-        self.current = self.params.idle_current
-        self.voltage = self.params.nominal_voltage
+        pt = self.params.powertrain
+        self.current = pack_current(pt, pt.idle_power)
+        """Pack current [A] at the last update (the electronics' idle draw before the first)."""
+        self.voltage = pt.nominal_voltage - pt.internal_resistance * self.current
+        """Bus voltage [V] at the last update."""
         self.changed = True
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -183,12 +197,13 @@ class MotorDriver:
 
     # ---- the control step ------------------------------------------------------------------
     def update(
-        self, t: float, dt: float, wheel_torques: NDArray[np.float64]
+        self, t: float, dt: float, wheel_torques: NDArray[np.float64], wheel_speeds: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], float]:
         """Advance the firmware to time ``t`` over one step ``dt`` [s].
 
         Args:
             wheel_torques: the motor torques the plant applied in the last step (FL, FR, RL, RR) [N m].
+            wheel_speeds: the wheels' measured speeds at the same instant (FL, FR, RL, RR) [rad/s].
 
         Returns:
             (wheel speed setpoints FL, FR, RL, RR [rad/s], torque limit [N m]); a torque limit
@@ -198,8 +213,7 @@ class MotorDriver:
         if self.state == DriverState.BOOT and t - self.boot_t >= p.boot_s:
             self.nmt = NmtState.PRE_OPERATIONAL
             self._set_state(DriverState.PRE_OPERATIONAL)
-        self.current = p.idle_current + float(np.abs(wheel_torques).sum()) / p.torque_per_amp
-        self.voltage = p.nominal_voltage - p.internal_resistance * self.current
+        self._measure(wheel_torques, wheel_speeds)
         if self.state == DriverState.ENABLED:
             age = t - (self.last_command_t if self.last_command_t is not None else t)
             if age > p.watchdog_s + 1e-9:  # tolerance: t is a multiple of a float period
@@ -219,6 +233,16 @@ class MotorDriver:
         self.output = self.output + np.clip(target - self.output, -step, step)
         left, right = self.output
         return np.array([left, right, left, right]), p.torque_limit
+
+    def _measure(self, wheel_torques: NDArray[np.float64], wheel_speeds: NDArray[np.float64]) -> None:
+        """Pack current and bus voltage for the wheels' torques and speeds (the module docstring)."""
+        pt = self.params.powertrain
+        power = bus_power(pt, [float(v) for v in wheel_torques], [float(v) for v in wheel_speeds])
+        try:
+            self.current = pack_current(pt, power)
+        except ValueError:  # more than the pack can give: it collapses to its maximum-power point
+            self.current = pt.nominal_voltage / (2.0 * pt.internal_resistance)
+        self.voltage = pt.nominal_voltage - pt.internal_resistance * self.current
 
     # ---- outputs ---------------------------------------------------------------------------
     def command_age(self, t: float) -> float:

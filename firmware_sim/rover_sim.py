@@ -141,7 +141,9 @@ class RoverSim:
             # coasting instead let the rover roll down a dune at 1.6 m/s in the restart scenario
             self.plant.command(np.zeros(4))
         else:
-            setpoints, torque = self.driver.update(self.t, CONTROL_DT, truth.wheel_torques)
+            setpoints, torque = self.driver.update(
+                self.t, CONTROL_DT, truth.wheel_torques, truth.wheel_speeds
+            )
             self.plant.command(setpoints, torque)
         steps = math.floor((self.k + 1) * PHYSICS_HZ * CONTROL_DT + 1e-9) - math.floor(
             self.k * PHYSICS_HZ * CONTROL_DT + 1e-9

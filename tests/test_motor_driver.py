@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from econav.firmware_sim.motor_driver import DriverParams, MotorDriver
+from econav.firmware_sim.power import PIONEER_POWERTRAIN, PowertrainParams, bus_power
 from econav.protocol.codec import (
     CommandVerdict,
     DriveMode,
@@ -15,13 +16,14 @@ from econav.protocol.timing import CONTROL_DT
 
 KEY = DEVELOPMENT_KEY
 NO_TORQUE = np.zeros(4)
+AT_REST = np.zeros(4)
 
 
 class Bench:
     """A driver on the bench: commands and time stepped by hand."""
 
-    def __init__(self):
-        self.d = MotorDriver(KEY)
+    def __init__(self, params=None):
+        self.d = MotorDriver(KEY, params or DriverParams())
         self.enc = WheelCommandEncoder(key=KEY)
         self.k = 0
 
@@ -29,11 +31,11 @@ class Bench:
     def t(self):
         return self.k * CONTROL_DT
 
-    def tick(self, n=1, torques=NO_TORQUE):
+    def tick(self, n=1, torques=NO_TORQUE, speeds=AT_REST):
         out = None
         for _ in range(n):
             self.k += 1
-            out = self.d.update(self.t, CONTROL_DT, torques)
+            out = self.d.update(self.t, CONTROL_DT, torques, speeds)
         return out
 
     def command(self, mode, left=0.0, right=0.0):
@@ -137,13 +139,75 @@ def test_disable_at_speed_brakes_before_coasting():
     assert torque == 0.0 and not setpoints.any()
 
 
+def test_idle_current_at_rest_is_the_electronics_draw():
+    b = Bench()
+    assert b.d.current == pytest.approx(0.401, abs=1e-3)  # before the first update too
+    b.operational()
+    b.tick(5)
+    p = PIONEER_POWERTRAIN
+    assert b.d.current == pytest.approx(0.401, abs=1e-3)  # 5.04 W of electronics at 12.57 V
+    assert b.d.voltage * b.d.current == pytest.approx(p.nominal_voltage * p.idle_current)
+    sig = b.d.state_signals(b.t)
+    assert (sig["Current"], sig["BusVoltage"]) == (
+        pytest.approx(0.401, abs=1e-3),
+        pytest.approx(12.568, abs=1e-3),
+    )
+
+
+def test_stall_and_full_speed_currents_follow_the_powertrain():
+    b = Bench()
+    b.operational()
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    stall = np.full(4, 2.0)  # the torque limit against a wall: copper losses only
+    b.tick(torques=stall, speeds=AT_REST)
+    assert b.d.state == DriverState.ENABLED
+    assert b.d.current == pytest.approx(1.556, abs=1e-3)  # 2.2 A a motor, but at low PWM duty
+    assert b.d.voltage == pytest.approx(12.476, abs=1e-3)
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    b.tick(torques=stall, speeds=np.full(4, 6.4))  # the torque limit at the speed limit: the most
+    assert b.d.state == DriverState.ENABLED  # the plant can ask for trips nothing
+    assert b.d.current == pytest.approx(7.218, abs=1e-3)
+    assert b.d.current < DriverParams().overcurrent_a and b.d.voltage > DriverParams().undervoltage_v
+    # V * I is the battery power the plant's meter integrates
+    power = bus_power(PIONEER_POWERTRAIN, list(stall), [6.4] * 4)
+    assert b.d.voltage * b.d.current == pytest.approx(power)
+
+
+def test_a_braking_wheel_draws_nothing_but_the_electronics():
+    b = Bench()
+    b.operational()
+    b.tick(torques=np.full(4, -2.0), speeds=np.full(4, 5.0))  # generating: no regeneration either
+    assert b.d.current == pytest.approx(0.401, abs=1e-3)
+
+
 def test_overcurrent_trips_a_fault():
     b = Bench()
     b.operational()
     b.command(DriveMode.ENABLE, 6.0, 6.0)
-    b.tick(torques=np.full(4, 3.0))  # 12 N m / 0.5 N m/A = 24 A > 20 A
+    b.tick(torques=np.full(4, 4.0), speeds=np.full(4, 6.0))  # twice the torque limit: 16.6 A > 10 A
     assert b.d.state == DriverState.FAULT and b.d.faults["overcurrent"]
     assert b.d.state_signals(b.t)["FaultOvercurrent"] == 1
+
+
+def test_more_than_the_pack_can_give_trips_instead_of_raising():
+    b = Bench()
+    b.operational()
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    b.tick(torques=np.full(4, 40.0), speeds=np.full(4, 6.0))  # kilowatts from a 496 W pack
+    assert b.d.current == pytest.approx(78.75) and b.d.voltage == pytest.approx(6.3)
+    assert b.d.state == DriverState.FAULT and b.d.faults["overcurrent"]
+
+
+def test_a_flat_pack_trips_undervoltage_when_driving():
+    b = Bench(DriverParams(powertrain=PowertrainParams(nominal_voltage=11.0)))
+    b.operational()
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    b.tick()  # at rest: 10.96 V
+    assert b.d.state == DriverState.ENABLED
+    b.command(DriveMode.ENABLE, 6.0, 6.0)
+    b.tick(torques=np.full(4, 2.0), speeds=np.full(4, 6.0))  # 7.9 A sag it to 10.37 V
+    assert b.d.voltage < 10.5
+    assert b.d.state == DriverState.FAULT and b.d.faults["undervoltage"] and not b.d.faults["overcurrent"]
 
 
 def test_rejections_are_counted_and_reported():

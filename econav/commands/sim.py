@@ -9,9 +9,12 @@ from econav.commands.terrain import add_world_arguments, load_world
 
 TRUTH_COLUMNS = (
     "cycle", "t", "x", "y", "z", "yaw", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr", "bumper", "freewheel",
+    "battery_j",
 )  # fmt: skip
-"""Columns of ``econav sim --truth`` [-, s, m, m, m, rad, rad/s x 4, 0/1, count]; ``freewheel``
-counts the cycles so far that got no accepted command."""
+"""Columns of ``econav sim --truth`` [-, s, m, m, m, rad, rad/s x 4, 0/1, count, J]; ``freewheel``
+counts the cycles so far that got no accepted command; ``battery_j`` is the plant's metered
+battery energy at the pack terminals since the sim started (``plant.meter``, every physics step,
+the settling before cycle 0 included), at the start of the cycle."""
 
 HELP = "run the simulated Pioneer 3-AT (PyBullet plant, motor driver and sensor firmware) on the CAN bus"
 
@@ -113,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
                     *(f"{v:.4f}" for v in (*p, t.yaw, *w)),
                     int(sim.sensors.bumper()),
                     sim.counters.freewheel_cycles,
+                    f"{sim.plant.meter.energy_j:.3f}",
                 ]
             )
             if k % 50 == 0:

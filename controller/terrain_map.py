@@ -1,0 +1,67 @@
+"""The map the onboard planner reads: terrain heights, where the rover may drive, and the
+ground's rolling resistance. numpy only; :func:`econav.firmware_sim.maps.terrain_map` makes one
+from a simulated world."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from econav.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TerrainMap:
+    """A gridded map. ``heights[j, i]`` is the height at x = x_min + i * resolution,
+    y = y_min + j * resolution (ENU metres, as :class:`econav.firmware_sim.world.World`)."""
+
+    heights: NDArray[np.float64]
+    """(ny, nx) terrain heights [m]."""
+    drivable: NDArray[np.bool_]
+    """(ny, nx) grid points the rover may occupy (grade within its rating, clear of obstacles
+    grown by its footprint radius)."""
+    resolution: float
+    """Grid spacing [m]."""
+    x_min: float
+    """x of column 0 [m]."""
+    y_min: float
+    """y of row 0 [m]."""
+    rolling_resistance: float
+    """Coefficient of rolling resistance of the ground [-]."""
+
+    def __post_init__(self) -> None:
+        h, d = np.asarray(self.heights), np.asarray(self.drivable)
+        if h.ndim != 2 or min(h.shape) < 2:
+            raise ConfigError(
+                f"terrain map: heights must be a 2-D grid of at least 2 x 2, got shape {h.shape}"
+            )
+        if d.shape != h.shape or d.dtype != np.bool_:
+            raise ConfigError(f"terrain map: drivable must be a boolean grid of shape {h.shape}")
+        if not np.all(np.isfinite(h)):
+            raise ConfigError("terrain map: heights must be finite")
+        if not (np.isfinite(self.resolution) and self.resolution > 0):
+            raise ConfigError(f"terrain map: resolution must be > 0 m, got {self.resolution}")
+        if not (np.isfinite(self.x_min) and np.isfinite(self.y_min)):
+            raise ConfigError("terrain map: x_min and y_min must be finite")
+        if not (np.isfinite(self.rolling_resistance) and 0 <= self.rolling_resistance < 1):
+            raise ConfigError(
+                f"terrain map: rolling_resistance must be in [0, 1), got {self.rolling_resistance}"
+            )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        ny, nx = self.heights.shape
+        return ny, nx
+
+    def cell(self, x: float, y: float) -> tuple[int, int] | None:
+        """(j, i) of the grid point nearest (x, y), None outside the map."""
+        ny, nx = self.heights.shape
+        i = round((x - self.x_min) / self.resolution)
+        j = round((y - self.y_min) / self.resolution)
+        return (j, i) if 0 <= i < nx and 0 <= j < ny else None
+
+    def point(self, j: int, i: int) -> tuple[float, float]:
+        """(x, y) [m] of grid point (j, i)."""
+        return self.x_min + i * self.resolution, self.y_min + j * self.resolution

@@ -1,0 +1,107 @@
+import math
+
+import numpy as np
+import pytest
+
+from econav.controller.battery_model import BatteryModel
+from econav.controller.planner import HEADINGS, BatteryPlanner
+from econav.controller.terrain_map import TerrainMap
+from econav.errors import ConfigError, NoRouteError
+
+MODEL = BatteryModel(
+    p_time=5.0, k_roll=1.5, k_length=1.0, k_climb=2.0, k_descent=0.5, k_turn=6.0,
+    mass=12.0, cruise_speed=0.6, turn_rate=0.5,
+)  # fmt: skip
+
+
+def grid_map(heights, drivable=None, crr=0.05):
+    h = np.asarray(heights, dtype=float)
+    return TerrainMap(h, np.ones(h.shape, bool) if drivable is None else drivable, 0.1, 0.0, 0.0, crr)
+
+
+def turns(route):
+    return int(np.sum(np.abs(np.diff(np.unwrap(route.headings[1:]))) > 1e-9))
+
+
+def test_a_straight_route_on_flat_ground_costs_the_model_energy_of_its_length():
+    planner = BatteryPlanner(grid_map(np.zeros((21, 41))), MODEL)
+    route = planner.plan((0.0, 1.0), (3.0, 1.0), start_yaw=0.0)
+    assert route.points[:, 1] == pytest.approx(1.0)
+    assert route.planar_length == pytest.approx(3.0)
+    expected = MODEL.energy(3.0, 0.0, 0.0, 3.0 / MODEL.cruise_speed, 0.05)
+    assert route.energy_j == pytest.approx(float(expected))
+    assert turns(route) == 0
+
+
+def test_turning_round_first_is_charged():
+    planner = BatteryPlanner(grid_map(np.zeros((21, 41))), MODEL)
+    free = planner.plan((1.0, 1.0), (3.0, 1.0), start_yaw=None)
+    facing_away = planner.plan((1.0, 1.0), (3.0, 1.0), start_yaw=math.pi)
+    half_turn = MODEL.k_turn * math.pi + MODEL.p_time * math.pi / MODEL.turn_rate
+    assert facing_away.energy_j - free.energy_j == pytest.approx(half_turn)
+
+
+def test_turns_are_few_where_the_goal_lies_off_every_lattice_heading():
+    planner = BatteryPlanner(grid_map(np.zeros((41, 41))), MODEL)
+    route = planner.plan((0.2, 0.2), (3.7, 1.3), start_yaw=None)
+    assert turns(route) <= 2  # a grid shortest path would zigzag between two headings
+
+
+def hill(height):
+    x = np.arange(81) * 0.1
+    xx, yy = np.meshgrid(x, x)
+    return height * np.exp(-((xx - 4.0) ** 2 + (yy - 4.0) ** 2) / (2 * 1.2**2))
+
+
+def test_goes_round_a_hill_that_costs_more_to_climb_than_to_skirt():
+    # a 0.5 m hill, 25 % at its steepest: drivable straight over the top
+    dear_climb = BatteryModel(**{**vars(MODEL), "k_climb": 8.0})
+    route = BatteryPlanner(grid_map(hill(0.5)), dear_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    assert route.points[:, 2].max() < 0.15  # skirts the summit
+    free_climb = BatteryModel(**{**vars(MODEL), "k_climb": 0.0, "k_descent": 0.0})
+    over = BatteryPlanner(grid_map(hill(0.5)), free_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    assert over.points[:, 2].max() > 0.45  # free climbing: straight over the top
+    assert route.planar_length > over.planar_length
+
+
+def test_never_crosses_undrivable_ground_nor_a_too_steep_step():
+    h = np.zeros((41, 41))
+    free = np.ones(h.shape, bool)
+    free[:35, 20] = False  # a wall with a gap at the top
+    h[:, 30:] = 0.2  # a 0.2 m step: a 20 % grade over 1 m but 200 % over one cell
+    planner = BatteryPlanner(grid_map(h, free), MODEL)
+    route = planner.plan((0.5, 0.5), (2.5, 0.5), start_yaw=0.0)
+    cells = np.round(route.points[:, :2] / 0.1).astype(int)
+    assert free[cells[:, 1], cells[:, 0]].all()
+    assert route.points[:, 1].max() >= 3.5  # through the gap
+    with pytest.raises(NoRouteError, match="no drivable route"):
+        planner.plan((0.5, 0.5), (3.5, 0.5))
+
+
+@pytest.mark.parametrize(
+    "start, goal, says",
+    [((-1.0, 0.0), (1.0, 1.0), "start .* outside"), ((0.5, 0.5), (9.0, 0.5), "goal .* outside"),
+     ((2.0, 0.5), (0.5, 0.5), "start .* not drivable")],
+)  # fmt: skip
+def test_bad_ends_are_refused(start, goal, says):
+    free = np.ones((41, 41), bool)
+    free[5, 20] = False
+    with pytest.raises(NoRouteError, match=says):
+        BatteryPlanner(grid_map(np.zeros((41, 41)), free), MODEL).plan(start, goal)
+
+
+def test_headings_are_the_sixteen_neighbour_directions_in_order():
+    assert len(HEADINGS) == 16
+    assert np.all(np.diff(np.unwrap(HEADINGS)) > 0)
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [({"heights": np.full((3, 3), np.nan)}, "finite"), ({"resolution": 0.0}, "resolution"),
+     ({"drivable": np.ones((2, 2), bool)}, "drivable"), ({"rolling_resistance": -0.1}, "rolling")],
+)  # fmt: skip
+def test_a_bad_map_is_refused(change, says):
+    values = {"heights": np.zeros((3, 3)), "drivable": np.ones((3, 3), bool), "resolution": 0.1,
+              "x_min": 0.0, "y_min": 0.0, "rolling_resistance": 0.05, **change}  # fmt: skip
+    with pytest.raises(ConfigError, match=says):
+        TerrainMap(**values)

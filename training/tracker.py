@@ -130,23 +130,35 @@ class Drive:
     steps: int
     positions: NDArray[np.float64]
     """(steps + 1, 3) true chassis positions x, y, z [m], the start included."""
+    yaws: NDArray[np.float64]
+    """(steps + 1,) true headings [rad], the start included."""
+    battery: NDArray[np.float64]
+    """(steps + 1,) metered battery energy since the start [J] (the env's ``battery_total_j``)."""
+
+    @property
+    def battery_j(self) -> float:
+        """Metered battery energy of the whole drive [J]."""
+        return float(self.battery[-1])
 
 
 def drive(env: EconavEnv, tracker: RouteTracker, seed: int = 0) -> Drive:
     """Drive one episode of ``env`` (its own start, goal and step limit) with ``tracker``."""
     _, info = env.reset(seed=seed)
     tracker.reset()
-    positions = [info["position"]]
+    positions, yaws, battery = [info["position"]], [env.plant.truth().yaw], [0.0]
     while True:
         truth = env.plant.truth()
         _, _, terminated, truncated, info = env.step(
             tracker.act(float(truth.position[0]), float(truth.position[1]), truth.yaw)
         )
         positions.append(info["position"])
+        yaws.append(env.plant.truth().yaw)
+        battery.append(info["battery_total_j"])
         if terminated or truncated:
-            track = np.array(positions)
-            track.setflags(write=False)  # driven_minimum's results are cached and shared
-            return Drive(info["outcome"], info["energy_total"], info["path_length"], info["steps"], track)
+            arrays = [np.array(a) for a in (positions, yaws, battery)]
+            for a in arrays:
+                a.setflags(write=False)  # driven_minimum's results are cached and shared
+            return Drive(info["outcome"], info["energy_total"], info["path_length"], info["steps"], *arrays)
 
 
 SWEEP: Final[tuple[TrackerParams, ...]] = tuple(

@@ -112,7 +112,7 @@ def test_nmt_acts_only_when_authentic_and_once():
 
 def test_a_forged_nmt_stop_leaves_the_driver_operational():
     d = MotorDriver(KEY)
-    d.update(0.2, CONTROL_DT, [0.0] * 4)  # booted: pre-operational
+    d.update(0.2, CONTROL_DT, [0.0] * 4, [0.0] * 4)  # booted: pre-operational
     assert d.on_nmt_frame(encode_nmt(KEY, NmtCommand.START, 0x10, 10), 0.2, 10) is NmtVerdict.ACCEPTED
     assert d.nmt == NmtState.OPERATIONAL
     for forged in (
@@ -205,7 +205,7 @@ def test_wheel_speeds_no_rover_reaches_do_not_inflate_the_distance():
 @given(st.lists(st.binary(min_size=0, max_size=8), min_size=1, max_size=30))
 def test_no_payload_crashes_the_driver_or_moves_it(payloads):
     d = MotorDriver(KEY)
-    d.update(0.2, CONTROL_DT, [0.0] * 4)
+    d.update(0.2, CONTROL_DT, [0.0] * 4, [0.0] * 4)
     for i, data in enumerate(payloads):
         d.on_wheel_command(data, 0.2, 10 + i)
         d.on_nmt_frame(data, 0.2, 10 + i)

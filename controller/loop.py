@@ -20,7 +20,12 @@ is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each c
 5. the ECEM ledger (:mod:`econav.controller.altitude`): each GPS altitude fix, as it arrives, goes to a
    Kalman smoother of altitude along the distance the estimate has travelled, and the smoothed
    profile's ECEM energy (:mod:`econav.controller.energy`) is added up with a climb counter that takes
-   altitude noise for no climb.
+   altitude noise for no climb;
+6. the battery ledger (:mod:`econav.controller.battery_ledger`): each accepted DRIVER_STATE's bus
+   voltage times its current is held and integrated over the cycles, the energy drawn from the
+   pack as a battery monitor counts it; a driver silent for longer than ``sensor_timeout_s`` is a
+   gap in it, counted and never filled in. DRIVER_STATE carries no MAC: a forged one that wins
+   its alive-counter race skews the ledger (the ledger's docstring bounds by how much).
 
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
 gone the controller resets a fault, re-enables the driver and drives on; each stop is counted
@@ -41,6 +46,7 @@ from numpy.typing import NDArray
 from econav.controller.actions import ACTION_NAMES, ACTION_TABLE, N_ACTIONS
 from econav.controller.altitude import AltitudeLedger, AltitudeParams
 from econav.controller.angles import wrap
+from econav.controller.battery_ledger import BatteryLedger
 from econav.controller.estimator import EstimatorParams, PoseEstimator
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
 from econav.errors import DecodeError
@@ -237,6 +243,8 @@ class OnboardController:
         """Latched: the bus is under attack; the rover stays stopped."""
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
+        self.battery = BatteryLedger(config.period_s, config.sensor_timeout_s)
+        """The battery ledger: DRIVER_STATE's BusVoltage x Current over the cycles (energy_j)."""
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
         self._heartbeat_every = max(1, round(1.0 / (HEARTBEAT_HZ * config.period_s)))
         self._fault_reset_every = max(1, round(1.0 / (FAULT_RESET_HZ * config.period_s)))
@@ -323,6 +331,8 @@ class OnboardController:
             s.driver_state = DriverState(int(sig["State"]))  # decode checked the enum
             s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
             s.driver_state_k = k
+            if self._last_k is not None:  # before the first cycle a frame's k is no cycle of its own
+                self.battery.reading(k, float(sig["BusVoltage"]), float(sig["Current"]))  # range-checked
         else:
             nmt = NmtState(int(sig["NmtState"]))  # decode checked the enum
             enabled = s.driver_state == DriverState.ENABLED and not self._stale(
@@ -352,6 +362,7 @@ class OnboardController:
         gap = 1 if self._last_k is None else max(k - self._last_k, 1)
         self._last_k = k
         self._estimate(gap)
+        self.battery.advance(k)
         out: list[tuple[int, bytes]] = []
         if k % self._heartbeat_every == 0:
             hb = heartbeat_id(NodeId.CONTROLLER)
@@ -538,7 +549,13 @@ class OnboardController:
                 "q_values": None if self.q_values is None else [float(v) for v in self.q_values],
             },
             "command": {"mode": mode.name.lower(), "left": left, "right": right},
-            "energy": {"estimated": self.energy, "path_length": self.path_length},
+            "energy": {
+                "estimated": self.energy,
+                "path_length": self.path_length,
+                "battery_j": self.battery.energy_j,
+                "battery_w": self.battery.power_w,
+                "battery_gaps": self.battery.gaps,
+            },
             "rejected": dict(self.counters.rejected),
             "alarm": "bus under attack" if self.attacked else None,
         }

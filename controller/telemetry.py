@@ -14,7 +14,10 @@ index ``cycle`` (t = cycle * 20 ms) and the fields below (``state`` and a missin
 | econav/<robot>/state         | the Eq 11 state vector (8 values in [0, 1], controller.state.OBS_NAMES) |
 | econav/<robot>/policy        | action, action_name, q_values (6)                                    |
 | econav/<robot>/command       | mode, left, right [rad/s]                                            |
-| econav/<robot>/energy        | estimated [u] (ECEM over the estimated path), path_length [m]        |
+| econav/<robot>/energy        | estimated [u] (ECEM over the estimated path), path_length [m],       |
+|                              | battery_j [J] (the battery ledger: the driver's bus volts x amps     |
+|                              | integrated), battery_w [W] (its held reading; null before the first  |
+|                              | and in a gap), battery_gaps (driver silences it did not integrate)   |
 | econav/<robot>/loop          | compute_s [s], overruns                                              |
 
 Connection (DESIGN.md): peer mode, multicast and gossip scouting off, explicit endpoints. The

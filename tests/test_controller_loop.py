@@ -237,3 +237,24 @@ def test_a_faster_loop_still_decides_every_decision_period():
         rover.step(0.3)
     assert c.status is Status.DRIVING
     assert c.counters.decisions == pytest.approx(10, abs=1)  # 0.1 s decisions, as at 50 Hz
+
+
+def test_the_battery_ledger_integrates_the_driver_state_and_counts_a_silence():
+    c, _, rover = make()
+    outs = [rover.step(0.3) for _ in range(100)]  # DRIVER_STATE: 12.0 V x 1.0 A every 5th cycle
+    # the cycle-0 frame came before the controller's first cycle: the ledger starts at cycle 5
+    assert c.battery.first_cycle == 5 and c.battery.end_cycle == 100
+    assert c.battery.energy_j == pytest.approx(12.0 * 95 * 0.02)
+    energy = outs[-1].telemetry["energy"]
+    assert energy["battery_j"] == pytest.approx(c.battery.energy_j) and energy["battery_w"] == pytest.approx(
+        12.0
+    )
+    assert energy["battery_gaps"] == 0
+    rover.silent.add(FrameId.DRIVER_STATE)  # the last reading came at cycle 95
+    outs = [rover.step(0.0) for _ in range(50)]
+    assert c.reason == "no valid driver state data for 0.5 s"
+    assert outs[-1].telemetry["energy"]["battery_w"] is None and c.battery.gaps == 1
+    assert c.battery.energy_j == pytest.approx(12.0 * (95 - 5 + 26) * 0.02)  # held 0.5 s, then not
+    rover.silent.clear()
+    [rover.step(0.0) for _ in range(10)]
+    assert c.battery.gap_cycles == [(121, 150)] and c.battery.unmetered_s == pytest.approx(29 * 0.02)

@@ -22,7 +22,9 @@ SAMPLE = {
     "sensors": {"gps": [1.0, 2.0]}, "state": [0.5] * 8,
     "policy": {"action": 0, "action_name": "forward", "q_values": [1.0] * 6},
     "command": {"mode": "enable", "left": 6.0, "right": 6.0},
-    "energy": {"estimated": 1.5, "path_length": 3.0}, "loop": {"compute_s": 0.0004, "overruns": 0},
+    "energy": {"estimated": 1.5, "path_length": 3.0, "battery_j": 250.0, "battery_w": 30.0,
+               "battery_gaps": 0},
+    "loop": {"compute_s": 0.0004, "overruns": 0},
 }  # fmt: skip
 
 

@@ -141,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
             "goal": goal,
             "energy_estimated": controller.energy,
             "path_length_estimated": controller.path_length,
+            "battery_j": controller.battery.energy_j,
+            "battery_ledger": controller.battery.summary(),
             "decisions": controller.counters.decisions,
             "stops": controller.counters.stops,
             "rejected_frames": controller.counters.rejected,

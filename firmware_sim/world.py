@@ -36,7 +36,7 @@ class World:
     """A generated world. Build one with :func:`econav.firmware_sim.worldgen.make_world`."""
 
     kind: str
-    """World kind: "desert", "forest" or "rocky"."""
+    """World kind, one of :data:`econav.firmware_sim.worldgen.KINDS`."""
     seed: int
     """Seed the world was generated from."""
     heights: NDArray[np.float64] = field(repr=False)

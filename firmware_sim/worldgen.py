@@ -3,12 +3,18 @@
 * ``desert``: long sand dunes elongated across a wind direction, few obstacles (shrubs, rocks).
 * ``forest``: rolling hills, densely planted tree trunks.
 * ``rocky``: undulating ground with short-wavelength roughness and many boulders.
+* ``hills`` (not in the paper, :data:`PAPER_KINDS` lists its three): 50 m x 50 m of gentle
+  long-wavelength relief with a broad Gaussian massif (sigma 10 m) near the centre, between the
+  start near one corner and the goal near the opposite one, and a handful of boulders. The
+  relief is about 4-5.5 m and the grades stay within the rover's rating almost everywhere, so
+  the straight route climbs some 3-5 m over the massif's flank while a longer one around it
+  climbs less: the world where energy-aware routing pays.
 
-Each world is 20 m x 20 m on a 0.1 m grid. Heights are scaled so that a chosen percentile of
-the grade hits a per-kind target, which sets the slope distribution the paper's worlds differ
-by. A world is accepted only when its start and goal are joined by ground the rover can drive
-(grade <= its rated maximum, clear of inflated obstacles); otherwise the generator draws again
-from a seed derived from the requested one, so every seed yields a usable world.
+The paper's worlds are 20 m x 20 m; every world is on a 0.1 m grid. Heights are scaled so that
+a chosen percentile of the grade hits a per-kind target, which sets the slope distribution the
+kinds differ by. A world is accepted only when its start and goal are joined by ground the rover
+can drive (grade <= its rated maximum, clear of inflated obstacles); otherwise the generator
+draws again from a seed derived from the requested one, so every seed yields a usable world.
 """
 
 from __future__ import annotations
@@ -24,10 +30,11 @@ from scipy import ndimage
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.world import Obstacle, World
 
-KINDS: Final[tuple[str, ...]] = ("desert", "forest", "rocky")
+KINDS: Final[tuple[str, ...]] = ("desert", "forest", "rocky", "hills")
+"""Every world kind; a kind's index here is part of its random seed, so new kinds go last."""
+PAPER_KINDS: Final[tuple[str, ...]] = ("desert", "forest", "rocky")
+"""The three kinds of the paper's Fig. 4."""
 DEFAULT_SEED: Final[int] = 0
-SIZE: Final[float] = 20.0
-"""World edge length [m]."""
 RESOLUTION: Final[float] = 0.1
 """Heightfield grid spacing [m]."""
 KEEP_OUT: Final[float] = 1.2
@@ -68,6 +75,15 @@ class KindSpec:
     """Coefficient of rolling resistance of the ground [-], from J. Y. Wong, *Theory of Ground
     Vehicles* (4th ed., Wiley 2008), Table 1.2 (pneumatic tyres): rolled gravel 0.02, unpaved
     road 0.05, field 0.1-0.35."""
+    size: float = 20.0
+    """World edge length [m]; the world is square and centred on the origin."""
+    massif_share: float = 0.0
+    """Peak of the central Gaussian massif relative to the relief's standard deviation [-]
+    (0 = no massif)."""
+    massif_sigma: float = 0.0
+    """Standard deviation of the massif's Gaussian profile [m]."""
+    massif_offset: float = 0.0
+    """The massif's centre is drawn uniformly within this distance of the world centre, per axis [m]."""
 
 
 SPECS: Final[dict[str, KindSpec]] = {
@@ -119,6 +135,26 @@ SPECS: Final[dict[str, KindSpec]] = {
         min_gap=1.0,
         rolling_resistance=0.02,  # Wong Table 1.2: rolled gravel
     ),
+    "hills": KindSpec(
+        start=(-20.0, -15.0),
+        goal=(20.0, 15.0),
+        relief_wavelength=40.0,
+        relief_anisotropy=1.0,
+        rough_wavelength=4.0,
+        rough_share=0.02,
+        grade_target=0.30,
+        grade_percentile=99.0,
+        n_obstacles=6,
+        obstacle_radius=(0.25, 0.5),
+        obstacle_height=0.0,
+        obstacle_shape="sphere",
+        min_gap=1.5,
+        rolling_resistance=0.05,  # Wong Table 1.2: unpaved road: firm grassland
+        size=50.0,
+        massif_share=8.0,
+        massif_sigma=10.0,
+        massif_offset=4.0,
+    ),
 }
 
 
@@ -154,6 +190,8 @@ def _heights(spec: KindSpec, rng: np.random.Generator, n: int) -> NDArray[np.flo
     relief = smooth_noise(rng, (n, n), spec.relief_wavelength / RESOLUTION, spec.relief_anisotropy, wind)
     rough = smooth_noise(rng, (n, n), spec.rough_wavelength / RESOLUTION)
     h = relief + spec.rough_share * rough
+    if spec.massif_share > 0:
+        h += spec.massif_share * _massif(spec, rng, n)
     gy, gx = np.gradient(h, RESOLUTION)
     grade = np.percentile(np.hypot(gx, gy), spec.grade_percentile)
     h *= spec.grade_target / grade
@@ -161,8 +199,17 @@ def _heights(spec: KindSpec, rng: np.random.Generator, n: int) -> NDArray[np.flo
     return above_lowest
 
 
+def _massif(spec: KindSpec, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+    """Unit-peak Gaussian hill, exp(-r^2 / (2 sigma^2)), centred at a seeded offset from the origin."""
+    cx, cy = rng.uniform(-spec.massif_offset, spec.massif_offset, size=2)
+    coords = -spec.size / 2 + np.arange(n) * RESOLUTION
+    r2 = (coords[None, :] - cx) ** 2 + (coords[:, None] - cy) ** 2
+    hill: NDArray[np.float64] = np.exp(-0.5 * r2 / spec.massif_sigma**2)
+    return hill
+
+
 def _obstacles(spec: KindSpec, rng: np.random.Generator) -> tuple[Obstacle, ...]:
-    half = SIZE / 2 - EDGE_MARGIN
+    half = spec.size / 2 - EDGE_MARGIN
     placed: list[Obstacle] = []
     tries = 0
     while len(placed) < spec.n_obstacles and tries < 200 * spec.n_obstacles:
@@ -207,7 +254,7 @@ def make_world(kind: str, seed: int | None = None, rover: RoverParams = PIONEER_
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     spec = SPECS[kind]
-    n = round(SIZE / RESOLUTION) + 1
+    n = round(spec.size / RESOLUTION) + 1
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([seed, KINDS.index(kind), attempt])
         world = World(
@@ -215,8 +262,8 @@ def make_world(kind: str, seed: int | None = None, rover: RoverParams = PIONEER_
             seed=seed,
             heights=_heights(spec, rng, n),
             resolution=RESOLUTION,
-            x_min=-SIZE / 2,
-            y_min=-SIZE / 2,
+            x_min=-spec.size / 2,
+            y_min=-spec.size / 2,
             obstacles=_obstacles(spec, rng),
             start=spec.start,
             goal=spec.goal,

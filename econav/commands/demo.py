@@ -8,7 +8,15 @@ HELP = "drive the simulated rover from start to goal with the shipped policy ove
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--world", default="desert", choices=("desert", "forest", "rocky"))
+    from econav.commands.terrain import WORLD_KINDS
+
+    p.add_argument(
+        "--world",
+        default="desert",
+        choices=WORLD_KINDS,
+        metavar="KIND",
+        help="%(choices)s (default: %(default)s)",
+    )
     p.add_argument("--policy", metavar="FILE.onnx", help="default: policies/<world>.onnx")
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/demo-<world>-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim at 50 Hz instead of lockstep")

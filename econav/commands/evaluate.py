@@ -11,6 +11,8 @@ MAX_EPISODES = 1_000_000
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from econav.commands.terrain import WORLD_KINDS
+
     p.add_argument(
         "--policy",
         required=True,
@@ -18,7 +20,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="a checkpoint.pt (econav train) or a policy .onnx (econav export)",
     )
     p.add_argument(
-        "--world", choices=("desert", "forest", "rocky"), help="default: the world it was trained on"
+        "--world",
+        choices=WORLD_KINDS,
+        metavar="KIND",
+        help="%(choices)s; default: the world it was trained on",
     )
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -12,9 +13,32 @@ if TYPE_CHECKING:
 HELP = "describe a world (slopes, obstacles) and draw its height map with start and goal"
 
 
+class WorldKinds:
+    """The ``--world`` choices: :data:`econav.firmware_sim.worldgen.KINDS`, imported only when
+    argparse checks a value or prints a command's help, so that building the parser stays
+    standard-library only (:mod:`econav.cli`) and ``econav --help`` loads no numpy or scipy.
+    Give the argument a ``metavar``: without one argparse lists the choices as it adds it."""
+
+    @staticmethod
+    def _kinds() -> tuple[str, ...]:
+        from econav.firmware_sim.worldgen import KINDS
+
+        return KINDS
+
+    def __contains__(self, kind: object) -> bool:
+        return kind in self._kinds()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._kinds())
+
+
+WORLD_KINDS = WorldKinds()
+"""Every world kind, for ``choices=``."""
+
+
 def add_world_arguments(p: argparse.ArgumentParser) -> None:
     """--world and --seed, shared by the commands that build a world."""
-    p.add_argument("--world", required=True, choices=("desert", "forest", "rocky"), help="world kind")
+    p.add_argument("--world", required=True, choices=WORLD_KINDS, metavar="KIND", help="%(choices)s")
     p.add_argument("--seed", type=int, default=None, help="world seed (default: the kind's default world)")
 
 

@@ -1,6 +1,17 @@
-"""What the oracle's routes cost when the rover drives them: the reachable side of the 1.25x target.
+"""What the oracle's routes cost when the rover drives them: the reachable side of the 1.25x target,
+and the battery-optimal route against the minimum-ECEM and the shortest one.
 
     python benchmarks/oracle_drive.py [--worlds desert forest rocky] [--quick] [--configs FILE.toml ...]
+    python benchmarks/oracle_drive.py --battery [--worlds desert forest rocky] [--hills-seeds 0 1 ... 9]
+
+``--battery``: on each world (the default worlds of ``--worlds`` and the hills kind's
+``--hills-seeds``), the same tracker drives the battery planner's route
+(econav.controller.planner, the shipped battery model), the oracle's minimum-ECEM route and its
+shortest route, over BATTERY_SWEEP's settings; per route the drive that reached the goal on
+the least metered battery energy is kept, and the table prints its metered battery energy,
+ECEM, length and time, then each world's ratio battery/shortest and the paired means. Targets:
+the battery route costs no more than the shortest on every world (paired mean), and <= 0.85x
+of it on the hills kind.
 
 The oracle's minimum (training/oracle.py) is the ECEM energy of a route of grid points. This
 drives each reference route in the training env (default start, the env's physics and ECEM
@@ -26,6 +37,7 @@ the earlier ones (docs/design-notes.md).
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +45,12 @@ import numpy as np
 from econav.controller.energy import path_energy
 from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import make_world
+from econav.protocol.timing import DECISION_DT
 from econav.tomlfile import read_toml
 from econav.training.env import EconavEnv, check_overrides
 from econav.training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
 from econav.training.reward import RewardConfig
-from econav.training.tracker import SWEEP, Drive, TrackerParams, cheapest_drive
+from econav.training.tracker import SWEEP, Drive, RouteTracker, TrackerParams, cheapest_drive, drive
 
 CLEARANCE_M, CLEARANCE_COST = 0.6, 4.0
 
@@ -70,13 +83,105 @@ def ascent(z: np.ndarray) -> float:
     return float(np.clip(np.diff(z), 0.0, None).sum())
 
 
+BATTERY_SWEEP = SWEEP[::3]
+"""The tracker settings of ``--battery`` (4 of SWEEP's 12)."""
+STEPS_PER_METRE = 40
+"""``--battery``'s step limit per metre of route (0.25 m/s; the tracker drives 0.3-0.6 m/s), at
+least the policies' 600."""
+
+
+def battery_comparison(kinds: list[str], hills_seeds: list[int]) -> None:
+    from econav.controller.battery_model import load
+    from econav.controller.planner import BatteryPlanner
+    from econav.firmware_sim.maps import terrain_map
+    from econav.training.env import EnvConfig
+
+    model = load()
+    worlds = [make_world(k) for k in kinds] + [make_world("hills", s) for s in hills_seeds]
+    print(
+        f"{'world':<7} {'seed':>4} {'route':<10} {'outcome':<8} {'battery J':>9} {'ECEM u':>7} "
+        f"{'length m':>8} {'time s':>6} {'look':>4} {'model J':>7}"
+    )
+    ratios: dict[str, list[tuple[float, float]]] = {}
+    for world in worlds:
+        oracle = plan(world)
+        started = time.perf_counter()
+        battery = BatteryPlanner(terrain_map(world), model).plan(world.start, world.goal, world.start_yaw)
+        planning_s = time.perf_counter() - started
+        best: dict[str, Drive | None] = {}
+        routes_xy = {
+            "battery": battery.points,
+            "min_ecem": oracle.min_energy.points,
+            "shortest": oracle.shortest.points,
+        }
+        for name, pts in routes_xy.items():
+            t_max = max(600, int(STEPS_PER_METRE * np.hypot(*np.diff(pts[:, :2], axis=0).T).sum()))
+            env = EconavEnv(world, config=EnvConfig(t_max=t_max))
+            drives = []
+            for params in BATTERY_SWEEP:
+                d = drive(env, RouteTracker(pts[:, :2], params))
+                drives.append((params, d))
+            env.close()
+            reached = [(p, d) for p, d in drives if d.outcome == "goal"]
+            p, d = (
+                min(reached, key=lambda pd: pd[1].battery_j)
+                if reached
+                else min(drives, key=lambda pd: pd[1].battery_j)
+            )
+            best[name] = d if reached else None
+            print(
+                f"{world.kind:<7} {world.seed:>4} {name:<10} {d.outcome:<8} {d.battery_j:>9.0f} "
+                f"{d.energy:>7.2f} "
+                f"{d.path_length:>8.2f} {d.steps * DECISION_DT:>6.1f} {p.lookahead_m:>4.1f} "
+                f"{model.route_energy(pts, world.rolling_resistance, world.start_yaw):>7.0f}",
+                flush=True,
+            )
+        b, s = best["battery"], best["shortest"]
+        if b is not None and s is not None:
+            ratios.setdefault(world.kind, []).append((b.battery_j, s.battery_j))
+            print(
+                f"        battery/shortest {b.battery_j / s.battery_j:.3f}   (planned in {planning_s:.2f} s)"
+            )
+        else:
+            print(f"        no ratio: a route's drives all failed   (planned in {planning_s:.2f} s)")
+    print("\npaired mean of battery/shortest (worlds where both reached the goal)")
+    for kind, pairs in ratios.items():
+        r = np.array([b / s for b, s in pairs])
+        print(
+            f"  {kind:<7} {len(r):>2} worlds  mean {r.mean():.3f}  min {r.min():.3f}  max {r.max():.3f}  "
+            f"sum battery / sum shortest {sum(b for b, _ in pairs) / sum(s for _, s in pairs):.3f}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description="drive the oracle's routes with a true-pose tracker")
     parser.add_argument("--worlds", nargs="+", default=["desert", "forest", "rocky"])
     parser.add_argument("--quick", action="store_true", help="2 tracker settings instead of 12")
-    parser.add_argument("--configs", nargs="*", type=Path, default=[], metavar="FILE.toml",
-                        help="also drive each training config's shaping route")  # fmt: skip
+    parser.add_argument(
+        "--configs",
+        nargs="*",
+        type=Path,
+        default=[],
+        metavar="FILE.toml",
+        help="also drive each training config's shaping route",
+    )
+    parser.add_argument(
+        "--battery",
+        action="store_true",
+        help="compare the battery-optimal, minimum-ECEM and shortest routes' metered battery energy",
+    )
+    parser.add_argument(
+        "--hills-seeds",
+        nargs="*",
+        type=int,
+        default=list(range(10)),
+        metavar="SEED",
+        help="with --battery: the hills worlds (default seeds 0-9)",
+    )
     args = parser.parse_args()
+    if args.battery:
+        battery_comparison(args.worlds, args.hills_seeds)
+        return
     shaping: dict[str, RewardConfig] = {}
     for path in args.configs:
         try:

@@ -15,6 +15,13 @@ needs both ends drivable and its grade |dz| / L within ``max_grade`` (either dir
 ECEM oracle). The route starts in the start heading nearest ``start_yaw`` (or any heading) and
 ends at the goal in any heading, so turning is charged where the ECEM oracle makes it free.
 
+A lattice route can only bend by whole heading steps, so it holds small zigzags a tracker
+would never drive. The route is then shortened by line of sight (:meth:`BatteryPlanner.shortcut`,
+as Theta*-style post-smoothing does): a run of lattice points is replaced by the straight line
+between its ends where that line is drivable (every point along it at half the grid spacing,
+no step steeper than ``max_grade``) and costs no more under the model, turns at its ends
+included. The reported energy is the model's for the final polyline.
+
 :class:`BatteryPlanner` builds the lattice once per map and model (vectorised, no Python loop
 over cells) and answers each start and goal with one Dijkstra run (scipy's, in C).
 numpy/scipy only: the onboard controller plans with it.
@@ -65,16 +72,20 @@ SLOTS: Final = 5
 """Successors per state: three moves (h - 1, h, h + 1) and two turns in place."""
 
 
+SHORTCUT_MAX_POINTS: Final = 80
+"""Longest run of lattice points one straight shortcut may replace."""
+
+
 @dataclass(frozen=True)
 class BatteryRoute:
     """A planned route."""
 
     points: NDArray[np.float64]
-    """(N, 3) grid points x, y, z [m] from start to goal (a turn in place repeats no point)."""
-    headings: NDArray[np.float64]
-    """(N,) heading on arrival at each point [rad] (the start's: the start state's)."""
+    """(N, 3) vertices x, y, z [m] of the polyline from start to goal."""
     energy_j: float
-    """Predicted battery energy [J] of the lattice moves and turns."""
+    """Predicted battery energy [J] of driving the polyline (its turns included)."""
+    lattice_energy_j: float
+    """The lattice route's cost before the shortcuts [J]."""
 
     @property
     def planar_length(self) -> float:
@@ -182,12 +193,67 @@ class BatteryPlanner:
             states.append(int(pred[states[-1]]))
         states.reverse()
         node = np.array(states) // N_HEADINGS
-        heading = HEADINGS[np.array(states) % N_HEADINGS]
         moved = np.concatenate([[True], node[1:] != node[:-1]])
-        node, heading = node[moved], heading[moved]
-        j, i = np.divmod(node, nx)
-        points = np.column_stack([t.x_min + i * t.resolution, t.y_min + j * t.resolution, t.heights[j, i]])
-        return BatteryRoute(points=points, headings=heading, energy_j=float(dist[best]))
+        j, i = np.divmod(node[moved], nx)
+        xy = np.column_stack([t.x_min + i * t.resolution, t.y_min + j * t.resolution])
+        first = float(HEADINGS[states[0] % N_HEADINGS])
+        points, energy = self.shortcut(xy, first)
+        return BatteryRoute(points=points, energy_j=energy, lattice_energy_j=float(dist[best]))
+
+    # ---- line-of-sight shortening ----------------------------------------------------------
+    def _straight(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+        """Model energy [J] of driving straight from a to b (turns excluded); inf where the line
+        crosses undrivable ground or a step steeper than max_grade."""
+        t, m = self.map, self.model
+        planar = float(np.hypot(*(b - a)))
+        n = max(1, math.ceil(planar / (t.resolution / 2)))
+        f = np.linspace(0.0, 1.0, n + 1)
+        x, y = a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
+        if not t.drivable_at(x, y).all():
+            return math.inf
+        dz = np.diff(t.height_at(x, y))
+        step = planar / n
+        if np.any(np.abs(dz) > self.max_grade * step + 1e-12):
+            return math.inf
+        return float(m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance).sum())
+
+    def _turn(self, a: float, b: float) -> float:
+        return float(self._turn_cost(wrap(b - a)))
+
+    def shortcut(
+        self, xy: NDArray[np.float64], start_heading: float
+    ) -> tuple[NDArray[np.float64], float]:
+        """Greedy line-of-sight shortening of the polyline ``xy`` (N, 2) [m] that starts in
+        ``start_heading`` [rad]; returns the (M, 3) vertices and their model energy [J]."""
+        n = len(xy)
+        if n < 2:
+            z = self.map.height_at(xy[:, 0], xy[:, 1])
+            return np.column_stack([xy, z]), 0.0
+        seg = np.array([self._straight(xy[k], xy[k + 1]) for k in range(n - 1)])
+        head = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
+        keep, heading_in, total = [0], start_heading, 0.0
+        k = 0
+        while k < n - 1:
+            chosen = k + 1
+            for far in range(min(n - 1, k + SHORTCUT_MAX_POINTS), k + 1, -1):
+                # the lattice sub-path's cost: its moves and its interior turns, with the turn
+                # into it; the straight line's: one turn in, one move, one turn out
+                old = seg[k:far].sum() + self._turn(heading_in, head[k])
+                old += sum(self._turn(head[q], head[q + 1]) for q in range(k, far - 1))
+                h = math.atan2(xy[far, 1] - xy[k, 1], xy[far, 0] - xy[k, 0])
+                out = head[far] if far < n - 1 else h  # the turn onto the rest of the route
+                old += self._turn(head[far - 1], out) if far < n - 1 else 0.0
+                new = self._straight(xy[k], xy[far]) + self._turn(heading_in, h)
+                new += self._turn(h, out) if far < n - 1 else 0.0
+                if new <= old:
+                    chosen = far
+                    break
+            h = math.atan2(xy[chosen, 1] - xy[k, 1], xy[chosen, 0] - xy[k, 0])
+            total += self._straight(xy[k], xy[chosen]) + self._turn(heading_in, h)
+            heading_in, k = h, chosen
+            keep.append(k)
+        pts = xy[keep]
+        return np.column_stack([pts, self.map.height_at(pts[:, 0], pts[:, 1])]), total
 
 
 def plan_battery(

@@ -62,6 +62,28 @@ class TerrainMap:
         j = round((y - self.y_min) / self.resolution)
         return (j, i) if 0 <= i < nx and 0 <= j < ny else None
 
+    def height_at(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Bilinearly interpolated heights [m] at points (x, y) [m], clamped to the grid."""
+        ny, nx = self.heights.shape
+        fi = np.clip((np.asarray(x, float) - self.x_min) / self.resolution, 0.0, nx - 1.000001)
+        fj = np.clip((np.asarray(y, float) - self.y_min) / self.resolution, 0.0, ny - 1.000001)
+        i0, j0 = np.floor(fi).astype(int), np.floor(fj).astype(int)
+        tx, ty = fi - i0, fj - j0
+        h = self.heights
+        z: NDArray[np.float64] = (h[j0, i0] * (1 - tx) + h[j0, i0 + 1] * tx) * (1 - ty) + (
+            h[j0 + 1, i0] * (1 - tx) + h[j0 + 1, i0 + 1] * tx
+        ) * ty
+        return z
+
+    def drivable_at(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether the grid point nearest each (x, y) is drivable (False outside the map)."""
+        ny, nx = self.heights.shape
+        i = np.round((np.asarray(x, float) - self.x_min) / self.resolution).astype(int)
+        j = np.round((np.asarray(y, float) - self.y_min) / self.resolution).astype(int)
+        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+        out: NDArray[np.bool_] = inside & self.drivable[np.clip(j, 0, ny - 1), np.clip(i, 0, nx - 1)]
+        return out
+
     def point(self, j: int, i: int) -> tuple[float, float]:
         """(x, y) [m] of grid point (j, i)."""
         return self.x_min + i * self.resolution, self.y_min + j * self.resolution

@@ -20,7 +20,8 @@ def grid_map(heights, drivable=None, crr=0.05):
 
 
 def turns(route):
-    return int(np.sum(np.abs(np.diff(np.unwrap(route.headings[1:]))) > 1e-9))
+    d = np.diff(route.points[:, :2], axis=0)
+    return len(d) - 1
 
 
 def test_a_straight_route_on_flat_ground_costs_the_model_energy_of_its_length():
@@ -41,10 +42,18 @@ def test_turning_round_first_is_charged():
     assert facing_away.energy_j - free.energy_j == pytest.approx(half_turn)
 
 
-def test_turns_are_few_where_the_goal_lies_off_every_lattice_heading():
+def test_a_goal_off_every_lattice_heading_is_reached_in_a_straight_line():
     planner = BatteryPlanner(grid_map(np.zeros((41, 41))), MODEL)
     route = planner.plan((0.2, 0.2), (3.7, 1.3), start_yaw=None)
-    assert turns(route) <= 2  # a grid shortest path would zigzag between two headings
+    assert turns(route) == 0  # the lattice zigzags between two headings; the shortcut does not
+    assert route.energy_j <= route.lattice_energy_j
+
+
+def highest(route, terrain):
+    p = route.points
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+    ss = np.linspace(0.0, s[-1], 400)
+    return terrain.height_at(np.interp(ss, s, p[:, 0]), np.interp(ss, s, p[:, 1])).max()
 
 
 def hill(height):
@@ -56,11 +65,12 @@ def hill(height):
 def test_goes_round_a_hill_that_costs_more_to_climb_than_to_skirt():
     # a 0.5 m hill, 25 % at its steepest: drivable straight over the top
     dear_climb = BatteryModel(**{**vars(MODEL), "k_climb": 8.0})
-    route = BatteryPlanner(grid_map(hill(0.5)), dear_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
-    assert route.points[:, 2].max() < 0.15  # skirts the summit
+    terrain = grid_map(hill(0.5))
+    route = BatteryPlanner(terrain, dear_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    assert highest(route, terrain) < 0.15  # skirts the summit
     free_climb = BatteryModel(**{**vars(MODEL), "k_climb": 0.0, "k_descent": 0.0})
-    over = BatteryPlanner(grid_map(hill(0.5)), free_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
-    assert over.points[:, 2].max() > 0.45  # free climbing: straight over the top
+    over = BatteryPlanner(terrain, free_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    assert highest(over, terrain) > 0.45  # free climbing: straight over the top
     assert route.planar_length > over.planar_length
 
 
@@ -70,9 +80,13 @@ def test_never_crosses_undrivable_ground_nor_a_too_steep_step():
     free[:35, 20] = False  # a wall with a gap at the top
     h[:, 30:] = 0.2  # a 0.2 m step: a 20 % grade over 1 m but 200 % over one cell
     planner = BatteryPlanner(grid_map(h, free), MODEL)
+    terrain = grid_map(h, free)
     route = planner.plan((0.5, 0.5), (2.5, 0.5), start_yaw=0.0)
-    cells = np.round(route.points[:, :2] / 0.1).astype(int)
-    assert free[cells[:, 1], cells[:, 0]].all()
+    p = route.points
+    for a, b in zip(p[:-1], p[1:], strict=True):  # every point of every leg
+        f = np.linspace(0, 1, 200)[:, None]
+        xy = a[:2] + f * (b[:2] - a[:2])
+        assert terrain.drivable_at(xy[:, 0], xy[:, 1]).all()
     assert route.points[:, 1].max() >= 3.5  # through the gap
     with pytest.raises(NoRouteError, match="no drivable route"):
         planner.plan((0.5, 0.5), (3.5, 0.5))

@@ -4,10 +4,11 @@
 * ``forest``: rolling hills, densely planted tree trunks.
 * ``rocky``: undulating ground with short-wavelength roughness and many boulders.
 * ``hills`` (not in the paper, :data:`PAPER_KINDS` lists its three): 50 m x 50 m of gentle
-  long-wavelength relief with a broad Gaussian massif (sigma 10 m) near the centre, between the
-  start near one corner and the goal near the opposite one, and a handful of boulders. The
-  relief is about 4-5.5 m and the grades stay within the rover's rating almost everywhere, so
-  the straight route climbs some 3-5 m over the massif's flank while a longer one around it
+  long-wavelength relief with a broad Gaussian massif (sigma 11 m, its peak 40 times the
+  relief's standard deviation) within 2 m of the centre, between the start near one corner and
+  the goal near the opposite one, and a handful of boulders. The relief is about 5-6 m and the
+  grades stay within the rover's rating almost everywhere, so the straight route climbs some
+  4-5 m over the massif while a longer one around it
   climbs less: the world where energy-aware routing pays.
 
 The paper's worlds are 20 m x 20 m; every world is on a 0.1 m grid. Heights are scaled so that
@@ -151,9 +152,9 @@ SPECS: Final[dict[str, KindSpec]] = {
         min_gap=1.5,
         rolling_resistance=0.05,  # Wong Table 1.2: unpaved road: firm grassland
         size=50.0,
-        massif_share=8.0,
-        massif_sigma=10.0,
-        massif_offset=4.0,
+        massif_share=40.0,
+        massif_sigma=11.0,
+        massif_offset=2.0,
     ),
 }
 

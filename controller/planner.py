@@ -80,8 +80,11 @@ SHORTCUT_MAX_POINTS: Final = 80
 class BatteryRoute:
     """A planned route."""
 
+    vertices: NDArray[np.float64]
+    """(M, 3) vertices x, y, z [m] of the polyline from start to goal."""
     points: NDArray[np.float64]
-    """(N, 3) vertices x, y, z [m] of the polyline from start to goal."""
+    """(N, 3) the polyline sampled at most half a grid spacing apart, heights from the map [m]
+    (for measuring the route: ECEM, length, the model's energy)."""
     energy_j: float
     """Predicted battery energy [J] of driving the polyline (its turns included)."""
     lattice_energy_j: float
@@ -132,7 +135,7 @@ class BatteryPlanner:
             target[d] = np.where(ok, dst, -1)
             move[d] = np.where(ok, cost, np.inf)
         # successors of state (node, h): slot k = 0, 1, 2 move along h - 1, h, h + 1; 3, 4 turn in place
-        dst = np.empty((n, N_HEADINGS, SLOTS), dtype=np.int64)
+        dst = np.empty((n, N_HEADINGS, SLOTS), dtype=np.int32)  # csgraph indexes with int32
         cost = np.empty((n, N_HEADINGS, SLOTS))
         nodes = np.arange(n)
         for hd in range(N_HEADINGS):
@@ -197,8 +200,19 @@ class BatteryPlanner:
         j, i = np.divmod(node[moved], nx)
         xy = np.column_stack([t.x_min + i * t.resolution, t.y_min + j * t.resolution])
         first = float(HEADINGS[states[0] % N_HEADINGS])
-        points, energy = self.shortcut(xy, first)
-        return BatteryRoute(points=points, energy_j=energy, lattice_energy_j=float(dist[best]))
+        vertices, energy = self.shortcut(xy, first)
+        return BatteryRoute(
+            vertices=vertices, points=self.densify(vertices[:, :2]), energy_j=energy,
+            lattice_energy_j=float(dist[best]),
+        )  # fmt: skip
+
+    def densify(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, 3) points along the polyline ``xy`` at most half a grid spacing apart, on the map."""
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+        n = max(1, math.ceil(s[-1] / (self.map.resolution / 2)))
+        ss = np.union1d(np.linspace(0.0, s[-1], n + 1), s)
+        x, y = np.interp(ss, s, xy[:, 0]), np.interp(ss, s, xy[:, 1])
+        return np.column_stack([x, y, self.map.height_at(x, y)])
 
     # ---- line-of-sight shortening ----------------------------------------------------------
     def _straight(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
@@ -220,9 +234,7 @@ class BatteryPlanner:
     def _turn(self, a: float, b: float) -> float:
         return float(self._turn_cost(wrap(b - a)))
 
-    def shortcut(
-        self, xy: NDArray[np.float64], start_heading: float
-    ) -> tuple[NDArray[np.float64], float]:
+    def shortcut(self, xy: NDArray[np.float64], start_heading: float) -> tuple[NDArray[np.float64], float]:
         """Greedy line-of-sight shortening of the polyline ``xy`` (N, 2) [m] that starts in
         ``start_heading`` [rad]; returns the (M, 3) vertices and their model energy [J]."""
         n = len(xy)

@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import numpy as np
@@ -20,7 +21,7 @@ def grid_map(heights, drivable=None, crr=0.05):
 
 
 def turns(route):
-    d = np.diff(route.points[:, :2], axis=0)
+    d = np.diff(route.vertices[:, :2], axis=0)
     return len(d) - 1
 
 
@@ -82,12 +83,13 @@ def test_never_crosses_undrivable_ground_nor_a_too_steep_step():
     planner = BatteryPlanner(grid_map(h, free), MODEL)
     terrain = grid_map(h, free)
     route = planner.plan((0.5, 0.5), (2.5, 0.5), start_yaw=0.0)
-    p = route.points
-    for a, b in zip(p[:-1], p[1:], strict=True):  # every point of every leg
+    p = route.vertices
+    for a, b in itertools.pairwise(p):  # every point of every leg
         f = np.linspace(0, 1, 200)[:, None]
         xy = a[:2] + f * (b[:2] - a[:2])
         assert terrain.drivable_at(xy[:, 0], xy[:, 1]).all()
     assert route.points[:, 1].max() >= 3.5  # through the gap
+    assert np.hypot(*np.diff(route.points[:, :2], axis=0).T).max() <= 0.05 + 1e-9  # dense samples
     with pytest.raises(NoRouteError, match="no drivable route"):
         planner.plan((0.5, 0.5), (3.5, 0.5))
 

@@ -150,7 +150,10 @@ class BatteryModel:
         if not isinstance(values, dict) or set(values) != names:
             got = sorted(values) if isinstance(values, dict) else values
             raise ConfigError(f"{source}: the model needs exactly {sorted(names)}, got {got}")
-        return cls(**values)
+        try:
+            return cls(**values)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
 
 
 TURN_CHORD_M = 0.5

@@ -10,7 +10,8 @@ so it needs no clock of its own: the caller passes the cycle index in (:meth:`re
 cycle a frame arrived in, :meth:`advance` once a cycle), and the same frames give the same
 figure. What V * I measures is the battery power at the pack terminals, the figure the plant's
 battery meter integrates (``econav.firmware_sim.power``); the ledger sees it sampled at 10 Hz
-(one physics step's power each time) and quantised to the DBC's 0.1 V and 0.01 A.
+(one physics step's power each time) and quantised to the DBC's 0.1 V and 0.01 A, and over the
+fault-free SIL drives it came within 3 % of the meter (``econav.sil.checks.BATTERY_TOLERANCE``).
 
 Hold and gaps. A reading is held until the next one, for at most ``timeout_s`` (by default the
 controller's driver-state timeout, SENSOR_TIMEOUT_S = 0.5 s: the age past which it no longer

@@ -11,6 +11,10 @@ the one the plant's battery meter integrates every physics step. Each cycle the 
 the wheels' torques and speeds, P = bus_power(...), the pack current I = pack_current(P) and the
 bus voltage V = V_oc - R_b * I, and reports I and V in DRIVER_STATE; so V * I is the battery
 power the meter records, sampled once a cycle (and quantised to the DBC's 0.1 V and 0.01 A).
+The sample is the cycle's last physics step, while the velocity loop's torque transient after a
+setpoint step falls in its first ones, so a monitor integrating the reports reads a little low
+where the wheel speeds keep changing (1-3 % over the SIL drives, ~10 % in stop-and-go driving;
+:data:`econav.sil.checks.BATTERY_TOLERANCE`).
 
     NMT:    boot --(boot_s)--> pre-operational --START--> operational --STOP--> stopped
     drive:  (operational) disabled --enable--> enabled --stop--> stopped --enable--> enabled

@@ -31,6 +31,9 @@ def test_scenario(path, tmp_path):
     if scn.faults.zenoh and not scn.faults.kill_controller_at:
         assert (tmp_path / "telemetry.mcap").stat().st_size > 0 and summary["telemetry_samples"] > 100
     assert summary["interrupted"] is False
+    if not scn.faults.kill_controller_at:  # the controller's battery ledger and the plant's meter
+        battery = summary["battery"]
+        assert battery["ledger_j"] > 0 and battery["metered_j"] > 0 and battery["span_s"] > 0
 
 
 def traffic(log: Path) -> list[str]:
@@ -47,8 +50,9 @@ def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
         summary = run_scenario(scn, tmp_path / name, progress=None)
         frames = traffic(tmp_path / name / "can.log")
         keep = ("outcome", "reason", "energy_estimated_u")
+        decided = {**{k: summary[k] for k in keep}, "battery_ledger_j": summary["battery"]["ledger_j"]}
         runs.append((hashlib.sha256("\n".join(frames).encode()).hexdigest(), len(frames),
-                     {k: summary[k] for k in keep}, summary["driver"], summary))  # fmt: skip
+                     decided, summary["driver"], summary))  # fmt: skip
     assert runs[0][1] > 1000
     assert runs[0][:4] == runs[1][:4]  # the bus traffic and everything the controller decided
     # The sim's own record (truth.csv) runs on for as long as the teardown takes after the
@@ -58,3 +62,4 @@ def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
     assert abs(a["sim_time_s"] - b["sim_time_s"]) <= 0.1
     assert a["path_length_m"] == pytest.approx(b["path_length_m"], abs=1e-3)
     assert a["energy_true_u"] == pytest.approx(b["energy_true_u"], abs=1e-3)
+    assert a["battery"]["metered_j"] == pytest.approx(b["battery"]["metered_j"], abs=1e-3)  # the same span

@@ -136,3 +136,51 @@ def test_the_dbc_bounds_a_reading_to_the_signals_raw_range():
     assert led.energy_j == pytest.approx(25.5 * 655.35 * HEARTBEAT_EVERY * DT)
     assert led.energy_j < 1.7e3
     assert np.isfinite(led.energy_j)
+
+
+def truth_log(power_w, cycles):
+    """A truth log whose meter grows by power_w[k] over cycle k."""
+    from econav.sil.records import TRUTH_DTYPE
+
+    t = np.zeros(cycles + 1, dtype=TRUTH_DTYPE)
+    t["cycle"] = np.arange(cycles + 1)
+    t["battery_j"] = np.concatenate([[0.5], 0.5 + np.cumsum(np.asarray(power_w) * DT)])
+    return t
+
+
+def test_the_sil_compares_the_ledger_with_the_meter_over_its_span_without_its_gaps():
+    from econav.sil.summary import battery_figures
+
+    power = np.full(600, 20.0)
+    power[200:300] = 80.0  # the driver was silent here: the ledger has a gap, the meter goes on
+    truth = truth_log(power, 600)
+    led = BatteryLedger(DT)
+    drive(led, 150, voltage=10.0, current=2.0, start=50)  # readings 50..195
+    for k in range(200, 300):
+        led.advance(k)  # held through 220, a gap from 221
+    drive(led, 300, voltage=10.0, current=2.0, start=300)  # 20 W again from 300 to 599
+    b = battery_figures(truth, led.summary())
+    assert b["span_cycles"] == [50, 600] and b["gaps"] == 1 and b["gaps_recorded"]
+    assert b["metered_run_j"] == pytest.approx((500 * 20.0 + 100 * 80.0) * DT)
+    # the ledger held the reading of cycle 195 through cycle 220, then a gap to the reading of
+    # cycle 300 (which counts from 301: cycle 300 had run): metered cycles 50-220 and 301-599
+    assert led.gap_cycles == [(221, 301)]
+    assert b["ledger_j"] == pytest.approx(470 * 20.0 * DT)
+    assert b["metered_j"] == pytest.approx((470 * 20.0 + 21 * 60.0) * DT)  # cycles 200-220 at 80 W
+    assert b["error"] == pytest.approx(b["ledger_j"] / b["metered_j"] - 1)
+    assert battery_figures(truth, None)["error"] is None
+
+
+def test_the_battery_check_judges_fault_free_drives_only():
+    from econav.sil.checks import BATTERY_TOLERANCE, _battery_ledger
+
+    battery = {"ledger_j": 100.0, "metered_j": 110.0, "error": 100 / 110 - 1, "span_s": 20.0,
+               "gaps": 0, "unmetered_s": 0.0, "gaps_recorded": True}  # fmt: skip
+    assert abs(battery["error"]) > BATTERY_TOLERANCE
+    name, ok, detail = _battery_ledger({"battery": battery, "faults": {}, "attack": None})
+    assert name == "battery_ledger" and not ok and "-9.09%" in detail
+    assert _battery_ledger({"battery": battery, "faults": {"zenoh": False}, "attack": None})[1] is False
+    for faults in ({"drop": 0.3}, {"attack": "fuzz"}):
+        assert _battery_ledger({"battery": battery, "faults": faults, "attack": None})[1]
+    good = {**battery, "ledger_j": 108.0, "error": 108 / 110 - 1}
+    assert _battery_ledger({"battery": good, "faults": {}, "attack": None})[1]

@@ -24,6 +24,15 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     print(f"\n{s['scenario']}: {s['outcome']} ({s['reason']}) after {s['sim_time_s']:.1f} s of sim time")
     print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
           f"oracle minimum {s['oracle_min_energy_u']:.2f} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
+    bat = s.get("battery") or {}
+    if bat.get("metered_j") is not None:
+        gaps = f", {bat['gaps']} gap(s) ({bat['unmetered_s']:.1f} s unmetered)" if bat.get("gaps") else ""
+        error = "-" if bat.get("error") is None else f"{bat['error']:+.2%}"
+        print(f"  battery: {bat['metered_j']:.1f} J metered, {bat['ledger_j']:.1f} J by the controller's "
+              f"ledger ({error}) over its {bat['span_s']:.1f} s{gaps}; "
+              f"{fmt(bat['metered_run_j'], '.1f')} J over the whole run")  # fmt: skip
+    elif bat.get("metered_run_j") is not None:
+        print(f"  battery: {bat['metered_run_j']:.1f} J metered over the whole run; no controller ledger")
     print(f"  path {s['path_length_m']:.2f} m, ends {fmt(s['true_goal_distance_m'])} m from the goal; "
           f"max wheel {s['max_wheel_speed_rad_s']:.2f} rad/s, "
           f"max ground speed {s['max_ground_speed_m_s']:.2f} m/s")  # fmt: skip

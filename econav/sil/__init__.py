@@ -11,11 +11,11 @@ time limit), stops the sim and the hub, and writes the run folder:
 |-------------------|--------------------------------------------------------------------|
 | can.log           | every CAN frame the hub forwarded (python-can .log, `cantools decode`) |
 | telemetry.mcap    | the controller's Zenoh telemetry, one JSON channel per key (Foxglove) |
-| truth.csv         | the plant's true pose every cycle (`econav sim --truth`)            |
+| truth.csv         | the plant's true pose and metered battery energy every cycle (`econav sim --truth`) |
 | controller.json   | the controller's own summary (`econav run --summary`)               |
 | sim.json          | the sim's and the motor driver's counters (`econav sim --summary`)  |
 | path.png          | terrain, obstacles, the oracle's route, the driven route coloured by energy |
-| summary.json      | the outcome, energies, path, oracle, loop figures, rejected frames  |
+| summary.json      | the outcome, ECEM and battery energies, path, oracle, loop figures, rejected frames |
 | *.out             | each process's own output                                          |
 
 Every process it starts is stopped before it returns, also on Ctrl-C, and what was recorded

@@ -58,6 +58,7 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
         add("no_collision", s["outcome"] != "collision", f"outcome {s['outcome']} under attack")
     add(*_truthful_goal(s))
     add(*_truthful_ledger(s))
+    add(*_battery_ledger(s))
     rejected = s.get("controller_rejected_frames") or {}
     for k, least in expect.controller_rejected.items():
         add(f"controller_rejected_{k}", rejected.get(k, 0) >= least,
@@ -143,6 +144,46 @@ def _truthful_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
         f"estimated {est_length:.2f} m and {est_energy:.2f} u; the plant {length:.2f} m and {energy:.2f} u"
     )
     return "truthful_ledger", ok, detail
+
+
+BATTERY_TOLERANCE = 0.05
+"""How far the controller's battery ledger may be from the plant's meter over the same cycles, in
+a fault-free drive [-, relative]. The ledger integrates the driver's V x I: the meter's power,
+but sampled once a cycle (the last of the cycle's 4-5 physics steps, while the velocity loop's
+torque transient after each setpoint step falls in the first ones), reported at 10 Hz in phase
+with the policy's decisions, and quantised to 0.1 V and 0.01 A. So it reads a little low, the
+more the wheel speeds change: over the fault-free shipped drives it was -0.7 % (desert), -2.7 %
+(forest), -2.4 % (rocky), +1.5 % (desert in real time), and 5 % is about twice the worst. A
+ledger integrating the wrong thing is off by far more: the idle draw alone is ~43 % of a desert
+drive's energy, and dropping the hold between readings loses 80 %. Stop-and-go driving (a
+scenario's faults: frame loss, delays, a driver outage) widens the sampling error (-9.7 % under
+30 % frame loss), so there the figures are reported, not judged."""
+
+QUIET_FAULTS = frozenset({"zenoh"})
+"""[faults] settings that leave the bus, the driver and the drive alone: a run with only these is
+fault-free for the battery check."""
+
+
+def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
+    """The battery ledger agrees with the plant's meter within BATTERY_TOLERANCE over the
+    ledger's span, its gaps excluded (summary.battery_figures), in a fault-free drive. Under attack
+    a forged DRIVER_STATE (no MAC) can skew it, the ledger's known limit; under other faults the
+    sampling error grows (BATTERY_TOLERANCE): both are reported, not judged."""
+    b = s.get("battery") or {}
+    ledger, metered, error = b.get("ledger_j"), b.get("metered_j"), b.get("error")
+    if ledger is None or metered is None or error is None:
+        return "battery_ledger", True, "not compared: no battery ledger in the controller's summary"
+    figures = f"ledger {ledger:.1f} J, meter {metered:.1f} J over {b['span_s']:.1f} s ({error:+.2%})"
+    if b.get("gaps"):
+        figures += f", {b['gaps']} gap(s) ({b['unmetered_s']:.2f} s) left out"
+    faults = sorted(set(s.get("faults") or {}) - QUIET_FAULTS)
+    if s.get("attack") is not None or "attack" in faults:
+        return "battery_ledger", True, f"not judged under attack (DRIVER_STATE has no MAC): {figures}"
+    if faults:
+        return "battery_ledger", True, f"not judged with faults injected ({', '.join(faults)}): {figures}"
+    if not b.get("gaps_recorded"):
+        return "battery_ledger", True, f"not judged: more gaps than the ledger recorded: {figures}"
+    return "battery_ledger", abs(error) <= BATTERY_TOLERANCE, f"{figures}; limit {BATTERY_TOLERANCE:.0%}"
 
 
 def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:

@@ -26,6 +26,9 @@ POSITION = ("x", "y", "z")
 WHEELS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 """The truth's measured wheel speed columns [rad/s]."""
 
+BATTERY = "battery_j"
+"""The truth's metered battery energy column [J], cumulative since the sim started."""
+
 
 def read_truth(path: Path) -> np.ndarray:
     """truth.csv -> a structured array of TRUTH_DTYPE, one element per cycle; empty if none."""
@@ -42,6 +45,16 @@ def read_truth(path: Path) -> np.ndarray:
             good.append(None)
     kept = [tuple(r) for r in good if r is not None]
     return np.array(kept, dtype=TRUTH_DTYPE) if kept else np.zeros(0, dtype=TRUTH_DTYPE)
+
+
+def metered_energy(truth: np.ndarray, start: int, end: int) -> float:
+    """The plant's metered battery energy from the start of cycle ``start`` to the start of cycle
+    ``end`` [J] (truth.csv's battery_j, the meter at the start of each cycle); cycles outside the
+    record are clamped to its first or last row."""
+    if len(truth) == 0 or end <= start:
+        return 0.0
+    at = np.interp([start, end], truth["cycle"], truth[BATTERY])
+    return float(at[1] - at[0])
 
 
 def columns(truth: np.ndarray, names: Iterable[str]) -> np.ndarray:

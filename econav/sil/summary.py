@@ -1,10 +1,12 @@
-"""A SIL run's summary (summary.json): the outcome, true and estimated energy, the path, the
-oracle's minimum, loop figures, rejected frames and the estimator's error against the plant's
-truth, from what the processes recorded; it also draws path.png and runs the checks."""
+"""A SIL run's summary (summary.json): the outcome, true and estimated energy (ECEM), the plant's
+metered battery energy beside the controller's battery ledger, the path, the oracle's minimum,
+loop figures, rejected frames and the estimator's error against the plant's truth, from what
+the processes recorded; it also draws path.png and runs the checks."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,8 +15,17 @@ import numpy as np
 from econav.jsonout import finite
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.checks import check
-from econav.sil.records import POSITION, WHEELS, columns, largest_speed, read_json, read_truth
-from econav.sil.scenario import NO_CONTROLLER_SUMMARY, Scenario
+from econav.sil.records import (
+    BATTERY,
+    POSITION,
+    WHEELS,
+    columns,
+    largest_speed,
+    metered_energy,
+    read_json,
+    read_truth,
+)
+from econav.sil.scenario import NO_CONTROLLER_SUMMARY, Scenario, ScenarioFaults
 
 if TYPE_CHECKING:
     from econav.sil.attacks import AttackReport
@@ -53,6 +64,7 @@ def summarise(
         "world": scn.world,
         "policy": str(scn.policy_path),
         "mode": "realtime" if scn.realtime else "lockstep",
+        "faults": injected_faults(scn.faults),
         "interrupted": interrupted,
         "controller_killed": controller_killed,
         "outcome": ctl.get("status", NO_CONTROLLER_SUMMARY),
@@ -62,6 +74,7 @@ def summarise(
         "energy_estimated_u": ctl.get("energy_estimated"),
         "path_length_m": length,
         "path_length_estimated_m": ctl.get("path_length_estimated"),
+        "battery": battery_figures(truth, ctl.get("battery_ledger")),
         "sim_time_s": float(truth["t"][-1]) if len(truth) else 0.0,
         "oracle_min_energy_u": oracle.energy,
         "energy_ratio": true_energy / oracle.energy if oracle.energy > 0 else None,
@@ -103,6 +116,54 @@ def summarise(
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def injected_faults(faults: ScenarioFaults) -> dict[str, Any]:
+    """The scenario's [faults] settings that differ from the defaults (empty: a fault-free drive)."""
+    default = ScenarioFaults()
+    return {
+        f.name: getattr(faults, f.name)
+        for f in fields(faults)
+        if getattr(faults, f.name) != getattr(default, f.name)
+    }
+
+
+def battery_figures(truth: np.ndarray, ledger: dict[str, Any] | None) -> dict[str, Any]:
+    """The plant's metered battery energy and the controller's battery ledger over one span.
+
+    ``metered_run_j``: the meter over the whole truth log (the sim's settling and its tail after
+    the controller stopped included). ``metered_j``: over the ledger's own span, its first reading
+    to the last cycle it was advanced through, less the cycles of its gaps (the driver was silent
+    and the ledger integrated nothing): what the ledger is compared with. ``error`` = ledger_j /
+    metered_j - 1."""
+    out: dict[str, Any] = {
+        "metered_run_j": float(truth[BATTERY][-1] - truth[BATTERY][0]) if len(truth) else None,
+        "metered_j": None,
+        "ledger_j": None,
+        "error": None,
+        "span_cycles": None,
+        "span_s": None,
+        "gaps": None,
+        "unmetered_s": None,
+        "gaps_recorded": None,
+    }
+    if not ledger or ledger.get("first_cycle") is None or ledger.get("end_cycle") is None:
+        return out
+    start, end = int(ledger["first_cycle"]), int(ledger["end_cycle"])
+    gaps = [(int(a), int(b)) for a, b in ledger.get("gap_cycles") or []]
+    metered = metered_energy(truth, start, end) - sum(metered_energy(truth, a, b) for a, b in gaps)
+    ledger_j = float(ledger["energy_j"])
+    out.update(
+        metered_j=metered,
+        ledger_j=ledger_j,
+        error=ledger_j / metered - 1.0 if metered > 0 else None,
+        span_cycles=[start, end],
+        span_s=(end - start) * CONTROL_DT,
+        gaps=int(ledger.get("gaps") or 0),
+        unmetered_s=float(ledger.get("unmetered_s") or 0.0),
+    )
+    out["gaps_recorded"] = len(gaps) == out["gaps"]
+    return out
 
 
 def estimator_errors(

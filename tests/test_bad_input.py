@@ -188,7 +188,9 @@ TRAIN_CASES = [
     train_cfg("reward_scale = 0\n", "c.toml reward_scale: must be a number > 0, got 0.0"),
     train_cfg("max_grad_norm = inf\n", "c.toml max_grad_norm: must be a finite number, got inf"),
     train_cfg("learning_starts = -1\n", "c.toml learning_starts: must be an integer >= 0, got -1"),
-    train_cfg('world = "moon"\n', "c.toml world: must be one of 'desert', 'forest', 'rocky', 'hills', got 'moon'"),  # noqa: E501
+    train_cfg(
+        'world = "moon"\n', "c.toml world: must be one of 'desert', 'forest', 'rocky', 'hills', got 'moon'"
+    ),
     train_cfg("[env]\ngoal_radius = 0\n", "c.toml [env] goal_radius: must be a number > 0, got 0.0"),
     train_cfg("[env]\nt_max = 0\n", "c.toml [env] t_max: must be an integer >= 1, got 0"),
     train_cfg("[env]\nt_max = 60.5\n", "c.toml [env] t_max: must be an integer, got 60.5"),

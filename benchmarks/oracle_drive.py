@@ -155,7 +155,7 @@ def battery_comparison(kinds: list[str], hills_seeds: list[int]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description="drive the oracle's routes with a true-pose tracker")
-    parser.add_argument("--worlds", nargs="+", default=["desert", "forest", "rocky"])
+    parser.add_argument("--worlds", nargs="*", default=["desert", "forest", "rocky"])
     parser.add_argument("--quick", action="store_true", help="2 tracker settings instead of 12")
     parser.add_argument(
         "--configs",

@@ -198,9 +198,9 @@ class BatteryPlanner:
         node = np.array(states) // N_HEADINGS
         moved = np.concatenate([[True], node[1:] != node[:-1]])
         j, i = np.divmod(node[moved], nx)
-        xy = np.column_stack([t.x_min + i * t.resolution, t.y_min + j * t.resolution])
+        grid_xy = np.column_stack([t.x_min + i * t.resolution, t.y_min + j * t.resolution])
         first = float(HEADINGS[states[0] % N_HEADINGS])
-        vertices, energy = self.shortcut(xy, first)
+        vertices, energy = self.shortcut(grid_xy, first)
         return BatteryRoute(
             vertices=vertices, points=self.densify(vertices[:, :2]), energy_j=energy,
             lattice_energy_j=float(dist[best]),

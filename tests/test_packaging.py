@@ -102,7 +102,19 @@ def test_terrain_and_oracle_commands_write_pictures(tmp_path):
 
     assert main(["terrain", "--world", "forest", "--seed", "4", "--png", str(tmp_path / "t.png")]) == 0
     assert (
-        main(["oracle", "--world", "desert", "--png", str(tmp_path / "o.png"), "--csv", str(tmp_path / "r")])
+        main(
+            [
+                "oracle",
+                "--world",
+                "desert",
+                "--objective",
+                "ecem",
+                "--png",
+                str(tmp_path / "o.png"),
+                "--csv",
+                str(tmp_path / "r"),
+            ]
+        )
         == 0
     )
     for name in ("t.png", "o.png"):

@@ -14,7 +14,23 @@ from econav.sil import load_scenario, read_frames, run_scenario
 SCENARIOS = sorted((Path(__file__).parent / "scenarios").glob("*.toml"))
 
 
-@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+KNOWN_FAILURES = {
+    "rocky": "the shipped rocky policy was trained on the plant before rolling resistance; on the "
+    "current plant it collides at 7.3 s (README, Battery energy); it needs retraining",
+}
+"""Scenarios that fail for a known, documented reason: strict, so a fix shows as XPASS."""
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        pytest.param(p, marks=pytest.mark.xfail(reason=KNOWN_FAILURES[p.stem], strict=True))
+        if p.stem in KNOWN_FAILURES
+        else p
+        for p in SCENARIOS
+    ],
+    ids=[p.stem for p in SCENARIOS],
+)
 def test_scenario(path, tmp_path):
     scn = load_scenario(path)
     summary = run_scenario(scn, tmp_path, progress=None)

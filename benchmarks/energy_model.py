@@ -36,13 +36,11 @@ from econav.firmware_sim.worldgen import make_world
 from econav.training.battery_fit import Windows, drive_windows, fit, route_prediction_error
 from econav.training.env import EconavEnv, EnvConfig
 from econav.training.oracle import plan
-from econav.training.tracker import SWEEP, Drive, RouteTracker, drive
+from econav.training.tracker import SWEEP, Drive, RouteTracker, drive, route_step_limit
 
 DEFAULT_KINDS = ["desert", "forest", "rocky", "hills"]
 SETTINGS = (SWEEP[0], SWEEP[-1])
 """Tracker settings each route is driven with (the sweep's first and last)."""
-STEPS_PER_METRE = 40
-"""Step limit per metre of route (0.25 m/s; the tracker drives 0.3-0.6 m/s), at least 600."""
 
 
 def routes(world, model: BatteryModel | None) -> dict[str, np.ndarray]:
@@ -67,8 +65,7 @@ def collect(
     world = make_world(kind, seed)
     out = []
     for name, pts in routes(world, model).items():
-        t_max = max(600, int(STEPS_PER_METRE * np.hypot(*np.diff(pts[:, :2], axis=0).T).sum()))
-        env = EconavEnv(world, config=EnvConfig(t_max=t_max))
+        env = EconavEnv(world, config=EnvConfig(t_max=route_step_limit(pts)))
         for params in SETTINGS:
             d = drive(env, RouteTracker(pts[:, :2], params))
             out.append((name, params, d, pts))

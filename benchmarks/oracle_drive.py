@@ -50,7 +50,15 @@ from econav.tomlfile import read_toml
 from econav.training.env import EconavEnv, check_overrides
 from econav.training.oracle import TIE_BREAK, OracleResult, cost_to_go, plan
 from econav.training.reward import RewardConfig
-from econav.training.tracker import SWEEP, Drive, RouteTracker, TrackerParams, cheapest_drive, drive
+from econav.training.tracker import (
+    SWEEP,
+    Drive,
+    RouteTracker,
+    TrackerParams,
+    cheapest_drive,
+    drive,
+    route_step_limit,
+)
 
 CLEARANCE_M, CLEARANCE_COST = 0.6, 4.0
 
@@ -85,9 +93,6 @@ def ascent(z: np.ndarray) -> float:
 
 BATTERY_SWEEP = SWEEP[::3]
 """The tracker settings of ``--battery`` (4 of SWEEP's 12)."""
-STEPS_PER_METRE = 40
-"""``--battery``'s step limit per metre of route (0.25 m/s; the tracker drives 0.3-0.6 m/s), at
-least the policies' 600."""
 
 
 def battery_comparison(kinds: list[str], hills_seeds: list[int]) -> None:
@@ -115,8 +120,7 @@ def battery_comparison(kinds: list[str], hills_seeds: list[int]) -> None:
             "shortest": oracle.shortest.points,
         }
         for name, pts in routes_xy.items():
-            t_max = max(600, int(STEPS_PER_METRE * np.hypot(*np.diff(pts[:, :2], axis=0).T).sum()))
-            env = EconavEnv(world, config=EnvConfig(t_max=t_max))
+            env = EconavEnv(world, config=EnvConfig(t_max=route_step_limit(pts)))
             drives = []
             for params in BATTERY_SWEEP:
                 d = drive(env, RouteTracker(pts[:, :2], params))

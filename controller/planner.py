@@ -243,25 +243,27 @@ class BatteryPlanner:
             return np.column_stack([xy, z]), 0.0
         seg = np.array([self._straight(xy[k], xy[k + 1]) for k in range(n - 1)])
         head = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
+        bend = [self._turn(head[q], head[q + 1]) for q in range(n - 2)]  # each corner's turn, once
         keep, heading_in, total = [0], start_heading, 0.0
         k = 0
         while k < n - 1:
             chosen = k + 1
+            line, h = float(seg[k]), math.atan2(xy[k + 1, 1] - xy[k, 1], xy[k + 1, 0] - xy[k, 0])
             for far in range(min(n - 1, k + SHORTCUT_MAX_POINTS), k + 1, -1):
                 # the lattice sub-path's cost: its moves and its interior turns, with the turn
-                # into it; the straight line's: one turn in, one move, one turn out
-                old = seg[k:far].sum() + self._turn(heading_in, head[k])
-                old += sum(self._turn(head[q], head[q + 1]) for q in range(k, far - 1))
-                h = math.atan2(xy[far, 1] - xy[k, 1], xy[far, 0] - xy[k, 0])
-                out = head[far] if far < n - 1 else h  # the turn onto the rest of the route
-                old += self._turn(head[far - 1], out) if far < n - 1 else 0.0
-                new = self._straight(xy[k], xy[far]) + self._turn(heading_in, h)
-                new += self._turn(h, out) if far < n - 1 else 0.0
+                # into it; the straight line's: one turn in, one move; both with the turn onto
+                # the rest of the route
+                old = seg[k:far].sum() + self._turn(heading_in, head[k]) + sum(bend[k : far - 1])
+                far_h = math.atan2(xy[far, 1] - xy[k, 1], xy[far, 0] - xy[k, 0])
+                far_line = self._straight(xy[k], xy[far])
+                new = far_line + self._turn(heading_in, far_h)
+                if far < n - 1:
+                    old += bend[far - 1]
+                    new += self._turn(far_h, head[far])
                 if new <= old:
-                    chosen = far
+                    chosen, line, h = far, far_line, far_h
                     break
-            h = math.atan2(xy[chosen, 1] - xy[k, 1], xy[chosen, 0] - xy[k, 0])
-            total += self._straight(xy[k], xy[chosen]) + self._turn(heading_in, h)
+            total += line + self._turn(heading_in, h)
             heading_in, k = h, chosen
             keep.append(k)
         pts = xy[keep]

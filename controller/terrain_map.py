@@ -12,6 +12,34 @@ from numpy.typing import NDArray
 from econav.errors import ConfigError
 
 
+def bilinear(
+    heights: NDArray[np.float64],
+    x_min: float,
+    y_min: float,
+    resolution: float,
+    x: float | NDArray[np.float64],
+    y: float | NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Bilinearly interpolated ``heights[j, i]`` (at x_min + i * resolution, y_min + j *
+    resolution) at (x, y) [m], clamped to the grid: the one interpolation of a height grid,
+    :meth:`econav.firmware_sim.world.World.height_at`'s and :meth:`TerrainMap.height_at`'s."""
+    ny, nx = heights.shape
+    fi = np.clip((np.asarray(x, float) - x_min) / resolution, 0.0, nx - 1.000001)
+    fj = np.clip((np.asarray(y, float) - y_min) / resolution, 0.0, ny - 1.000001)
+    i0 = np.floor(fi).astype(int)
+    j0 = np.floor(fj).astype(int)
+    tx = fi - i0
+    ty = fj - j0
+    h = heights
+    z: NDArray[np.float64] = (
+        h[j0, i0] * (1 - tx) * (1 - ty)
+        + h[j0, i0 + 1] * tx * (1 - ty)
+        + h[j0 + 1, i0] * (1 - tx) * ty
+        + h[j0 + 1, i0 + 1] * tx * ty
+    )
+    return z
+
+
 @dataclass(frozen=True)
 class TerrainMap:
     """A gridded map. ``heights[j, i]`` is the height at x = x_min + i * resolution,
@@ -64,16 +92,7 @@ class TerrainMap:
 
     def height_at(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
         """Bilinearly interpolated heights [m] at points (x, y) [m], clamped to the grid."""
-        ny, nx = self.heights.shape
-        fi = np.clip((np.asarray(x, float) - self.x_min) / self.resolution, 0.0, nx - 1.000001)
-        fj = np.clip((np.asarray(y, float) - self.y_min) / self.resolution, 0.0, ny - 1.000001)
-        i0, j0 = np.floor(fi).astype(int), np.floor(fj).astype(int)
-        tx, ty = fi - i0, fj - j0
-        h = self.heights
-        z: NDArray[np.float64] = (h[j0, i0] * (1 - tx) + h[j0, i0 + 1] * tx) * (1 - ty) + (
-            h[j0 + 1, i0] * (1 - tx) + h[j0 + 1, i0 + 1] * tx
-        ) * ty
-        return z
+        return bilinear(self.heights, self.x_min, self.y_min, self.resolution, x, y)
 
     def drivable_at(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Whether the grid point nearest each (x, y) is drivable (False outside the map)."""
@@ -83,7 +102,3 @@ class TerrainMap:
         inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
         out: NDArray[np.bool_] = inside & self.drivable[np.clip(j, 0, ny - 1), np.clip(i, 0, nx - 1)]
         return out
-
-    def point(self, j: int, i: int) -> tuple[float, float]:
-        """(x, y) [m] of grid point (j, i)."""
-        return self.x_min + i * self.resolution, self.y_min + j * self.resolution

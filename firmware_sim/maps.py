@@ -7,6 +7,7 @@ from typing import Final
 from econav.controller.terrain_map import TerrainMap
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.world import World
+from econav.firmware_sim.worldgen import drivable_mask
 
 CLEARANCE_M: Final = 0.25
 """Margin beyond the rover's footprint radius by which obstacles are grown on the map [m]: a
@@ -19,10 +20,9 @@ def terrain_map(
 ) -> TerrainMap:
     """``world``'s heights, where ``rover`` may drive (grade within its rating, clear of obstacles
     grown by its radius plus ``clearance_m``) and its rolling resistance."""
-    drivable = (world.grade() <= rover.max_grade) & ~world.obstacle_mask(inflate=rover.radius + clearance_m)
     return TerrainMap(
         heights=world.heights,
-        drivable=drivable,
+        drivable=drivable_mask(world, rover, clearance_m),
         resolution=world.resolution,
         x_min=world.x_min,
         y_min=world.y_min,

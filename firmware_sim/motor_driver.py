@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from econav.firmware_sim.power import PIONEER_POWERTRAIN, PowertrainParams, bus_power, pack_current
+from econav.firmware_sim.power import PIONEER_POWERTRAIN, PowertrainParams, bus_power, pack_state
 from econav.firmware_sim.rover import PIONEER_3AT
 from econav.protocol.codec import (
     CommandVerdict,
@@ -130,10 +130,8 @@ class MotorDriver:
         self.output = np.zeros(2)
         self.last_command_t: float | None = None
         pt = self.params.powertrain
-        self.current = pack_current(pt, pt.idle_power)
-        """Pack current [A] at the last update (the electronics' idle draw before the first)."""
-        self.voltage = pt.nominal_voltage - pt.internal_resistance * self.current
-        """Bus voltage [V] at the last update."""
+        self.current, self.voltage = pack_state(pt, pt.idle_power)
+        """Pack current [A] and bus voltage [V] at the last update (the idle draw before the first)."""
         self.changed = True
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -242,11 +240,7 @@ class MotorDriver:
         """Pack current and bus voltage for the wheels' torques and speeds (the module docstring)."""
         pt = self.params.powertrain
         power = bus_power(pt, [float(v) for v in wheel_torques], [float(v) for v in wheel_speeds])
-        try:
-            self.current = pack_current(pt, power)
-        except ValueError:  # more than the pack can give: it collapses to its maximum-power point
-            self.current = pt.nominal_voltage / (2.0 * pt.internal_resistance)
-        self.voltage = pt.nominal_voltage - pt.internal_resistance * self.current
+        self.current, self.voltage = pack_state(pt, power)
 
     # ---- outputs ---------------------------------------------------------------------------
     def command_age(self, t: float) -> float:

@@ -115,6 +115,18 @@ def pack_current(p: PowertrainParams, power: float) -> float:
     return (p.nominal_voltage - math.sqrt(disc)) / (2.0 * p.internal_resistance)
 
 
+def pack_state(p: PowertrainParams, power: float) -> tuple[float, float]:
+    """(pack current [A], bus voltage [V]) while the pack delivers ``power`` [W]: V = V_oc - R_b * I.
+    A demand beyond what the pack can give (:func:`pack_current` refuses it) collapses it to its
+    maximum-power point, I = V_oc / (2 R_b), V = V_oc / 2: what a driver measures on a pack
+    pulled past its limit."""
+    try:
+        current = pack_current(p, power)
+    except ValueError:
+        current = p.nominal_voltage / (2.0 * p.internal_resistance)
+    return current, p.nominal_voltage - p.internal_resistance * current
+
+
 class BatteryMeter:
     """Integrates the battery's energy and the wheels' shaft energy over physics steps."""
 

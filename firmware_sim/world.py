@@ -13,6 +13,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.controller.terrain_map import bilinear
+
 ObstacleShape = Literal["cylinder", "sphere"]
 
 
@@ -89,21 +91,7 @@ class World:
         self, x: float | NDArray[np.float64], y: float | NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """Bilinearly interpolated terrain height [m] at (x, y), clamped to the grid."""
-        ny, nx = self.heights.shape
-        fi = np.clip((np.asarray(x, float) - self.x_min) / self.resolution, 0.0, nx - 1.000001)
-        fj = np.clip((np.asarray(y, float) - self.y_min) / self.resolution, 0.0, ny - 1.000001)
-        i0 = np.floor(fi).astype(int)
-        j0 = np.floor(fj).astype(int)
-        tx = fi - i0
-        ty = fj - j0
-        h = self.heights
-        z: NDArray[np.float64] = (
-            h[j0, i0] * (1 - tx) * (1 - ty)
-            + h[j0, i0 + 1] * tx * (1 - ty)
-            + h[j0 + 1, i0] * (1 - tx) * ty
-            + h[j0 + 1, i0 + 1] * tx * ty
-        )
-        return z
+        return bilinear(self.heights, self.x_min, self.y_min, self.resolution, x, y)
 
     def grade(self) -> NDArray[np.float64]:
         """(ny, nx) terrain grade |grad z| (rise over run, 0.35 = 35 %)."""

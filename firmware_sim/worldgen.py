@@ -8,8 +8,8 @@
   relief's standard deviation) within 2 m of the centre, between the start near one corner and
   the goal near the opposite one, and a handful of boulders. The relief is about 5-6 m and the
   grades stay within the rover's rating almost everywhere, so the straight route climbs some
-  4-5 m over the massif while a longer one around it
-  climbs less: the world where energy-aware routing pays.
+  4-5 m over the massif while a longer one around it climbs less: the world where energy-aware
+  routing pays.
 
 The paper's worlds are 20 m x 20 m; every world is on a 0.1 m grid. Heights are scaled so that
 a chosen percentile of the grade hits a per-kind target, which sets the slope distribution the
@@ -226,9 +226,12 @@ def _obstacles(spec: KindSpec, rng: np.random.Generator) -> tuple[Obstacle, ...]
     return tuple(placed)
 
 
-def drivable_mask(world: World, rover: RoverParams = PIONEER_3AT) -> NDArray[np.bool_]:
-    """Grid points the rover may occupy: grade within its rating, clear of inflated obstacles."""
-    return (world.grade() <= rover.max_grade) & ~world.obstacle_mask(inflate=rover.radius)
+def drivable_mask(
+    world: World, rover: RoverParams = PIONEER_3AT, clearance_m: float = 0.0
+) -> NDArray[np.bool_]:
+    """Grid points the rover may occupy: grade within its rating, clear of obstacles grown by its
+    footprint radius plus ``clearance_m`` [m]."""
+    return (world.grade() <= rover.max_grade) & ~world.obstacle_mask(inflate=rover.radius + clearance_m)
 
 
 def start_goal_connected(world: World, rover: RoverParams = PIONEER_3AT) -> bool:

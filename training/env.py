@@ -238,7 +238,6 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self.plant.reset(x, y, yaw)
         self.plant.step(SETTLE_STEPS)
         self._battery_at_start = self.plant.meter.energy_j
-        self._battery_last = self._battery_at_start
         self._sensors = SensorSuite(self.plant, self.noise, rng)
         self._slope.reset()
         self._steps = 0
@@ -249,7 +248,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._phi = self._potential(self._position)
         self._take_fix()
         obs, _ = self._observe()
-        return obs, self._info(0.0, "running", {})
+        return obs, self._info(0.0, 0.0, "running", {})
 
     def step(self, action: int) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         if self._sensors is None:
@@ -258,7 +257,9 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         a = int(action)
         self.plant.command(wheel_speeds(a))
+        metered = self.plant.meter.energy_j
         self.plant.step(PHYSICS_STEPS_PER_DECISION)
+        battery = self.plant.meter.energy_j - metered
         self._steps += 1
         truth = self.plant.truth()
         previous_goal_dist = math.hypot(self.goal[0] - self._position[0], self.goal[1] - self._position[1])
@@ -307,7 +308,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         self._phi = phi
         terminated = outcome not in ("running", "timeout")
         truncated = outcome == "timeout"
-        info = self._info(energy, outcome, terms)
+        info = self._info(energy, battery, outcome, terms)
         return obs, float(sum(terms.values())), terminated, truncated, info
 
     def close(self) -> None:
@@ -367,15 +368,13 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
         )
         return obs, float(proximity(ranges, self.obs_spec).max())
 
-    def _info(self, energy: float, outcome: str, terms: dict[str, float]) -> dict[str, Any]:
+    def _info(self, energy: float, battery: float, outcome: str, terms: dict[str, float]) -> dict[str, Any]:
         p = self._position
-        metered = self.plant.meter.energy_j
-        battery, self._battery_last = metered - self._battery_last, metered
         return {
             "energy": energy,
             "energy_total": self._energy_total,
             "battery_j": battery,
-            "battery_total_j": metered - self._battery_at_start,
+            "battery_total_j": self.plant.meter.energy_j - self._battery_at_start,
             "path_length": self._path_length,
             "goal_dist": math.hypot(self.goal[0] - p[0], self.goal[1] - p[1]),
             "outcome": outcome,

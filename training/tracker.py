@@ -145,20 +145,32 @@ def drive(env: EconavEnv, tracker: RouteTracker, seed: int = 0) -> Drive:
     """Drive one episode of ``env`` (its own start, goal and step limit) with ``tracker``."""
     _, info = env.reset(seed=seed)
     tracker.reset()
-    positions, yaws, battery = [info["position"]], [env.plant.truth().yaw], [0.0]
+    truth = env.plant.truth()
+    positions, yaws, battery = [info["position"]], [truth.yaw], [0.0]
     while True:
-        truth = env.plant.truth()
         _, _, terminated, truncated, info = env.step(
             tracker.act(float(truth.position[0]), float(truth.position[1]), truth.yaw)
         )
+        truth = env.plant.truth()  # the pose after the step: recorded, and the next action's input
         positions.append(info["position"])
-        yaws.append(env.plant.truth().yaw)
+        yaws.append(truth.yaw)
         battery.append(info["battery_total_j"])
         if terminated or truncated:
             arrays = [np.array(a) for a in (positions, yaws, battery)]
             for a in arrays:
                 a.setflags(write=False)  # driven_minimum's results are cached and shared
             return Drive(info["outcome"], info["energy_total"], info["path_length"], info["steps"], *arrays)
+
+
+STEPS_PER_METRE: Final = 40
+"""Step limit per metre of route of :func:`route_step_limit` (0.25 m/s: the tracker drives
+0.3-0.6 m/s)."""
+
+
+def route_step_limit(points: NDArray[np.float64]) -> int:
+    """An env step limit for driving the route of (N, 2+) points [m]: STEPS_PER_METRE per metre
+    of its planar length, and at least the policies' 600."""
+    return max(600, int(STEPS_PER_METRE * np.hypot(*np.diff(points[:, :2], axis=0).T).sum()))
 
 
 SWEEP: Final[tuple[TrackerParams, ...]] = tuple(

@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from econav.controller.battery_model import load
+    from econav.controller.energy import path_energy
     from econav.controller.planner import BatteryPlanner
     from econav.firmware_sim.maps import terrain_map
     from econav.firmware_sim.plot import Overlay, draw_world
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         seg = np.diff(pts, axis=0)
         report[name] = {
             "battery_j": model.route_energy(pts, crr, world.start_yaw),
-            "energy_u": path_ecem(pts),
+            "energy_u": path_energy(pts),
             "length_m": float(np.linalg.norm(seg, axis=1).sum()),
             "planar_length_m": float(np.hypot(seg[:, 0], seg[:, 1]).sum()),
         }
@@ -109,10 +110,3 @@ def run(args: argparse.Namespace) -> int:
     if args.png:
         print(f"  wrote {report['png']}")
     return 0
-
-
-def path_ecem(points: object) -> float:
-    """ECEM energy [u] of a route of (N, 3) points."""
-    from econav.controller.energy import path_energy
-
-    return path_energy(points)  # type: ignore[arg-type]

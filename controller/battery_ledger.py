@@ -29,14 +29,17 @@ was advanced through (:attr:`end_cycle`, exclusive), gaps excluded: compare it w
 those cycles.
 
 Trust. DRIVER_STATE is a sensor-class frame: E2E protection (CRC, alive counter), no MAC. The
-controller's decoding checks every value against its DBC range before the ledger sees it, but
-those ranges are the signals' whole raw ranges (0-25.5 V, 0-655.35 A), so that check excludes
-nothing: a forged DRIVER_STATE that wins the alive-counter race is believed, and skews the
-ledger by up to 25.5 V x 655.35 A (16.7 kW) until the next genuine reading replaces it (1.7 kJ
-a forgery at 10 Hz). The genuine frame it displaces is refused as a repeated counter and counted
-as a forgery, and three within 10 s latch "bus under attack" (:mod:`econav.controller.loop`),
-which bounds the damage but does not undo it: the ledger is a battery monitor's figure, as good
-as the bus it listens to.
+DBC ranges are the signals' whole raw ranges (0-25.5 V, 0-655.35 A), so the controller also
+refuses, as forged, a reading no pack or driver on this rover makes
+(:func:`econav.controller.loop.implausible_driver_state`: above the pack's 14.4 V, or above the
+driver's 10 A overcurrent trip without its fault). A forger who stays plausible and wins the
+alive-counter race (its counter one or a few ahead of the genuine sender's) is believed until
+the next genuine reading: at most 14.4 V x 10 A = 144 W held for about two reports (0.2 s,
+~29 J) per forged frame, against the rover's 5-60 W. The genuine frame it displaces is refused
+(repeated, or stepping back behind the forger's counter), counted as a forgery and in
+:attr:`forged`, and three within 10 s latch "bus under attack" (:mod:`econav.controller.loop`).
+That bounds the damage but does not undo it: a non-zero :attr:`forged` says the figure may hold
+a forger's readings; the ledger is a battery monitor's figure, as good as the bus it listens to.
 """
 
 from __future__ import annotations
@@ -65,6 +68,10 @@ class BatteryLedger:
         """Battery energy drawn over the metered cycles [J]."""
         self.readings = 0
         """Readings accepted."""
+        self.forged = 0
+        """DRIVER_STATE frames the controller found forged while it integrated (a second sender's
+        value, or a genuine frame refused for stepping back behind one): a non-zero count means a
+        forger's readings may be in :attr:`energy_j`."""
         self.gaps = 0
         """Gaps: stretches of more than ``timeout_s`` without a reading, after the first."""
         self.unmetered_s = 0.0
@@ -138,6 +145,7 @@ class BatteryLedger:
             "first_cycle": self.first_cycle,
             "end_cycle": self.end_cycle,
             "readings": self.readings,
+            "forged": self.forged,
             "gaps": self.gaps,
             "unmetered_s": self.unmetered_s,
             "gap_cycles": [list(g) for g in self.gap_cycles],

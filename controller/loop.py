@@ -76,7 +76,7 @@ from econav.protocol.timing import (
     NODE_LOST_S,
     SENSOR_TIMEOUT_S,
 )
-from econav.protocol.vehicle import MAX_GROUND_SPEED
+from econav.protocol.vehicle import MAX_GROUND_SPEED, PACK
 
 INPUT_FRAMES = frozenset(
     {FrameId.MOTOR_STATUS, FrameId.COMPASS, FrameId.GPS_POSITION, FrameId.GPS_ALTITUDE, FrameId.RANGE,
@@ -89,6 +89,20 @@ operational: after its boot, a restart, or a stop by another node."""
 CONTRADICTION_S = 0.2
 """How recent the driver's "enabled" DRIVER_STATE must be for a "not operational" heartbeat to
 contradict it [s] (DRIVER_STATE comes at 10 Hz and on every change)."""
+
+
+def implausible_driver_state(sig: dict[str, float]) -> str | None:
+    """Why a decoded DRIVER_STATE describes no driver on this rover (None: it may): a bus voltage
+    above the pack's (PACK.max_voltage), or a current above the driver's overcurrent trip while
+    it reports no overcurrent fault. The DBC ranges are the signals' whole raw ranges (25.5 V,
+    655.35 A), so decoding refuses neither."""
+    if sig["BusVoltage"] > PACK.max_voltage:
+        return "implausible_voltage"
+    if sig["Current"] > PACK.overcurrent_a and not sig["FaultOvercurrent"]:
+        return "implausible_current"
+    return None
+
+
 OWN_FRAMES = frozenset({FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND, heartbeat_id(NodeId.CONTROLLER)})
 """Frames only the controller sends: one received came from another node impersonating it, and
 is counted ("impersonation")."""
@@ -294,12 +308,19 @@ class OnboardController:
         except DecodeError as e:
             self._reject(e.reason, frame_id)
             if protected:  # a valid CRC over a value no sender of this frame makes
-                self._forgeries.append(k)
+                self._forged(k, frame_id)
             return
+        if frame_id == FrameId.DRIVER_STATE and (why := implausible_driver_state(sig)) is not None:
+            self._reject(why, frame_id)  # as a decode error: a valid CRC over an impossible value
+            self._forged(k, frame_id)
+            return
+        behind = protected and self.checker.behind(frame_id, data)
         if protected and (status := self.checker.sequence(frame_id, data)) not in USABLE:
             self._reject(status.value, frame_id)
-            if status is E2EStatus.REPEATED:  # a second sender of this id won the counter race
-                self._forgeries.append(k)
+            # a second sender of this id: it won the counter race (a repeat), or it jumped ahead
+            # and the genuine sender's next frame now steps back
+            if status is E2EStatus.REPEATED or behind:
+                self._forged(k, frame_id)
             return
         s = self.sensors
         if frame_id == FrameId.MOTOR_STATUS:
@@ -341,10 +362,17 @@ class OnboardController:
             if nmt != NmtState.OPERATIONAL and enabled:
                 # the driver's own E2E-protected state said "enabled" a moment ago, and the driver
                 # reports leaving it there first: this heartbeat comes from another node
-                self._forgeries.append(k)
+                self._forged(k, heartbeat_id(NodeId.DRIVER))
                 self._reject("heartbeat_contradicts_state")
                 return
             s.driver_nmt, s.driver_hb_k = nmt, k
+
+    def _forged(self, k: int, frame_id: int) -> None:
+        """Evidence, in cycle k, of a second sender of ``frame_id``: towards the attack latch, and
+        for DRIVER_STATE a mark on the battery ledger, whose readings it may have replaced."""
+        self._forgeries.append(k)
+        if frame_id == FrameId.DRIVER_STATE:
+            self.battery.forged += 1
 
     def _reject(self, reason: str, frame_id: int | None = None) -> None:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1

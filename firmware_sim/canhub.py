@@ -79,7 +79,9 @@ class Faults:
     drop: float = 0.0
     """Probability a frame is not delivered to anyone [0..1]."""
     delay_ms: float = 0.0
-    """Extra delivery delay [ms]."""
+    """Extra delivery delay [ms]. A delayed frame holds back the later frames of its id on its
+    channel, as a CAN controller's transmit queue does: delay never reorders one id's frames
+    (the controller takes a counter that steps back for a second sender)."""
     corrupt: float = 0.0
     """Probability one random bit of the payload is flipped [0..1]."""
     burst_every_s: float = 0.0
@@ -258,6 +260,9 @@ class CanHub:
             raise ValueError(f"grace must be >= 0 s, got {self.grace_s}")
         self._clients: set[_Client] = set()
         self._rng = random.Random(self.faults.seed)
+        self._pending: dict[tuple[str | None, int, bool], float] = {}
+        """(channel, id, extended) -> loop time of the latest delayed delivery of that id, while
+        one is in flight (so it holds only ids with frames in flight)."""
         self._t0 = self.clock()
         self._logger: can.Listener | None = None
         self._server: asyncio.Server | None = None
@@ -491,11 +496,35 @@ class CanHub:
             self.stats.corrupted += 1
         stamp = self.clock()
         bursting = not f.burst_every_s or (stamp - self._t0) % f.burst_every_s < f.burst_s
-        if f.delay_ms and bursting:
+        key = (sender.channel, can_id, extended)
+        held = self._pending.get(key)
+        if (f.delay_ms and bursting) or held is not None:
             loop = asyncio.get_running_loop()
-            loop.call_later(f.delay_ms / 1000.0, self._deliver, sender, can_id, extended, data, stamp)
-        else:
-            self._deliver(sender, can_id, extended, data, stamp)
+            now = loop.time()
+            when = now + f.delay_ms / 1000.0 if f.delay_ms and bursting else now
+            if held is not None and held >= now:  # behind a delayed frame of its id: after it
+                when = max(when, held + 1e-6)
+            if when > now:
+                self._pending[key] = when
+                loop.call_at(when, self._deliver_held, key, when, sender, can_id, extended, data, stamp)
+                return
+            self._pending.pop(key, None)
+        self._deliver(sender, can_id, extended, data, stamp)
+
+    def _deliver_held(
+        self,
+        key: tuple[str | None, int, bool],
+        when: float,
+        sender: _Client,
+        can_id: int,
+        extended: bool,
+        data: bytes,
+        stamp: float,
+    ) -> None:
+        """A delayed frame's delivery; the last one in flight of its id clears the id's hold."""
+        if self._pending.get(key) == when:
+            del self._pending[key]
+        self._deliver(sender, can_id, extended, data, stamp)
 
     def _deliver(self, sender: _Client, can_id: int, extended: bool, data: bytes, stamp: float) -> None:
         line = format_frame(can_id, extended, data, stamp)

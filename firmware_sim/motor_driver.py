@@ -60,6 +60,7 @@ from econav.protocol.codec import (
 )
 from econav.protocol.nmt import NmtReceiver, NmtVerdict
 from econav.protocol.timing import WATCHDOG_S
+from econav.protocol.vehicle import PACK
 
 
 @dataclass(frozen=True)
@@ -81,9 +82,8 @@ class DriverParams:
     powertrain: PowertrainParams = PIONEER_POWERTRAIN
     """Motors, gearboxes, H-bridge and pack: the model the current and voltage come from (the
     plant's battery meter uses the same one)."""
-    overcurrent_a: float = 10.0
-    """Pack current that trips a fault [A]: 1.4 x the most the four motors draw within the
-    plant's torque and speed limits (7.2 A at 2 N m and 6.4 rad/s each)."""
+    overcurrent_a: float = PACK.overcurrent_a
+    """Pack current that trips a fault [A] (:data:`econav.protocol.vehicle.PACK`)."""
     undervoltage_v: float = 10.5
     """Bus voltage that trips a fault [V]: the end-of-discharge voltage of a 12 V sealed
     lead-acid pack (1.75 V a cell), the Pioneer 3-AT's battery. A full pack (12.6 V, 0.08 ohm)

@@ -276,6 +276,10 @@ class FrameChecker:
         """The alive-counter check of a frame :meth:`integrity` found intact."""
         return self._receiver(frame_id).sequence(data)
 
+    def behind(self, frame_id: int, data: bytes | bytearray) -> bool:
+        """Whether an intact frame's counter steps back (E2EReceiver.behind); no state moves."""
+        return self._receiver(frame_id).behind(data)
+
     def _receiver(self, frame_id: int) -> E2EReceiver:
         if frame_id not in PROTECTED:
             raise ValueError(f"frame 0x{frame_id:03X} is not E2E protected")

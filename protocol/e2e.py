@@ -111,6 +111,16 @@ class E2EReceiver:
         self.counts[status.value] += 1
         return status
 
+    def behind(self, payload: bytes | bytearray) -> bool:
+        """Whether an intact frame's counter lies up to ``max_delta`` steps *behind* the last
+        one. Loss only moves a counter forward and frames of one id keep their order on the bus,
+        so a step back means a second sender of this id: one jumped ahead and the genuine sender
+        follows. Stateless, like :meth:`integrity`."""
+        if self.last_counter is None:
+            return False
+        back = (self.last_counter - (payload[1] & 0x0F)) % COUNTER_MODULO
+        return 0 < back <= self.max_delta
+
     def _classify(self, payload: bytes | bytearray) -> E2EStatus:
         broken = self.integrity(payload)
         return broken if broken is not None else self._sequence(payload)

@@ -41,6 +41,23 @@ MAX_GROUND_SPEED: Final[float] = 1.5
 
 
 @dataclass(frozen=True)
+class PackSpec:
+    """The battery pack and the motor driver's electrical limits, as DRIVER_STATE reports them."""
+
+    max_voltage: float = 14.4
+    """Highest bus voltage a 12 V sealed lead-acid pack shows [V] (its charging voltage, 2.4 V a
+    cell): a DRIVER_STATE reporting more describes no pack on this rover."""
+    overcurrent_a: float = 10.0
+    """Pack current above which the motor driver trips FaultOvercurrent [A]: 1.4 x the most the
+    four motors draw within the plant's torque and speed limits (7.2 A at 2 N m and 6.4 rad/s
+    each). A DRIVER_STATE reporting more without that fault contradicts itself."""
+
+
+PACK: Final[PackSpec] = PackSpec()
+"""The rover's pack and driver limits."""
+
+
+@dataclass(frozen=True)
 class RangeSensorSpec:
     """The two forward distance sensors (paper Sec. 3.1)."""
 

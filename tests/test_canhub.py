@@ -118,6 +118,25 @@ def test_drop_and_corrupt_faults(tmp_path):
             b.shutdown()
 
 
+def test_delay_bursts_never_reorder_the_frames_of_one_id(tmp_path):
+    # 200 ms bursts every 0.4 s, 100 ms delay: frames sent just after a burst ends would overtake
+    # the held ones; on a CAN bus a held frame holds back the later ones of its id
+    with hub(tmp_path, "--delay", "100", "--delay-bursts", "0.4", "0.2") as port:
+        a, b = client(port), client(port)
+        try:
+            for i in range(100):
+                a.send(can.Message(arbitration_id=0x10 + i % 2, data=[i], is_extended_id=False))
+                time.sleep(0.01)  # 1 s of traffic: several burst edges
+            got = receive_all(b, 100)
+            assert len(got) == 100
+            for fid in (0x10, 0x11):
+                seq = [m.data[0] for m in got if m.arbitration_id == fid]
+                assert seq == sorted(seq) and len(seq) == 50
+        finally:
+            a.shutdown()
+            b.shutdown()
+
+
 def test_garbage_from_a_client_is_counted_not_fatal(tmp_path):
     import socket
 

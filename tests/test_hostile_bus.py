@@ -5,6 +5,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_controller_loop import GOAL, FixedPolicy, Rover, command
+from test_controller_loop import make as make_loop
 
 from econav.controller.loop import LoopConfig, OnboardController, Status
 from econav.errors import DecodeError
@@ -236,16 +237,18 @@ class TakeoverRover(Rover):
     """After each genuine frame of ``frame_id`` a forger sends its own with the next alive counter
     and a valid CRC, so the genuine one that follows is refused as a repeat."""
 
-    def __init__(self, controller, frame_id, forged_signals):
+    def __init__(self, controller, frame_id, forged_signals, ahead=1):
         super().__init__(controller)
         self.frame_id, self.forged_signals = frame_id, forged_signals
         self.forger = FrameEncoder()
+        self.ahead = ahead
+        """How far past the genuine sender's last counter the forger's counter lies (1: its next)."""
 
     def send(self, fid, signals):
         super().send(fid, signals)
         if fid == self.frame_id and self.k >= 20:
             data = bytearray(self.forger.encode(fid, self.forged_signals))
-            counter = (self.enc.counters[fid] + 1) % 15  # the genuine sender's next counter
+            counter = (self.enc.counters[fid] + self.ahead) % 15  # 1: the genuine sender's next
             data[1] = (data[1] & 0xF0) | counter
             protect(fid, data, counter)
             self.c.receive(fid, bytes(data), self.k)
@@ -292,3 +295,52 @@ def test_a_false_driver_fault_every_half_second_is_caught():
     rover.hb_every = 25  # the forger follows one genuine DRIVER_STATE in every 25 cycles
     [rover.step(0.3) for _ in range(120)]
     assert c.attacked and c.reason == "bus under attack"
+
+
+GREEDY = {"State": int(DriverState.ENABLED), "FaultWatchdog": 0, "FaultOvercurrent": 0,
+          "FaultUndervoltage": 0, "FaultNotOperational": 0, "FaultAuthentication": 0,
+          "BusVoltage": 12.0, "Current": 9.0, "CommandAge": 20}  # fmt: skip
+"""A DRIVER_STATE a forger might send to inflate the battery ledger, plausible on its face."""
+
+
+@pytest.mark.parametrize("ahead", [2, 3])
+def test_a_forger_who_jumps_the_counter_ahead_is_caught_by_the_genuine_frame_stepping_back(ahead):
+    # the genuine next frame is refused (wrong sequence) whatever the forger's counter; that it
+    # steps back behind the forger's is what gives the second sender away
+    c = OnboardController(FixedPolicy(0), KEY, LoopConfig(goal=GOAL))
+    rover = TakeoverRover(c, FrameId.DRIVER_STATE, GREEDY, ahead=ahead)
+    [rover.step(0.3) for _ in range(80)]
+    assert c.attacked and c.reason == "bus under attack"
+    assert c.status is Status.STOPPED
+    assert c.counters.rejected["wrong_sequence"] >= 3
+    assert c.battery.forged == c.counters.rejected["wrong_sequence"]  # the ledger knows it was fed
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [({"BusVoltage": 25.5}, "implausible_voltage"), ({"Current": 655.35}, "implausible_current")],
+)
+def test_a_driver_state_no_pack_or_driver_can_report_is_a_forgery(change, why):
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    before = c.battery.energy_j
+    forged = FrameEncoder().encode(FrameId.DRIVER_STATE, {**GREEDY, **change})
+    c.receive(FrameId.DRIVER_STATE, forged, rover.k)
+    assert c.counters.rejected[why] == 1
+    rover.step(0.3)
+    assert c.battery.energy_j - before < 1.0  # the genuine 12 W for a cycle, not kilowatts
+    for _ in range(2):
+        c.receive(FrameId.DRIVER_STATE, forged, rover.k)
+        rover.step(0.3)
+    assert c.attacked and c.reason == "bus under attack"
+
+
+def test_an_overcurrent_the_driver_reports_with_its_fault_is_believed():
+    c, _, rover = make_loop()
+    rover.faults = {"Overcurrent": 1}
+    rover.driver_state = DriverState.FAULT
+    [rover.step(0.0) for _ in range(10)]
+    state = {**GREEDY, "State": int(DriverState.FAULT), "FaultOvercurrent": 1, "Current": 30.0}
+    c.receive(FrameId.DRIVER_STATE, rover.enc.encode(FrameId.DRIVER_STATE, state), rover.k)
+    assert c.counters.rejected == {}
+    assert c.battery.readings > 0 and c.battery.power_w == pytest.approx(12.0 * 30.0)

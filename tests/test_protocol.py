@@ -178,6 +178,17 @@ def test_e2e_sequence_statuses():
     assert rx.counts["bad_crc"] == 1 and rx.counts["repeated"] == 1 and rx.counts["wrong_sequence"] == 1
 
 
+def test_e2e_a_counter_that_steps_back_is_behind_and_loss_never_is():
+    f = frames(40)
+    rx = E2EReceiver(FrameId.COMPASS, 4)
+    assert not rx.behind(f[0])  # nothing received yet
+    rx.check(f[5])
+    assert [rx.behind(f[i]) for i in (2, 3, 4, 5, 6, 8, 9)] == [True, True, True, False, False, False, False]
+    rx.check(f[16])  # counter 1, after a wrap
+    assert rx.behind(f[15]) and rx.behind(f[14]) and not rx.behind(f[17])
+    assert rx.counts["ok"] + rx.counts["wrong_sequence"] == 1  # behind() moves no state, counts nothing
+
+
 def test_e2e_counter_wraps_at_15():
     f = frames(40)
     rx = E2EReceiver(FrameId.COMPASS, 4)

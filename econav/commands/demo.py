@@ -47,4 +47,4 @@ def run(args: argparse.Namespace) -> int:
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     print_summary(summary, out)
-    return 0 if summary["outcome"] == "goal" else 1
+    return 0 if summary["outcome"] == "goal" and summary["passed"] else 1

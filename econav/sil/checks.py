@@ -176,6 +176,8 @@ def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     figures = f"ledger {ledger:.1f} J, meter {metered:.1f} J over {b['span_s']:.1f} s ({error:+.2%})"
     if b.get("gaps"):
         figures += f", {b['gaps']} gap(s) ({b['unmetered_s']:.2f} s) left out"
+    if b.get("forged"):
+        figures += f", {b['forged']} forged DRIVER_STATE frame(s) seen"
     faults = sorted(set(s.get("faults") or {}) - QUIET_FAULTS)
     if s.get("attack") is not None or "attack" in faults:
         return "battery_ledger", True, f"not judged under attack (DRIVER_STATE has no MAC): {figures}"

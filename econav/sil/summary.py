@@ -135,7 +135,8 @@ def battery_figures(truth: np.ndarray, ledger: dict[str, Any] | None) -> dict[st
     the controller stopped included). ``metered_j``: over the ledger's own span, its first reading
     to the last cycle it was advanced through, less the cycles of its gaps (the driver was silent
     and the ledger integrated nothing): what the ledger is compared with. ``error`` = ledger_j /
-    metered_j - 1."""
+    metered_j - 1. ``forged``: DRIVER_STATE frames the controller found forged during the span
+    (its readings may hold a forger's)."""
     out: dict[str, Any] = {
         "metered_run_j": float(truth[BATTERY][-1] - truth[BATTERY][0]) if len(truth) else None,
         "metered_j": None,
@@ -146,6 +147,7 @@ def battery_figures(truth: np.ndarray, ledger: dict[str, Any] | None) -> dict[st
         "gaps": None,
         "unmetered_s": None,
         "gaps_recorded": None,
+        "forged": None,
     }
     if not ledger or ledger.get("first_cycle") is None or ledger.get("end_cycle") is None:
         return out
@@ -161,6 +163,7 @@ def battery_figures(truth: np.ndarray, ledger: dict[str, Any] | None) -> dict[st
         span_s=(end - start) * CONTROL_DT,
         gaps=int(ledger.get("gaps") or 0),
         unmetered_s=float(ledger.get("unmetered_s") or 0.0),
+        forged=int(ledger.get("forged") or 0),
     )
     out["gaps_recorded"] = len(gaps) == out["gaps"]
     return out

@@ -231,6 +231,16 @@ class BatteryPlanner:
             return math.inf
         return float(m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance).sum())
 
+    def _lattice_move(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+        """Model energy [J] of the lattice move between neighbouring grid points a and b, as
+        :meth:`_build` charges it (from the end heights): what the search paid, finite for every
+        move of a route, where the finer line check of :meth:`_straight` can refuse a move the
+        lattice allowed (a half-cell step steeper than the move's end-to-end grade)."""
+        t, m = self.map, self.model
+        planar = float(np.hypot(*(b - a)))
+        z = t.height_at(np.array([a[0], b[0]]), np.array([a[1], b[1]]))
+        return float(m.energy(planar, z[1] - z[0], 0.0, planar / m.cruise_speed, t.rolling_resistance))
+
     def _turn(self, a: float, b: float) -> float:
         return float(self._turn_cost(wrap(b - a)))
 
@@ -241,7 +251,7 @@ class BatteryPlanner:
         if n < 2:
             z = self.map.height_at(xy[:, 0], xy[:, 1])
             return np.column_stack([xy, z]), 0.0
-        seg = np.array([self._straight(xy[k], xy[k + 1]) for k in range(n - 1)])
+        seg = np.array([self._lattice_move(xy[k], xy[k + 1]) for k in range(n - 1)])
         head = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
         bend = [self._turn(head[q], head[q + 1]) for q in range(n - 2)]  # each corner's turn, once
         keep, heading_in, total = [0], start_heading, 0.0

@@ -121,3 +121,16 @@ def test_a_bad_map_is_refused(change, says):
               "x_min": 0.0, "y_min": 0.0, "rolling_resistance": 0.05, **change}  # fmt: skip
     with pytest.raises(ConfigError, match=says):
         TerrainMap(**values)
+
+
+def test_a_route_over_rough_ground_keeps_a_finite_energy_no_more_than_its_lattice_cost():
+    # rocky seed 7: a lattice move whose half-cell steps are steeper than its end-to-end grade,
+    # which the line check refuses; the route's energy counted it as inf
+    from econav.controller.battery_model import load
+    from econav.firmware_sim.maps import terrain_map
+    from econav.firmware_sim.worldgen import make_world
+
+    world = make_world("rocky", 7)
+    route = BatteryPlanner(terrain_map(world), load()).plan(world.start, world.goal, world.start_yaw)
+    assert math.isfinite(route.energy_j)
+    assert route.energy_j <= route.lattice_energy_j + 1e-6

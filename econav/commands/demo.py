@@ -8,15 +8,9 @@ HELP = "drive the simulated rover from start to goal with the shipped policy ove
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from econav.commands.terrain import WORLD_KINDS
+    from econav.commands.terrain import add_world_choice
 
-    p.add_argument(
-        "--world",
-        default="desert",
-        choices=WORLD_KINDS,
-        metavar="KIND",
-        help="%(choices)s (default: %(default)s)",
-    )
+    add_world_choice(p, default="desert")
     p.add_argument("--policy", metavar="FILE.onnx", help="default: policies/<world>.onnx")
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/demo-<world>-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim at 50 Hz instead of lockstep")

@@ -11,7 +11,7 @@ MAX_EPISODES = 1_000_000
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from econav.commands.terrain import WORLD_KINDS
+    from econav.commands.terrain import add_world_choice
 
     p.add_argument(
         "--policy",
@@ -19,12 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="a checkpoint.pt (econav train) or a policy .onnx (econav export)",
     )
-    p.add_argument(
-        "--world",
-        choices=WORLD_KINDS,
-        metavar="KIND",
-        help="%(choices)s; default: the world it was trained on",
-    )
+    add_world_choice(p, note="; default: the world it was trained on")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")

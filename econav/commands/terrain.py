@@ -36,9 +36,24 @@ WORLD_KINDS = WorldKinds()
 """Every world kind, for ``choices=``."""
 
 
+def add_world_choice(
+    p: argparse.ArgumentParser, *, required: bool = False, default: str | None = None, note: str = ""
+) -> None:
+    """--world KIND among every world kind; ``note`` ends its help."""
+    shown = f" (default: {default})" if default is not None else ""
+    p.add_argument(
+        "--world",
+        required=required,
+        default=default,
+        choices=WORLD_KINDS,
+        metavar="KIND",
+        help=f"%(choices)s{shown}{note}",
+    )
+
+
 def add_world_arguments(p: argparse.ArgumentParser) -> None:
     """--world and --seed, shared by the commands that build a world."""
-    p.add_argument("--world", required=True, choices=WORLD_KINDS, metavar="KIND", help="%(choices)s")
+    add_world_choice(p, required=True)
     p.add_argument("--seed", type=int, default=None, help="world seed (default: the kind's default world)")
 
 

@@ -9,18 +9,12 @@ HELP = "train DQN / Double DQN / the dueling variants (AD-Dueling DQN) on a worl
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from econav.commands.terrain import WORLD_KINDS
+    from econav.commands.terrain import add_world_choice
 
     p.add_argument(
         "--algo", default="ad-dueling", help="dqn, ddqn, dueling, attn-dueling, per-dueling, ad-dueling"
     )
-    p.add_argument(
-        "--world",
-        default="desert",
-        choices=WORLD_KINDS,
-        metavar="KIND",
-        help="%(choices)s (default: %(default)s)",
-    )
+    add_world_choice(p, default="desert")
     p.add_argument("--steps", type=int, help="environment steps (default: the config's, 150000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(

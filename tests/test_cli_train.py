@@ -33,3 +33,13 @@ def test_train_and_evaluate_refuse_bad_input(tmp_path, capsys):
     assert main(["evaluate", "--policy", str(junk)]) == 2
     assert "not a readable econav checkpoint" in capsys.readouterr().err
     assert main(["evaluate", "--policy", "x.onnx"]) == 2
+
+
+def test_evaluate_reports_the_metered_battery_energy_beside_ecem(capsys):
+    from econav.policies import policy_path
+
+    assert main(["evaluate", "--policy", str(policy_path("desert")), "--episodes", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["success_rate"] == 1.0
+    # 15 m at 0.66 m/s: 5 W of electronics for ~23 s and ~8 J/m of rolling on sand, at least
+    assert 200.0 < result["battery_mean_j"] < 600.0 and result["energy_mean"] > 0

@@ -1,4 +1,5 @@
-"""Evaluation of a policy on a world: success, collisions, energy against the oracle's minimum."""
+"""Evaluation of a policy on a world: success, collisions, ECEM energy against the oracle's
+minimum, and the battery energy the plant metered."""
 
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ class EvalResult:
     """The oracle's minimum-energy route from the default start [u]."""
     energy_ratio: float
     """energy_mean / oracle_min_energy."""
+    battery_mean_j: float = math.nan
+    """Mean metered battery energy of the successful episodes [J] (nan if none)."""
+    battery_std_j: float = math.nan
 
     def to_dict(self) -> dict[str, object]:
         """The figures as JSON values: a mean over no successful episode (NaN) is None."""
@@ -54,7 +58,7 @@ def evaluate(
     config = (env_config or EnvConfig()).without_training_aids()
     env = EconavEnv(world, config=config)
     outcomes: dict[str, int] = {}
-    energy, length, steps = [], [], []
+    energy, battery, length, steps = [], [], [], []
     try:
         for e in range(episodes):
             obs, _ = env.reset(seed=seed + e)
@@ -65,6 +69,7 @@ def evaluate(
             outcomes[info["outcome"]] = outcomes.get(info["outcome"], 0) + 1
             if info["outcome"] == "goal":
                 energy.append(info["energy_total"])
+                battery.append(info["battery_total_j"])
                 length.append(info["path_length"])
                 steps.append(info["steps"])
         oracle = plan(env.world).min_energy.energy
@@ -79,6 +84,8 @@ def evaluate(
         outcomes=outcomes,
         energy_mean=mean,
         energy_std=float(np.std(energy)) if energy else float("nan"),
+        battery_mean_j=float(np.mean(battery)) if battery else float("nan"),
+        battery_std_j=float(np.std(battery)) if battery else float("nan"),
         path_length_mean=float(np.mean(length)) if length else float("nan"),
         steps_mean=float(np.mean(steps)) if steps else float("nan"),
         oracle_min_energy=oracle,

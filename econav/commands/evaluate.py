@@ -69,5 +69,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"  success {r.success_rate:.0%}  collisions {r.collision_rate:.0%}  outcomes {r.outcomes}")
     print(f"  energy {r.energy_mean:.3f} +- {r.energy_std:.3f} u", end="  ")
     print(f"(oracle minimum {r.oracle_min_energy:.3f} u, x{r.energy_ratio:.2f})")
+    print(f"  battery {r.battery_mean_j:.1f} +- {r.battery_std_j:.1f} J (metered)")
     print(f"  path length {r.path_length_mean:.2f} m  steps {r.steps_mean:.0f}")
     return 0

@@ -52,6 +52,7 @@ def test_every_topic_reaches_a_subscriber():
         tel.close()
     text = render(got)
     assert "forward" in text and "1.50 u" in text and "driving" in text and "0.500 0.500" in text
+    assert "battery 250.0 J drawn, 30.0 W now" in text
 
 
 def test_a_stalled_publisher_drops_instead_of_blocking():

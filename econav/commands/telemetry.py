@@ -37,6 +37,9 @@ def render(latest: dict[str, object]) -> str:
         f"command {cmd.get('mode', '-')}  left {cmd.get('left', 0):.2f}  "
         f"right {cmd.get('right', 0):.2f} rad/s",
         f"energy {en.get('estimated', 0.0):.2f} u over {en.get('path_length', 0.0):.2f} m (estimated)",
+        f"battery {en.get('battery_j') or 0.0:.1f} J drawn"
+        + (f", {en['battery_w']:.1f} W now" if en.get("battery_w") is not None else "")
+        + (f", {en['battery_gaps']} gap(s)" if en.get("battery_gaps") else ""),
         f"loop  compute {1e3 * (loop.get('compute_s') or 0.0):.2f} ms  overruns {loop.get('overruns', 0)}",
     ]
     state = latest.get("state")

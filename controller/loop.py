@@ -98,9 +98,20 @@ def implausible_driver_state(sig: dict[str, float]) -> str | None:
     655.35 A), so decoding refuses neither."""
     if sig["BusVoltage"] > PACK.max_voltage:
         return "implausible_voltage"
-    if sig["Current"] > PACK.overcurrent_a and not sig["FaultOvercurrent"]:
+    if sig["Current"] > PACK.current_sense_a or (
+        sig["Current"] > PACK.overcurrent_a and not sig["FaultOvercurrent"]
+    ):
         return "implausible_current"
     return None
+
+
+MAX_FRAMES_PER_CYCLE = 4
+"""Most frames of one protected id the controller takes in one cycle. Each sender sends an id at
+most once a cycle; a bus stalled for 50 ms (the delay50 scenario) delivers up to 3 in one cycle
+behind it. More is a second sender walking the alive counter round ("too_many_frames")."""
+FAULT_CLEARING = frozenset({DriverState.ENABLED, DriverState.STOPPED, DriverState.DISABLED})
+"""Driver states that end a fault only after the controller's FAULT_RESET (a restart goes
+through boot instead)."""
 
 
 OWN_FRAMES = frozenset({FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND, heartbeat_id(NodeId.CONTROLLER)})
@@ -246,6 +257,12 @@ class OnboardController:
         self.travelled = 0.0
         """Planar distance the estimate has travelled: |speed| integrated over the cycles [m]."""
         self._last_k: int | None = None
+        self._frames_this_cycle: dict[int, tuple[int, int]] = {}
+        """frame id -> (cycle, protected frames of that id taken in it)."""
+        self._fault_since_k: int | None = None
+        """Cycle of the DRIVER_STATE that began the driver's current fault (None: no fault)."""
+        self._reset_sent_k: int | None = None
+        """Last cycle the controller sent FAULT_RESET."""
         self._new_gps = False
         """A GPS position fix came since the last cycle."""
         self._predicted = False
@@ -314,6 +331,14 @@ class OnboardController:
             self._reject(why, frame_id)  # as a decode error: a valid CRC over an impossible value
             self._forged(k, frame_id)
             return
+        if protected:
+            cycle, taken = self._frames_this_cycle.get(frame_id, (k, 0))
+            taken = taken + 1 if cycle == k else 1
+            self._frames_this_cycle[frame_id] = (k, taken)
+            if taken > MAX_FRAMES_PER_CYCLE:
+                self._reject("too_many_frames", frame_id)
+                self._forged(k, frame_id)
+                return
         behind = protected and self.checker.behind(frame_id, data)
         if protected and (status := self.checker.sequence(frame_id, data)) not in USABLE:
             self._reject(status.value, frame_id)
@@ -349,7 +374,20 @@ class OnboardController:
         elif frame_id == FrameId.DRIVER_STATE:
             if sig["FaultAuthentication"] and not s.driver_faults.get("FaultAuthentication"):
                 self._auth_faults.append(k)
-            s.driver_state = DriverState(int(sig["State"]))  # decode checked the enum
+            state = DriverState(int(sig["State"]))  # decode checked the enum
+            if s.driver_state == DriverState.FAULT and state in FAULT_CLEARING:
+                unasked = self._reset_sent_k is None or (
+                    self._fault_since_k is not None and self._reset_sent_k < self._fault_since_k
+                )
+                if unasked:
+                    # a driver leaves a fault only on a reset: one of the two frames was forged.
+                    # Counted once per fault, and the newer believed (refusing the genuine
+                    # driver's frames would let one forged fault stop the rover until its reset)
+                    self._reject("fault_cleared_unasked", frame_id)
+                    self._forged(k, frame_id)
+            if state == DriverState.FAULT and s.driver_state != DriverState.FAULT:
+                self._fault_since_k = k
+            s.driver_state = state
             s.driver_faults = {n: int(v) for n, v in sig.items() if n.startswith("Fault")}
             s.driver_state_k = k
             if self._last_k is not None:  # before the first cycle a frame's k is no cycle of its own
@@ -396,6 +434,8 @@ class OnboardController:
             hb = heartbeat_id(NodeId.CONTROLLER)
             out.append((hb, self.frames_out.encode(hb, {"NmtState": int(NmtState.OPERATIONAL)})))
         mode, left, right = self._decide(k)
+        if mode is DriveMode.FAULT_RESET:
+            self._reset_sent_k = k
         if freshness is not None:
             if (
                 s.driver_nmt in (NmtState.PRE_OPERATIONAL, NmtState.BOOT_UP, NmtState.STOPPED)

@@ -258,7 +258,7 @@ class MotorDriver:
             "FaultNotOperational": int(self.faults["not_operational"]),
             "FaultAuthentication": int(self.faults["authentication"]),
             "BusVoltage": min(max(self.voltage, 0.0), 25.5),
-            "Current": min(max(self.current, 0.0), 655.35),
+            "Current": min(max(self.current, 0.0), PACK.current_sense_a),  # the sense saturates
             "CommandAge": round(age_ms / 4) * 4,
         }
 

@@ -47,6 +47,9 @@ class PackSpec:
     max_voltage: float = 14.4
     """Highest bus voltage a 12 V sealed lead-acid pack shows [V] (its charging voltage, 2.4 V a
     cell): a DRIVER_STATE reporting more describes no pack on this rover."""
+    current_sense_a: float = 20.0
+    """Largest current the driver's current sense reports [A] (2 x the overcurrent trip; it
+    saturates there): a DRIVER_STATE reporting more, fault or not, describes no driver here."""
     overcurrent_a: float = 10.0
     """Pack current above which the motor driver trips FaultOvercurrent [A]: 1.4 x the most the
     four motors draw within the plant's torque and speed limits (7.2 A at 2 N m and 6.4 rad/s

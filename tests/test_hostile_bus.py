@@ -340,7 +340,54 @@ def test_an_overcurrent_the_driver_reports_with_its_fault_is_believed():
     rover.faults = {"Overcurrent": 1}
     rover.driver_state = DriverState.FAULT
     [rover.step(0.0) for _ in range(10)]
-    state = {**GREEDY, "State": int(DriverState.FAULT), "FaultOvercurrent": 1, "Current": 30.0}
+    state = {**GREEDY, "State": int(DriverState.FAULT), "FaultOvercurrent": 1, "Current": 15.0}
     c.receive(FrameId.DRIVER_STATE, rover.enc.encode(FrameId.DRIVER_STATE, state), rover.k)
     assert c.counters.rejected == {}
-    assert c.battery.readings > 0 and c.battery.power_w == pytest.approx(12.0 * 30.0)
+    assert c.battery.readings > 0 and c.battery.power_w == pytest.approx(12.0 * 15.0)
+
+
+def test_an_overcurrent_beyond_the_drivers_current_sense_is_forged_even_with_its_fault():
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    state = {**GREEDY, "State": int(DriverState.FAULT), "FaultOvercurrent": 1, "Current": 655.35}
+    c.receive(FrameId.DRIVER_STATE, rover.enc.encode(FrameId.DRIVER_STATE, state), rover.k)
+    assert c.counters.rejected == {"implausible_current": 1} and c.battery.forged == 1
+
+
+def test_a_burst_that_walks_the_alive_counter_round_is_caught():
+    # every counter value in one cycle with plausible values: the genuine next frame would then
+    # look like a normal step forward; more frames of one id than a sender sends give it away
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    forger = rover.enc  # the forger predicts the counters: it shares the genuine sequence
+    for _ in range(3):
+        for _ in range(14):
+            c.receive(FrameId.DRIVER_STATE, forger.encode(FrameId.DRIVER_STATE, GREEDY), rover.k)
+        rover.step(0.3)
+    assert c.counters.rejected["too_many_frames"] >= 3
+    assert c.attacked and c.reason == "bus under attack"
+    assert c.battery.forged >= 3
+
+
+def test_a_fault_that_clears_without_the_controllers_reset_is_forged():
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    fault = {**GREEDY, "State": int(DriverState.FAULT), "FaultOvercurrent": 1, "Current": 11.0}
+    c.receive(FrameId.DRIVER_STATE, rover.enc.encode(FrameId.DRIVER_STATE, fault), rover.k)
+    assert c.sensors.driver_state == DriverState.FAULT  # one frame: believed, the rover stops
+    [rover.step(0.3) for _ in range(30)]  # the genuine driver says "enabled" without a reset
+    assert c.counters.rejected == {"fault_cleared_unasked": 1} and c.battery.forged == 1
+    assert c.status is Status.DRIVING and not c.attacked  # believed again at once
+
+
+def test_a_genuine_fault_is_reset_and_driven_on_without_a_forgery():
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    rover.driver_state, rover.faults = DriverState.FAULT, {"Watchdog": 1}
+    outs = [rover.step(0.0) for _ in range(10)]
+    assert any(command(o)[0] is DriveMode.FAULT_RESET for o in outs)
+    rover.driver_state, rover.faults = DriverState.DISABLED, {}
+    [rover.step(0.3) for _ in range(10)]
+    rover.driver_state = DriverState.ENABLED
+    [rover.step(0.3) for _ in range(10)]
+    assert c.status is Status.DRIVING and c.counters.rejected == {} and c.battery.forged == 0

@@ -38,7 +38,12 @@ def test_scenario(path, tmp_path):
     for c in summary["checks"]:
         if c["timing"] and not c["ok"]:  # a wall-clock figure: reported, not asserted (see above)
             warnings.warn(f"{path.stem}: {c['name']} missed on this machine: {c['detail']}", stacklevel=1)
-    assert not failed, (failed, summary["outcome"], summary["reason"])
+    assert not failed, (
+        failed,
+        summary["outcome"],
+        summary["reason"],
+        {k: summary[k] for k in ("controller_stops", "controller_rejected_frames", "driver", "rogue_sent")},
+    )
     if scn.realtime:  # the figures were measured, whatever they are
         assert summary["loop"]["sync_to_command"]["p99_ms"] is not None and summary["loop"]["cycles"] > 500
     recorded = ("can.log", "truth.csv", "sim.json" if scn.faults.kill_controller_at else "controller.json")

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from econav.controller.route import resample
 from econav.training.env import EconavEnv
 from econav.training.oracle import plan
 from econav.training.tracker import (
@@ -16,7 +17,6 @@ from econav.training.tracker import (
     RouteTracker,
     TrackerParams,
     drive,
-    resample,
 )
 
 STRAIGHT = np.array([[0.0, 0.0], [5.0, 0.0]])

@@ -33,10 +33,10 @@ from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import gaussian_filter1d
 
 from econav.controller.actions import ACTION_NAMES
 from econav.controller.angles import wrap
+from econav.controller.route import resample
 from econav.training.env import EconavEnv
 
 FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
@@ -67,28 +67,6 @@ class TrackerParams:
             raise ValueError("lookahead_m and spacing_m must be > 0, smoothing_m >= 0")
         if not 0 <= self.turn_above_rad <= self.spin_above_rad:
             raise ValueError("need 0 <= turn_above_rad <= spin_above_rad")
-
-
-def resample(points: NDArray[np.float64], spacing_m: float, smoothing_m: float = 0.0) -> NDArray[np.float64]:
-    """(N, 2) route points at ``spacing_m`` along the polyline, optionally Gaussian-smoothed
-    (the end points stay put).
-
-    Raises:
-        ValueError: fewer than two distinct points.
-    """
-    xy = np.asarray(points, dtype=np.float64)[:, :2]
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    if len(xy) < 2 or s[-1] <= 0:
-        raise ValueError("a route needs at least two distinct points")
-    ss = np.arange(0.0, s[-1], spacing_m)
-    if s[-1] - ss[-1] > 1e-9:  # the end, unless arange already reached it
-        ss = np.append(ss, s[-1])
-    out = np.column_stack([np.interp(ss, s, xy[:, 0]), np.interp(ss, s, xy[:, 1])])
-    if smoothing_m > 0:
-        sigma = smoothing_m / spacing_m
-        out = np.column_stack([gaussian_filter1d(out[:, k], sigma, mode="nearest") for k in (0, 1)])
-        out[0], out[-1] = xy[0], xy[-1]
-    return out
 
 
 class RouteTracker:

@@ -42,6 +42,7 @@ from econav.controller.angles import wrap
 from econav.controller.battery_model import BatteryModel
 from econav.controller.terrain_map import TerrainMap
 from econav.errors import NoRouteError
+from econav.protocol.vehicle import VEHICLE
 
 _OFFSETS = [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
 _OFFSETS += [(2, 1), (1, 2), (-1, 2), (-2, 1), (-2, -1), (-1, -2), (1, -2), (2, -1)]
@@ -52,7 +53,7 @@ DIRECTIONS: Final[tuple[tuple[int, int], ...]] = tuple(
 N_HEADINGS: Final = len(DIRECTIONS)
 HEADINGS: Final[NDArray[np.float64]] = np.array([math.atan2(dj, di) for di, dj in DIRECTIONS])
 """Heading of each direction [rad]."""
-MAX_GRADE: Final = 0.35
+MAX_GRADE: Final = VEHICLE.max_grade
 """Steepest grade a move may have (the Pioneer 3-AT's rating) [-]."""
 
 

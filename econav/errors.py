@@ -67,7 +67,12 @@ class CheckpointError(EconavError, ValueError):
 
 
 class NoRouteError(EconavError, RuntimeError):
-    """The oracle planner finds no route between start and goal (:mod:`econav.training.oracle`)."""
+    """A planner finds no route between start and goal (:mod:`econav.training.oracle`,
+    :mod:`econav.controller.planner`)."""
+
+
+class MapError(EconavError, ValueError):
+    """A terrain map file is unreadable or not a map (:mod:`econav.controller.map_file`)."""
 
 
 class CommandError(EconavError):

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from typing import Final
 
+from econav.controller.map_file import PLANNING_CLEARANCE_M, SurveyMap
 from econav.controller.terrain_map import TerrainMap
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import drivable_mask
 
-CLEARANCE_M: Final = 0.25
-"""Margin beyond the rover's footprint radius by which obstacles are grown on the map [m]: a
-tracker aiming 0.6-1.5 m ahead cuts corners, and routes that graze the bare inflated footprint
-collided on the rocky world's boulders (oracle_drive --battery)."""
+CLEARANCE_M: Final = PLANNING_CLEARANCE_M
+"""Margin beyond the rover's footprint radius by which obstacles are grown on the map [m]
+(:data:`econav.controller.map_file.PLANNING_CLEARANCE_M`)."""
 
 
 def terrain_map(
@@ -26,5 +26,18 @@ def terrain_map(
         resolution=world.resolution,
         x_min=world.x_min,
         y_min=world.y_min,
+        rolling_resistance=world.rolling_resistance,
+    )
+
+
+def survey(world: World) -> SurveyMap:
+    """``world`` as a map file holds it: heights, the grid points inside obstacles (not grown),
+    origin, resolution and rolling resistance (``econav map``)."""
+    return SurveyMap(
+        heights=world.heights,
+        obstacles=world.obstacle_mask(),
+        x_min=world.x_min,
+        y_min=world.y_min,
+        resolution=world.resolution,
         rolling_resistance=world.rolling_resistance,
     )

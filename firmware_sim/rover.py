@@ -54,7 +54,7 @@ class RoverParams:
     with isotropic friction the 2 N m motors cannot skid-steer at all (measured yaw rate
     0.00 rad/s for every action on the desert, docs/design-notes.md). 0.5 spins ~90 deg/s in
     place and still climbs the rated 35 % grade; 0.35 or less cannot (tests/test_plant.py)."""
-    max_grade: float = 0.35
+    max_grade: float = VEHICLE.max_grade
     """Steepest grade the rover is rated to climb (rise over run) [-]."""
 
     @property

@@ -7,6 +7,7 @@ robot never needs (masses, friction) live in :mod:`econav.firmware_sim.rover`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -29,6 +30,13 @@ class VehicleSpec:
     """Distance between front and rear axles [m]."""
     wheel_speed_limit: float = 6.4
     """Largest wheel angular speed the motor driver allows [rad/s]."""
+    max_grade: float = 0.35
+    """Steepest grade the rover is rated to climb, rise over run [-] (datasheet: 35 %)."""
+
+    @property
+    def footprint_radius(self) -> float:
+        """Circumscribed radius of the body's footprint [m]: the planner grows obstacles by it."""
+        return math.hypot(self.body_length / 2, self.body_width / 2)
 
 
 VEHICLE: Final[VehicleSpec] = VehicleSpec()

@@ -1,0 +1,196 @@
+"""The terrain map file a user supplies: a surveyed height grid and obstacle mask (``.npz``).
+
+| key                | value                                                        |
+|--------------------|--------------------------------------------------------------|
+| format             | the string "econav-map"                                      |
+| version            | 1                                                            |
+| heights            | (ny, nx) float, terrain height [m]: row j at y = y_min + j * res, |
+|                    | column i at x = x_min + i * res (ENU)                        |
+| obstacles          | (ny, nx) bool, True where a grid point lies inside an obstacle (not grown) |
+| origin             | (2,) float, (x_min, y_min) of grid point (0, 0) [m]          |
+| resolution         | float, grid spacing [m], 0.01-10                             |
+| rolling_resistance | float, the ground's coefficient of rolling resistance [-], 0-1 |
+
+``numpy.savez`` writes one (:func:`save_map`); ``econav map --world W --seed N --out F`` writes
+the map of a generated world. :func:`load_map` refuses a file that is not such a map with a
+MapError naming the key and the fault (shape, type, NaN heights, resolution), reading it with
+``allow_pickle=False``.
+
+The planner does not read obstacles as they are: :meth:`SurveyMap.planner_map` marks where the
+rover may stand, every grid point whose grade is within the rover's rating and whose distance
+to the nearest obstacle point (a Euclidean distance transform) exceeds its footprint radius plus
+a clearance plus half a grid spacing (an obstacle point stands for its cell). On the default
+worlds this marks 0.2-2 % of the points otherwise than the planner map made from the exact
+obstacle circles (:func:`econav.firmware_sim.maps.terrain_map`), all on the grown rims.
+numpy/scipy only: the onboard controller loads maps.
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from econav.controller.terrain_map import TerrainMap
+from econav.errors import MapError
+
+FORMAT: Final = "econav-map"
+VERSION: Final = 1
+KEYS: Final[tuple[str, ...]] = (
+    "format", "version", "heights", "obstacles", "origin", "resolution", "rolling_resistance",
+)  # fmt: skip
+MAX_CELLS: Final = 4_000_000
+"""Largest grid a map may have [points] (2,000 x 2,000: 200 m square at 0.1 m)."""
+RESOLUTION_RANGE: Final = (0.01, 10.0)
+"""Allowed grid spacing [m]."""
+PLANNING_CLEARANCE_M: Final = 0.25
+"""Margin beyond the rover's footprint radius by which obstacles are grown for planning [m]: a
+tracker aiming 0.6-1.5 m ahead cuts corners, and routes that graze the bare inflated footprint
+collided on the rocky world's boulders (oracle_drive --battery)."""
+
+
+@dataclass(frozen=True)
+class SurveyMap:
+    """A map as surveyed: heights and obstacles, before the planner grows anything."""
+
+    heights: NDArray[np.float64]
+    obstacles: NDArray[np.bool_]
+    x_min: float
+    y_min: float
+    resolution: float
+    rolling_resistance: float
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) [m] of the grid."""
+        ny, nx = self.heights.shape
+        return (
+            self.x_min, self.x_min + (nx - 1) * self.resolution,
+            self.y_min, self.y_min + (ny - 1) * self.resolution,
+        )  # fmt: skip
+
+    def contains(self, x: float, y: float) -> bool:
+        x0, x1, y0, y1 = self.bounds
+        return x0 <= x <= x1 and y0 <= y <= y1
+
+    def grade(self) -> NDArray[np.float64]:
+        """(ny, nx) terrain grade |grad z| (rise over run)."""
+        gy, gx = np.gradient(self.heights, self.resolution)
+        out: NDArray[np.float64] = np.hypot(gx, gy)
+        return out
+
+    def planner_map(self, radius_m: float, max_grade: float) -> TerrainMap:
+        """Where a rover of footprint radius ``radius_m`` (clearance included) [m] rated for
+        ``max_grade`` may stand, with these heights (the planner's map)."""
+        if self.obstacles.any():
+            # an obstacle grid point stands for its cell, half a spacing round it
+            dist = ndimage.distance_transform_edt(~self.obstacles) * self.resolution
+            clear = dist > radius_m + self.resolution / 2
+        else:
+            clear = np.ones_like(self.obstacles)
+        return TerrainMap(
+            heights=self.heights,
+            drivable=(self.grade() <= max_grade) & clear,
+            resolution=self.resolution,
+            x_min=self.x_min,
+            y_min=self.y_min,
+            rolling_resistance=self.rolling_resistance,
+        )
+
+
+def save_map(path: str | Path, m: SurveyMap) -> None:
+    """Write ``m`` as a map file (a temporary name, then renamed)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(
+        tmp,
+        format=np.array(FORMAT),
+        version=np.array(VERSION),
+        heights=np.asarray(m.heights, np.float64),
+        obstacles=np.asarray(m.obstacles, bool),
+        origin=np.array([m.x_min, m.y_min]),
+        resolution=np.array(m.resolution),
+        rolling_resistance=np.array(m.rolling_resistance),
+    )
+    tmp.replace(path)
+
+
+def load_map(path: str | Path) -> SurveyMap:
+    """Read and check a map file.
+
+    Raises:
+        MapError: unreadable, not a map, or a key missing or wrong (the message names it).
+    """
+    where = str(path)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+        if magic != b"PK\x03\x04":
+            raise MapError(f"{where}: not an .npz map (no zip header; save one with numpy.savez)")
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except MapError:
+        raise
+    except FileNotFoundError:
+        raise MapError(f"{where}: no such map file") from None
+    except IsADirectoryError:
+        raise MapError(f"{where}: is a folder, not a map file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise MapError(f"{where}: not a readable .npz map ({type(e).__name__}: {e})") from None
+    missing = [k for k in KEYS if k not in data]
+    if missing:
+        raise MapError(
+            f"{where}: not an econav map: key {missing[0]!r} is missing (a map has {', '.join(KEYS)})"
+        )
+    if str(data["format"]) != FORMAT:
+        raise MapError(f"{where}: key 'format' is {str(data['format'])!r}; expected {FORMAT!r}")
+    if data["version"].shape != () or int(data["version"]) != VERSION:
+        raise MapError(f"{where}: key 'version' is {data['version']!r}; this econav reads version {VERSION}")
+    h, ob = data["heights"], data["obstacles"]
+    if h.ndim != 2 or min(h.shape) < 2 or not np.issubdtype(h.dtype, np.floating):
+        raise MapError(
+            f"{where}: key 'heights' must be a 2-D float grid of at least 2 x 2, got {h.dtype} {h.shape}"
+        )
+    if h.size > MAX_CELLS:
+        raise MapError(f"{where}: key 'heights' has {h.size:,} points; at most {MAX_CELLS:,}")
+    bad = ~np.isfinite(h)
+    if bad.any():
+        j, i = np.argwhere(bad)[0]
+        raise MapError(
+            f"{where}: key 'heights' has {int(bad.sum())} non-finite values (first at row {j}, column {i})"
+        )
+    if ob.shape != h.shape or ob.dtype != np.bool_:
+        raise MapError(
+            f"{where}: key 'obstacles' must be a bool grid of shape {h.shape}, got {ob.dtype} {ob.shape}"
+        )
+    origin = data["origin"]
+    if origin.shape != (2,) or not np.issubdtype(origin.dtype, np.number) or not np.all(np.isfinite(origin)):
+        raise MapError(f"{where}: key 'origin' must be two finite numbers (x_min, y_min) [m], got {origin!r}")
+    res = _scalar(data, "resolution", where)
+    lo, hi = RESOLUTION_RANGE
+    if not lo <= res <= hi:
+        raise MapError(f"{where}: key 'resolution' is {res:g} m; it must be {lo:g}-{hi:g} m")
+    crr = _scalar(data, "rolling_resistance", where)
+    if not 0 <= crr < 1:
+        raise MapError(f"{where}: key 'rolling_resistance' is {crr:g}; it must be in [0, 1)")
+    return SurveyMap(
+        heights=h.astype(np.float64),
+        obstacles=ob,
+        x_min=float(origin[0]),
+        y_min=float(origin[1]),
+        resolution=res,
+        rolling_resistance=crr,
+    )
+
+
+def _scalar(data: dict[str, NDArray[np.generic]], key: str, where: str) -> float:
+    v = data[key]
+    if v.shape != () or not np.issubdtype(v.dtype, np.number) or not math.isfinite(float(v)):
+        raise MapError(f"{where}: key {key!r} must be one finite number, got {v!r}")
+    return float(v)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Final
 
 import numpy as np
@@ -69,6 +69,17 @@ class ObservationSpec:
 
 
 DEFAULT_SPEC: Final[ObservationSpec] = ObservationSpec()
+
+
+def area_spec(
+    x_min: float, y_min: float, size_x: float, size_y: float, base: ObservationSpec = DEFAULT_SPEC
+) -> ObservationSpec:
+    """``base`` normalising positions by the area (x_min, y_min, size_x, size_y) [m] and the goal
+    distance by its diagonal: a goal-conditioned policy's spec on a map (the Eq 11 entries then
+    mean the same on a 20 m world and a 50 m one)."""
+    return replace(
+        base, x_min=x_min, y_min=y_min, size_x=size_x, size_y=size_y, dist_scale=math.hypot(size_x, size_y)
+    )
 
 
 def proximity(

@@ -15,7 +15,7 @@ import io
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import onnx
@@ -34,10 +34,12 @@ from econav.controller.policy import (
     read_model,
     stamp,
 )
-from econav.controller.state import OBS_SIZE
+from econav.controller.route import GOAL_OBS_SIZE
+from econav.controller.state import DEFAULT_SPEC, OBS_SIZE
 from econav.training.agent import DQNConfig
 from econav.training.checkpoint import load_checkpoint, policy_from_checkpoint
 from econav.training.env import EconavEnv, EnvConfig
+from econav.training.goal_dqn import GOAL_CONFIG
 
 if TYPE_CHECKING:
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
@@ -71,10 +73,17 @@ def metadata_for(cfg: DQNConfig, steps: int) -> PolicyMetadata:
     return current_metadata(world, spec, {"config": cfg.to_dict(), "steps": steps}, __version__)
 
 
-def to_onnx_bytes(net: torch.nn.Module) -> bytes:
+def goal_metadata_for(goal_config: dict[str, Any], steps: int) -> PolicyMetadata:
+    """The metadata of a goal-conditioned policy trained with ``goal_config`` (GoalTrainConfig
+    fields): no world; the spec's area fields are the default's and the controller replaces them
+    by its map's area (:func:`econav.controller.state.area_spec`), as the training env did."""
+    return current_metadata(None, DEFAULT_SPEC, {"config": goal_config, "steps": steps}, __version__)
+
+
+def to_onnx_bytes(net: torch.nn.Module, obs_size: int = OBS_SIZE) -> bytes:
     """The network as ONNX bytes (no metadata), batch axis dynamic."""
     net.eval()
-    dummy = torch.full((1, OBS_SIZE), 0.5)
+    dummy = torch.full((1, obs_size), 0.5)
     buf = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
@@ -106,7 +115,13 @@ def export_checkpoint(
     payload = load_checkpoint(checkpoint)
     cfg, net = policy_from_checkpoint(checkpoint)
     # a training checkpoint keeps its step in "state", a best.pt (in-training evaluation) at the top
-    meta = metadata_for(cfg, int(payload.get("state", {}).get("step", payload.get("step", 0))))
+    steps = int(payload.get("state", {}).get("step", payload.get("step", 0)))
+    if GOAL_CONFIG in payload:
+        meta = goal_metadata_for(payload[GOAL_CONFIG], steps)
+        doc = f"econav goal-conditioned {cfg.algo} Q-network (seed {cfg.seed})"
+        data = attach_metadata(to_onnx_bytes(net, GOAL_OBS_SIZE), meta, doc, sign_key)
+        return write_policy(data, out)
+    meta = metadata_for(cfg, steps)
     doc = f"econav {cfg.algo} Q-network for the {cfg.world} world (seed {cfg.seed})"
     data = attach_metadata(to_onnx_bytes(net), meta, doc, sign_key)
     return write_policy(data, out)

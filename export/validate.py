@@ -35,7 +35,7 @@ from typing import Any, Final
 import numpy as np
 import onnx
 
-from econav.controller.policy import FIELDS, OPSET, OnnxPolicy
+from econav.controller.policy import FIELDS, OPSET, OnnxPolicy, PolicyMetadata
 from econav.controller.state import OBS_SIZE
 from econav.errors import PolicyError
 
@@ -129,11 +129,11 @@ def validate(
     report.add(
         "metadata",
         True,
-        f"schema {meta.schema}, world {meta.world.kind} (seed {meta.world.seed}), goal {meta.world.goal}, "
+        f"schema {meta.schema}, {_describe_world(meta)}, "
         f"decision {meta.decision_period_s} s, econav {meta.version}, content hash (graph, header, "
         f"{len(FIELDS)} fields) {meta.content_hash[:19]}...{signed}",
     )
-    io = "state float32 [batch, 8] -> q_values float32 [batch, 6]"
+    io = f"state float32 [batch, {policy.obs_size}] -> q_values float32 [batch, 6]"
     if policy.verified_signer is not None:
         io += f"; Ed25519-signed by the trusted key {policy.verified_signer[:19]}..."
     report.add("signature", True, io)
@@ -216,7 +216,7 @@ def _check_against_checkpoint(
 
 def onnx_latency_us(policy: OnnxPolicy, runs: int = 2_000, warmup: int = 200) -> dict[str, float]:
     """Batch-1 inference latency of the policy's session [us]: median, p99."""
-    x = np.full(OBS_SIZE, 0.5, np.float32)
+    x = np.full(policy.obs_size, 0.5, np.float32)
     for _ in range(warmup):
         policy.q_values(x)
     t = np.empty(runs)
@@ -225,3 +225,10 @@ def onnx_latency_us(policy: OnnxPolicy, runs: int = 2_000, warmup: int = 200) ->
         policy.q_values(x)
         t[i] = time.perf_counter() - t0
     return {"median": float(np.median(t) * 1e6), "p99": float(np.percentile(t, 99) * 1e6)}
+
+
+def _describe_world(meta: PolicyMetadata) -> str:
+    if meta.world is None:
+        return f"goal-conditioned (any goal on a map; state of {len(meta.obs_names)}: Eq 11, goal, route)"
+    w = meta.world
+    return f"world {w.kind} (seed {w.seed}), goal {w.goal}"

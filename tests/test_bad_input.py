@@ -557,6 +557,13 @@ def test_shipped_training_configs_load(path):
     from econav.training.agent import DQNConfig
 
     table = read_toml(path)
+    if path.stem == "goal":  # the goal-conditioned task's config (econav train --goal)
+        from econav.training.goal_dqn import GoalTrainConfig
+
+        goal = from_table(GoalTrainConfig, table, str(path))
+        assert goal.dqn().algo == "ad-dueling" and goal.envs == 2
+        assert {k: v for k, v in goal.dqn().to_dict().items() if k in table["agent"]} == table["agent"]
+        return
     cfg = from_table(DQNConfig, table, str(path))
     assert {k: v for k, v in cfg.to_dict().items() if k in table} == table
 

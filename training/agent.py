@@ -161,15 +161,16 @@ class DQNConfig:
         return asdict(self)
 
 
-def build(cfg: DQNConfig) -> tuple[nn.Module, nn.Module]:
-    """The online and target Q-networks of ``cfg`` (torch seeded with cfg.seed), target = online."""
+def build(cfg: DQNConfig, obs_size: int = OBS_SIZE) -> tuple[nn.Module, nn.Module]:
+    """The online and target Q-networks of ``cfg`` for states of ``obs_size`` (the paper's Eq 11
+    by default; torch seeded with cfg.seed), target = online."""
     s = cfg.switches
     torch.manual_seed(cfg.seed)
     online = make_network(
-        OBS_SIZE, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
+        obs_size, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
     )
     target = make_network(
-        OBS_SIZE, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
+        obs_size, N_ACTIONS, s["dueling"], s["attention"], cfg.hidden, cfg.d_attn, cfg.heads
     )
     target.load_state_dict(online.state_dict())
     return online, target

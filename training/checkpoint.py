@@ -31,6 +31,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from econav.controller.route import GOAL_OBS_SIZE
+from econav.controller.state import OBS_SIZE
 from econav.errors import CheckpointError
 from econav.training.agent import DQNConfig, build
 from econav.training.replay import ReplayBuffer
@@ -145,11 +147,19 @@ def save_best(out: Path, payload: dict[str, Any]) -> None:
 
 
 def policy_from_checkpoint(path: str | Path) -> tuple[DQNConfig, nn.Module]:
-    """The config and the online Q-network of a checkpoint.pt or best.pt, in eval mode."""
+    """The config and the online Q-network of a checkpoint.pt or best.pt, in eval mode; a
+    goal-conditioned network file (:func:`econav.training.goal_dqn.save_network`) reads the
+    goal-conditioned state."""
     payload = load_checkpoint(path)
-    cfg = DQNConfig(**payload["config"])
-    online, _ = build(cfg)
-    online.load_state_dict(payload["online"])
+    try:
+        cfg = DQNConfig(**payload["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: its config is not this econav's ({e})") from None
+    online, _ = build(cfg, GOAL_OBS_SIZE if "goal_config" in payload else OBS_SIZE)
+    try:
+        online.load_state_dict(payload["online"])
+    except (RuntimeError, TypeError) as e:
+        raise CheckpointError(f"{path}: its network does not fit its config ({e})") from None
     online.eval()
     return cfg, online
 

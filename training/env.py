@@ -134,6 +134,26 @@ class EnvConfig:
             )
 
 
+FAILURES = ("collision", "tipped", "out_of_bounds")
+"""Outcomes that end an episode short of the goal (a timeout truncates it instead)."""
+
+
+def episode_outcome(
+    cfg: EnvConfig, world: World, truth: RoverTruth, goal_dist: float, bumper: bool, out_of_time: bool
+) -> str:
+    """The outcome after a step: "goal" (within cfg.goal_radius), one of FAILURES, "timeout" or
+    "running", judged in that order on the true pose."""
+    if goal_dist < cfg.goal_radius:
+        return "goal"
+    if bumper:
+        return "collision"
+    if truth.up_z < cfg.tip_up_z:
+        return "tipped"
+    if not world.contains(truth.position[0], truth.position[1], cfg.edge_margin):
+        return "out_of_bounds"
+    return "timeout" if out_of_time else "running"
+
+
 def check_overrides(env: dict[str, Any], reward: dict[str, Any]) -> None:
     """Refuse override dicts that name fields EnvConfig or RewardConfig do not have, or values
     they refuse ("env: ..." or "reward: ..."), or a route start the reward cannot lead."""
@@ -274,18 +294,9 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
 
         cfg = self.config
         goal_dist = math.hypot(self.goal[0] - truth.position[0], self.goal[1] - truth.position[1])
-        if goal_dist < cfg.goal_radius:
-            outcome = "goal"
-        elif self._sensors.bumper():
-            outcome = "collision"
-        elif truth.up_z < cfg.tip_up_z:
-            outcome = "tipped"
-        elif not self.world.contains(truth.position[0], truth.position[1], cfg.edge_margin):
-            outcome = "out_of_bounds"
-        elif self._steps >= cfg.t_max:
-            outcome = "timeout"
-        else:
-            outcome = "running"
+        outcome = episode_outcome(
+            cfg, self.world, truth, goal_dist, self._sensors.bumper(), self._steps >= cfg.t_max
+        )
         phi = self._potential(truth.position)
         terms = reward_terms(
             self.reward_config,
@@ -298,7 +309,7 @@ class EconavEnv(gym.Env[NDArray[np.float32], int]):
             t_max=cfg.t_max,
             max_proximity=prox,
             reached=outcome == "goal",
-            failed=outcome in ("collision", "tipped", "out_of_bounds"),
+            failed=outcome in FAILURES,
             previous_goal_dist=previous_goal_dist,
             previous_path_length=previous_path_length,
             potential=phi,

@@ -3,10 +3,12 @@ module a job: :mod:`.schema` (the fields and their checks), :mod:`.stamp` (the c
 :mod:`.signing` (Ed25519 signatures), :mod:`.runtime` (loading and running a policy).
 
 A policy file is an ONNX model of the Q-network: input ``state`` float32 [batch, 8] (the Eq 11
-state vector, :mod:`econav.controller.state`), output ``q_values`` float32 [batch, 6] (one per action
-of :mod:`econav.controller.actions`). Everything the robot needs to use it correctly travels inside the
-file as ``metadata_props`` (string key -> JSON value), declared once here in :data:`FIELDS` and
-used by the exporter (``export/``), the validator (``econav validate``) and the controller.
+state vector, :mod:`econav.controller.state`), or [batch, 17] for a goal-conditioned policy (Eq
+11, then the goal and route in the body frame, :mod:`econav.controller.route`), output
+``q_values`` float32 [batch, 6] (one per action of :mod:`econav.controller.actions`). Everything
+the robot needs to use it correctly travels inside the file as ``metadata_props`` (string key
+-> JSON value), declared once here in :data:`FIELDS` and used by the exporter (``export/``),
+the validator (``econav validate``) and the controller.
 
 | key                        | JSON value                                                      |
 |----------------------------|-----------------------------------------------------------------|
@@ -18,8 +20,10 @@ used by the exporter (``export/``), the validator (``econav validate``) and the 
 | econav.wheel_order         | ["FL", "FR", "RL", "RR"]                                        |
 | econav.decision_period_s   | seconds between decisions (protocol.timing.DECISION_DT) [s]     |
 | econav.control_hz          | controller loop rate the policy was trained for [Hz]            |
-| econav.world               | {kind, seed, start [m], start_yaw [rad], goal [m], goal_radius [m]} |
-| econav.goal_conditioned    | false: the Eq 11 state holds no goal, the policy drives one route |
+| econav.world               | {kind, seed, start [m], start_yaw [rad], goal [m], goal_radius [m]}, |
+|                            | or null for a goal-conditioned policy                           |
+| econav.goal_conditioned    | false: the Eq 11 state holds no goal, the policy drives one route; |
+|                            | true: the state holds the goal and route, it goes to any goal   |
 | econav.training            | the training config (DQNConfig fields) and steps trained        |
 | econav.version             | econav version that exported it                                 |
 | econav.digests             | the manifest: {"graph": digest, "header": digest, key: digest of its value} |

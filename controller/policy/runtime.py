@@ -122,17 +122,19 @@ class OnnxPolicy:
             raise PolicyError(
                 f"{path}: onnxruntime cannot load it ({type(e).__name__}: {e})", "ops"
             ) from None
+        self.obs_size = len(self.metadata.obs_names)
+        """Length of the state the policy reads (8, or the goal-conditioned state's 17)."""
         try:
-            check_signature(self.session)
+            check_signature(self.session, self.obs_size)
         except PolicyError as e:
             raise PolicyError(f"{path}: {e}", e.check) from None
-        q = self.q_values(np.full(OBS_SIZE, 0.5, np.float32))
+        q = self.q_values(np.full(self.obs_size, 0.5, np.float32))
         if not np.all(np.isfinite(q)):
             raise PolicyError(f"{path}: the network returns non-finite Q-values", "signature")
 
     def q_values(self, state: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Q-values (6,) of one state vector (8,)."""
-        x = np.ascontiguousarray(state, dtype=np.float32).reshape(1, OBS_SIZE)
+        """Q-values (6,) of one state vector (obs_size,)."""
+        x = np.ascontiguousarray(state, dtype=np.float32).reshape(1, self.obs_size)
         q: NDArray[np.float32] = self.session.run([OUTPUT_NAME], {INPUT_NAME: x})[0][0]
         return q
 
@@ -142,8 +144,8 @@ class OnnxPolicy:
         return int(np.argmax(q)), q
 
 
-def check_signature(session: Any) -> None:
-    """One float32 input ``state`` [N, 8] and one float32 output ``q_values`` [N, 6]."""
+def check_signature(session: Any, obs_size: int = OBS_SIZE) -> None:
+    """One float32 input ``state`` [N, obs_size] and one float32 output ``q_values`` [N, 6]."""
     inputs, outputs = session.get_inputs(), session.get_outputs()
     if len(inputs) != 1 or inputs[0].name != INPUT_NAME:
         raise PolicyError(
@@ -153,7 +155,7 @@ def check_signature(session: Any) -> None:
         raise PolicyError(
             f"model outputs are {[o.name for o in outputs]}; expected one named {OUTPUT_NAME!r}", "signature"
         )
-    for what, arg, size in (("input", inputs[0], OBS_SIZE), ("output", outputs[0], N_ACTIONS)):
+    for what, arg, size in (("input", inputs[0], obs_size), ("output", outputs[0], N_ACTIONS)):
         if arg.type != "tensor(float)":
             raise PolicyError(
                 f"model {what} {arg.name!r} has type {arg.type}; expected tensor(float)", "signature"

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 
 from econav.controller.actions import ACTION_TABLE, N_ACTIONS, WHEEL_ORDER
+from econav.controller.route import GOAL_OBS_NAMES
 from econav.controller.state import OBS_NAMES, ObservationSpec
 from econav.errors import PolicyError
 from econav.protocol.timing import CONTROL_HZ, DECISION_DT
@@ -88,7 +89,8 @@ class PolicyMetadata:
     wheel_order: tuple[str, ...]
     decision_period_s: float
     control_hz: float
-    world: PolicyWorld
+    world: PolicyWorld | None
+    """The world and route a fixed-goal policy drives; None for a goal-conditioned one."""
     goal_conditioned: bool
     training: dict[str, Any]
     version: str
@@ -108,7 +110,7 @@ class PolicyMetadata:
             "wheel_order": list(self.wheel_order),
             "decision_period_s": self.decision_period_s,
             "control_hz": self.control_hz,
-            "world": {k: getattr(self.world, k) for k in WORLD_KEYS},
+            "world": None if self.world is None else {k: getattr(self.world, k) for k in WORLD_KEYS},
             "goal_conditioned": self.goal_conditioned,
             "training": self.training,
             "version": self.version,
@@ -117,12 +119,14 @@ class PolicyMetadata:
 
 
 def current_metadata(
-    world: PolicyWorld, obs_spec: ObservationSpec, training: dict[str, Any], version: str
+    world: PolicyWorld | None, obs_spec: ObservationSpec, training: dict[str, Any], version: str
 ) -> PolicyMetadata:
-    """Metadata for a policy exported by this econav (content_hash filled in by the exporter)."""
+    """Metadata for a policy exported by this econav (content_hash filled in by the exporter): a
+    fixed-goal policy of the paper for a ``world``, a goal-conditioned one for None (its state is
+    :data:`econav.controller.route.GOAL_OBS_NAMES`, positions normalised by the map's area)."""
     return PolicyMetadata(
         schema=SCHEMA_VERSION,
-        obs_names=OBS_NAMES,
+        obs_names=OBS_NAMES if world is not None else GOAL_OBS_NAMES,
         obs_spec=obs_spec,
         action_table=tuple(tuple(float(v) for v in row) for row in ACTION_TABLE),
         action_units=ACTION_UNITS,
@@ -130,7 +134,7 @@ def current_metadata(
         decision_period_s=DECISION_DT,
         control_hz=float(CONTROL_HZ),
         world=world,
-        goal_conditioned=False,
+        goal_conditioned=world is None,
         training=training,
         version=version,
         content_hash="",
@@ -185,16 +189,22 @@ def parse_metadata(props: dict[str, str]) -> PolicyMetadata:
             )
         spec = ObservationSpec(**{k: float(v) for k, v in raw["obs_spec"].items()})
         w = raw["world"]
-        if not isinstance(w, dict) or set(w) != set(WORLD_KEYS):
-            raise PolicyError(f"metadata field econav.world must have exactly the keys {list(WORLD_KEYS)}")
-        world = PolicyWorld(
-            kind=str(w["kind"]),
-            seed=int(w["seed"]),
-            start=(float(w["start"][0]), float(w["start"][1])),
-            start_yaw=float(w["start_yaw"]),
-            goal=(float(w["goal"][0]), float(w["goal"][1])),
-            goal_radius=float(w["goal_radius"]),
-        )
+        world: PolicyWorld | None = None
+        if w is not None:
+            if not isinstance(w, dict) or set(w) != set(WORLD_KEYS):
+                raise PolicyError(
+                    f"metadata field econav.world must be null or have exactly the keys {list(WORLD_KEYS)}"
+                )
+            world = PolicyWorld(
+                kind=str(w["kind"]),
+                seed=int(w["seed"]),
+                start=(float(w["start"][0]), float(w["start"][1])),
+                start_yaw=float(w["start_yaw"]),
+                goal=(float(w["goal"][0]), float(w["goal"][1])),
+                goal_radius=float(w["goal_radius"]),
+            )
+        if not isinstance(raw["goal_conditioned"], bool):
+            raise PolicyError("metadata field econav.goal_conditioned must be true or false")
         return PolicyMetadata(
             schema=int(raw["schema"]),
             obs_names=tuple(str(n) for n in raw["obs_names"]),
@@ -205,7 +215,7 @@ def parse_metadata(props: dict[str, str]) -> PolicyMetadata:
             decision_period_s=float(raw["decision_period_s"]),
             control_hz=float(raw["control_hz"]),
             world=world,
-            goal_conditioned=bool(raw["goal_conditioned"]),
+            goal_conditioned=raw["goal_conditioned"],
             training=dict(raw["training"]),
             version=str(raw["version"]),
             content_hash=str(raw[CONTENT_HASH]),
@@ -219,10 +229,17 @@ def parse_metadata(props: dict[str, str]) -> PolicyMetadata:
 
 def check_metadata(meta: PolicyMetadata) -> None:
     """Refuse metadata this econav cannot drive with; the message names the field."""
-    if meta.obs_names != OBS_NAMES:
+    layout = GOAL_OBS_NAMES if meta.goal_conditioned else OBS_NAMES
+    if meta.obs_names != layout:
+        kind = "a goal-conditioned" if meta.goal_conditioned else "a fixed-goal"
         raise PolicyError(
-            f"metadata field econav.obs_names is {list(meta.obs_names)}; this econav builds the state "
-            f"{list(OBS_NAMES)}"
+            f"metadata field econav.obs_names is {list(meta.obs_names)}; for {kind} policy this econav "
+            f"builds the state {list(layout)}"
+        )
+    if (meta.world is None) != meta.goal_conditioned:
+        raise PolicyError(
+            "metadata field econav.world must be null for a goal-conditioned policy and a world for a "
+            f"fixed-goal one; econav.goal_conditioned is {str(meta.goal_conditioned).lower()}"
         )
     table = np.asarray(meta.action_table, dtype=np.float64)
     if table.shape != ACTION_TABLE.shape:

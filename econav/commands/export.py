@@ -46,6 +46,11 @@ def run(args: argparse.Namespace) -> int:
     if m.signer:
         print(f"  signed by {m.signer}")
     algo, steps = m.training["config"]["algo"], m.training["steps"]
-    print(f"  {algo} on {m.world.kind} (seed {m.world.seed}), {steps} steps")
-    print(f"  start {m.world.start} -> goal {m.world.goal}; check it with: econav validate {result.path}")
+    if m.world is None:
+        kinds = ", ".join(m.training["config"].get("kinds", []))
+        print(f"  {algo}, goal-conditioned, trained on worlds of {kinds}, {steps} steps")
+        print(f"  check it with: econav validate {result.path}")
+    else:
+        print(f"  {algo} on {m.world.kind} (seed {m.world.seed}), {steps} steps")
+        print(f"  start {m.world.start} -> goal {m.world.goal}; check it with: econav validate {result.path}")
     return 0

@@ -27,6 +27,12 @@ is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each c
    gap in it, counted and never filled in. DRIVER_STATE carries no MAC: a forged one that wins
    its alive-counter race skews the ledger (the ledger's docstring bounds by how much).
 
+With a goal-conditioned policy a :class:`econav.controller.navigator.Navigator` holds the goal and
+the route: goals come at run time (:meth:`OnboardController.request_goal`, safe from any thread,
+taken at the start of a cycle), the navigator is updated once a decision with the estimated
+pose, the state is Eq 11 plus the goal and route entries (:mod:`econav.controller.route`), and
+while it has no route (planning, refused, no goal) the rover stays stopped and says why.
+
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
 gone the controller resets a fault, re-enables the driver and drives on; each stop is counted
 with its reason. The goal and a collision latch.
@@ -36,6 +42,7 @@ from __future__ import annotations
 
 import enum
 import math
+import queue
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -48,6 +55,7 @@ from econav.controller.altitude import AltitudeLedger, AltitudeParams
 from econav.controller.angles import wrap
 from econav.controller.battery_ledger import BatteryLedger
 from econav.controller.estimator import EstimatorParams, PoseEstimator
+from econav.controller.navigator import Navigator
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
 from econav.errors import DecodeError
 from econav.protocol.codec import (
@@ -137,8 +145,8 @@ class Status(enum.Enum):
 
 @dataclass(frozen=True)
 class LoopConfig:
-    goal: tuple[float, float]
-    """Goal [m]."""
+    goal: tuple[float, float] | None
+    """Goal [m] of a fixed-goal policy; None with a navigator (which holds the goal)."""
     goal_radius: float = 0.5
     """Estimated planar distance that counts as reached [m]."""
     period_s: float = CONTROL_DT
@@ -234,9 +242,14 @@ class OnboardController:
         config: LoopConfig,
         estimator: EstimatorParams | None = None,
         altitude: AltitudeParams | None = None,
+        navigator: Navigator | None = None,
     ) -> None:
+        if (navigator is None) == (config.goal is None):
+            raise ValueError("give either a goal (LoopConfig.goal) or a navigator, not both")
         self.policy = policy
         self.config = config
+        self.navigator = navigator
+        self._goal_requests: queue.SimpleQueue[tuple[float, float]] = queue.SimpleQueue()
         self.estimator = PoseEstimator(estimator or EstimatorParams())
         self.slope = SlopeEstimator()
         self.key = key
@@ -272,6 +285,8 @@ class OnboardController:
         """Cycles at which the driver raised an authentication fault (within the window)."""
         self.attacked = False
         """Latched: the bus is under attack; the rover stays stopped."""
+        self._route_sent = -1
+        """The navigator's plan count when telemetry last carried the route."""
         if not config.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {config.period_s}")
         self.battery = BatteryLedger(config.period_s, config.sensor_timeout_s)
@@ -427,6 +442,7 @@ class OnboardController:
         s = self.sensors
         gap = 1 if self._last_k is None else max(k - self._last_k, 1)
         self._last_k = k
+        self._take_goals()
         self._estimate(gap)
         self.battery.advance(k)
         out: list[tuple[int, bytes]] = []
@@ -447,6 +463,27 @@ class OnboardController:
             # this cycle can interleave with the next one on the bus
             out.append((FrameId.WHEEL_COMMAND, self.commands.encode_command(mode, left, right, freshness)))
         return CycleOutput(out, lambda: self._telemetry(k, mode, left, right))
+
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        """The goal being driven to [m] (None: a navigator without one)."""
+        return self.navigator.goal if self.navigator is not None else self.config.goal
+
+    def request_goal(self, x: float, y: float) -> None:
+        """Ask for a new goal [m] (any thread); the next cycle hands it to the navigator, which
+        plans a route or refuses it with the reason (telemetry "navigation")."""
+        if self.navigator is None:
+            raise ValueError("this controller drives a fixed-goal policy: it takes no goals")
+        self._goal_requests.put((float(x), float(y)))
+
+    def _take_goals(self) -> None:
+        nav = self.navigator
+        while nav is not None and not self._goal_requests.empty():
+            goal = self._goal_requests.get_nowait()
+            if self.status is Status.GOAL:  # a new goal after arriving: drive on
+                self._set_status(Status.STOPPED, "new goal")
+            nav.set_goal(goal)
+            self.action = None
 
     def _fuse(self, kind: str) -> None:
         """Fuse a measurement as it arrives: a lockstep SYNC then finds the estimate ready, and
@@ -520,11 +557,16 @@ class OnboardController:
         if s.bumper:
             self._set_status(Status.COLLISION, "bumper contact")
             return DriveMode.STOP, 0.0, 0.0
-        if self.estimator.initialised:
+        goal = self.goal
+        if self.estimator.initialised and goal is not None:
             x, y = float(self.estimator.x[0]), float(self.estimator.x[1])
-            if math.hypot(cfg.goal[0] - x, cfg.goal[1] - y) < cfg.goal_radius:
+            if math.hypot(goal[0] - x, goal[1] - y) < cfg.goal_radius:
                 self._set_status(Status.GOAL, "goal reached")
                 return DriveMode.STOP, 0.0, 0.0
+        nav = self.navigator
+        if nav is not None and self.estimator.initialised and k % self._decision_every == 0:
+            est = self.estimator
+            nav.update(float(est.x[0]), float(est.x[1]), float(est.x[2]), s.ranges)
         reason = self._stop_reason(k)
         if reason is not None:
             if self.status is Status.STARTING:
@@ -536,6 +578,13 @@ class OnboardController:
                 return DriveMode.FAULT_RESET, 0.0, 0.0
             return DriveMode.STOP, 0.0, 0.0
         if not self.estimator.initialised:
+            return DriveMode.STOP, 0.0, 0.0
+        if nav is not None and (why := nav.waiting) is not None:
+            self.action = None
+            if self.status is Status.STARTING:
+                self.reason = why
+            else:
+                self._set_status(Status.STOPPED, why)
             return DriveMode.STOP, 0.0, 0.0
         if s.driver_state == DriverState.ENABLED:
             self._set_status(Status.DRIVING, "driving")
@@ -574,11 +623,12 @@ class OnboardController:
 
     def _decide_action(self) -> None:
         s, est = self.sensors, self.estimator
-        assert s.ranges is not None
-        obs = build_observation(
-            (float(est.x[0]), float(est.x[1])), self.config.goal, s.ranges, float(est.x[2]), self.slope.slope,
-            self.config.obs_spec,
-        )  # fmt: skip
+        goal = self.goal
+        assert s.ranges is not None and goal is not None
+        x, y, heading = float(est.x[0]), float(est.x[1]), float(est.x[2])
+        obs = build_observation((x, y), goal, s.ranges, heading, self.slope.slope, self.config.obs_spec)
+        if self.navigator is not None:
+            obs = np.concatenate([obs, self.navigator.features(x, y, heading)])
         action, q = self.policy.act(obs)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
@@ -586,6 +636,34 @@ class OnboardController:
         self.counters.decisions += 1
 
     # ---- telemetry -------------------------------------------------------------------------
+    def _navigation(self, k: int) -> dict[str, Any]:
+        """The navigator's part of the telemetry: state, reason, progress, predicted energy, and
+        the route itself (every ROUTE_EVERY cycles and when it changes)."""
+        nav = self.navigator
+        assert nav is not None
+        r = nav.route
+        fresh = nav.plans != self._route_sent
+        route = None
+        if r is not None and (fresh or k % ROUTE_EVERY == 0):
+            step = max(1, round(ROUTE_POINT_SPACING_M / r.spacing_m))
+            pts = np.vstack([r.points[::step], r.points[-1:]])
+            route = [[round(float(px), 3), round(float(py), 3)] for px, py in pts]
+            self._route_sent = nav.plans
+        return {
+            "state": nav.state.value,
+            "reason": nav.waiting,
+            "requested": nav.requested,
+            "plans": nav.plans,
+            "replans": dict(nav.replans),
+            "marked_obstacles": [list(m) for m in nav.marks],
+            "route_length_m": None if r is None else r.length_m,
+            "progress_m": None if r is None else r.travelled_m,
+            "remaining_m": None if r is None else r.remaining_m,
+            "off_route_m": None if r is None else r.offset_m,
+            "predicted_j": None if r is None else nav.route_energy_j,
+            "route": route,
+        }
+
     def _telemetry(self, k: int, mode: DriveMode, left: float, right: float) -> dict[str, Any]:
         est, s = self.estimator, self.sensors
         pose = None
@@ -593,14 +671,18 @@ class OnboardController:
             x, y, heading, speed, yaw_rate = (float(v) for v in est.x)
             pose = {"x": x, "y": y, "heading": heading, "speed": speed, "yaw_rate": yaw_rate}
             pose["covariance"] = est.P[:3, :3].tolist()
-        goal = self.config.goal
+        goal = self.goal
         return {
             "cycle": k,
             "t": k * self.config.period_s,
             "status": self.status.value,
             "reason": self.reason,
             "pose": pose,
-            "goal_distance": None if pose is None else math.hypot(goal[0] - pose["x"], goal[1] - pose["y"]),
+            "goal": goal,
+            "goal_distance": None
+            if pose is None or goal is None
+            else math.hypot(goal[0] - pose["x"], goal[1] - pose["y"]),
+            "navigation": None if self.navigator is None else self._navigation(k),
             "sensors": {
                 "gps": s.gps,
                 "altitude": s.altitude,
@@ -627,6 +709,12 @@ class OnboardController:
             "rejected": dict(self.counters.rejected),
             "alarm": "bus under attack" if self.attacked else None,
         }
+
+
+ROUTE_EVERY = 50
+"""Cycles between telemetry samples that carry the whole route (1 s); a new route goes at once."""
+ROUTE_POINT_SPACING_M = 0.5
+"""Spacing of the route points telemetry carries [m]."""
 
 
 def _name(state: DriverState | None) -> str:

@@ -36,6 +36,9 @@ GOAL_SCALE_M: Final = 10.0
 """Body-frame offset of the goal that maps to 0 or 1 [m]."""
 ROUTE_SPACING_M: Final = 0.05
 """Spacing a route is resampled to [m]."""
+STRAY_M: Final = 2.0
+"""Distance from the route beyond which the rover has left it [m]: the controller replans, and
+a training episode ends ("strayed")."""
 SEARCH_AHEAD_M: Final = 2.0
 """How far along the route beyond the last nearest point the next one is searched [m]: a route
 that passes a place twice is followed in order."""

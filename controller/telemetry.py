@@ -19,6 +19,18 @@ index ``cycle`` (t = cycle * 20 ms) and the fields below (``state`` and a missin
 |                              | integrated), battery_w [W] (its held reading; null before the first  |
 |                              | and in a gap), battery_gaps (driver silences it did not integrate)   |
 | econav/<robot>/loop          | compute_s [s], overruns                                              |
+| econav/<robot>/navigation    | with a goal-conditioned policy: state (no goal, planning, following, |
+|                              | refused), reason, plans, replans (by cause), marked_obstacles [m],  |
+|                              | route_length_m, progress_m, remaining_m, off_route_m [m],            |
+|                              | predicted_j [J] (the planner's battery energy of the route), route   |
+|                              | ([x, y] every 0.5 m, each second and when it changes; else null)     |
+
+One key goes the other way, to the controller:
+
+| econav/<robot>/goal          | {"x": X, "y": Y} [m]: drive there (``econav goal X Y``); a goal-     |
+|                              | conditioned controller plans a route or refuses it with the reason   |
+|                              | (navigation); a payload that is not such an object is counted       |
+|                              | (``Telemetry.bad_goals``) and logged, never raised                  |
 
 Connection (DESIGN.md): peer mode, multicast and gossip scouting off, explicit endpoints. The
 controller *listens* on ``tcp/127.0.0.1:7447`` by default and viewers (``econav telemetry``)
@@ -36,6 +48,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import queue
 import threading
 from collections.abc import Callable
@@ -47,7 +60,13 @@ log = logging.getLogger("econav.telemetry")
 
 DEFAULT_ENDPOINT: Final[str] = "tcp/127.0.0.1:7447"
 DEFAULT_ROBOT: Final[str] = "rover1"
-TOPICS: Final[tuple[str, ...]] = ("status", "pose", "sensors", "state", "policy", "command", "energy", "loop")
+TOPICS: Final[tuple[str, ...]] = (
+    "status", "pose", "sensors", "state", "policy", "command", "energy", "loop", "navigation",
+)  # fmt: skip
+GOAL_TOPIC: Final[str] = "goal"
+"""The key a goal comes in on: econav/<robot>/goal."""
+MAX_GOAL_BYTES: Final[int] = 256
+"""Longest goal payload read [bytes]."""
 QUEUE_CYCLES: Final[int] = 100
 """Cycles of telemetry the queue holds (2 s at 50 Hz) before it drops the oldest."""
 
@@ -75,7 +94,7 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
 def split(telemetry: dict[str, Any]) -> dict[str, Any]:
     """One cycle's telemetry dict -> payload per topic; every object payload carries ``cycle``."""
     parts = {
-        "status": {k: telemetry.get(k) for k in ("cycle", "t", "status", "reason", "goal_distance")},
+        "status": {k: telemetry.get(k) for k in ("cycle", "t", "status", "reason", "goal", "goal_distance")},
         "pose": telemetry.get("pose"),
         "sensors": telemetry.get("sensors"),
         "state": telemetry.get("state"),
@@ -83,6 +102,7 @@ def split(telemetry: dict[str, Any]) -> dict[str, Any]:
         "command": telemetry.get("command"),
         "energy": telemetry.get("energy"),
         "loop": telemetry.get("loop"),
+        "navigation": telemetry.get("navigation"),
     }
     k = telemetry.get("cycle")
     return {
@@ -106,12 +126,30 @@ class Telemetry:
         self.every = max(1, every)
         self.dropped = 0
         self.published = 0
+        self.bad_goals = 0
+        """Goal payloads refused (:func:`parse_goal`)."""
+        self._goal_sub: Any = None
         self._queue: queue.Queue[dict[str, Any] | None] = queue.Queue(maxsize=QUEUE_CYCLES)
         self.session = zenoh.open(zenoh_config([listen] if listen else None, [connect] if connect else None))
         self._pubs = {t: self.session.declare_publisher(key(robot, t)) for t in TOPICS}
         self._n = 0
         self._thread = threading.Thread(target=self._worker, name="econav-telemetry", daemon=True)
         self._thread.start()
+
+    def on_goal(self, callback: Callable[[float, float], None]) -> None:
+        """Call ``callback(x, y)`` [m] for each valid goal on econav/<robot>/goal (Zenoh's thread);
+        an invalid payload is counted in ``bad_goals`` and logged."""
+
+        def on_sample(sample: Any) -> None:
+            try:
+                goal = parse_goal(sample.payload.to_bytes())
+            except ValueError as e:
+                self.bad_goals += 1
+                log.warning("ignored a goal on %s: %s", key(self.robot, GOAL_TOPIC), e)
+                return
+            callback(*goal)
+
+        self._goal_sub = self.session.declare_subscriber(key(self.robot, GOAL_TOPIC), on_sample)
 
     def publish(self, telemetry: dict[str, Any]) -> None:
         self._n += 1
@@ -141,6 +179,23 @@ class Telemetry:
             self._queue.put(None, timeout=1.0)
         self._thread.join(timeout=2.0)
         self.session.close()  # type: ignore[no-untyped-call]
+
+
+def parse_goal(payload: bytes) -> tuple[float, float]:
+    """A goal payload, ``{"x": X, "y": Y}`` in UTF-8 JSON [m], as (x, y); ValueError naming the fault."""
+    if len(payload) > MAX_GOAL_BYTES:
+        raise ValueError(f"payload of {len(payload)} bytes; a goal is at most {MAX_GOAL_BYTES}")
+    try:
+        doc = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"not UTF-8 JSON ({e})") from None
+    if not isinstance(doc, dict) or set(doc) != {"x", "y"}:
+        raise ValueError('a goal is {"x": X, "y": Y} in metres')
+    x, y = doc["x"], doc["y"]
+    for name, v in (("x", x), ("y", y)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"goal {name} must be a finite number, got {v!r}")
+    return float(x), float(y)
 
 
 def subscribe(

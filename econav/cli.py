@@ -21,6 +21,7 @@ from econav.errors import CommandError, EconavError
 COMMANDS: dict[str, str] = {
     "energy": "econav.commands.energy",
     "terrain": "econav.commands.terrain",
+    "map": "econav.commands.map",
     "oracle": "econav.commands.oracle",
     "bus": "econav.commands.bus",
     "sim": "econav.commands.sim",
@@ -34,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "sil": "econav.commands.sil",
     "experiments": "econav.commands.experiments",
     "telemetry": "econav.commands.telemetry",
+    "goal": "econav.commands.goal",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 

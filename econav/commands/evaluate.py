@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
-HELP = "evaluate a trained policy (checkpoint) on a world: success, collisions, energy vs the oracle"
+HELP = (
+    "evaluate a trained policy on a world: success, collisions, energy vs the oracle; a goal-conditioned "
+    "one on start/goal pairs of held-out worlds, beside pure-pursuit drives of the battery-optimal and "
+    "shortest routes"
+)
 
 MAX_EPISODES = 1_000_000
 """Most episodes one evaluation runs (a day of compute at ~0.1 s each)."""
@@ -23,6 +28,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.add_argument(
+        "--world-seeds",
+        metavar="A-B",
+        help="goal-conditioned policy: world seeds A..B (inclusive) of --world (default: every kind); "
+        "default 5000-5009, outside the training pool",
+    )
+    p.add_argument("--pairs", type=int, default=5, help="goal-conditioned policy: start/goal pairs per world")
+    p.add_argument(
+        "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
 
     check_range(args.episodes, "--episodes", 1, MAX_EPISODES, error=CommandError)
     check_seed(args.seed, "--seed", error=CommandError)
+    goal_policy = _goal_policy(args.policy)
+    if goal_policy is not None:
+        return _evaluate_goal(args, *goal_policy)
+    if args.world_seeds is not None:
+        raise CommandError("--world-seeds: only a goal-conditioned policy is judged on other worlds")
     if args.policy.endswith(".onnx"):
         from econav.controller.policy import OnnxPolicy
         from econav.errors import PolicyError
@@ -47,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f"{e} (check it with: econav validate {args.policy})") from e
         meta = onnx_policy.metadata
         trained = meta.training.get("config", {})
+        assert meta.world is not None  # a goal-conditioned policy went to _evaluate_goal
         world, env = meta.world.kind, EnvConfig(**trained.get("env", {}))
         label = f"{trained.get('algo', '?')}, ONNX"
         policy = lambda obs: onnx_policy.act(obs)[0]  # noqa: E731
@@ -71,4 +92,92 @@ def run(args: argparse.Namespace) -> int:
     print(f"(oracle minimum {r.oracle_min_energy:.3f} u, x{r.energy_ratio:.2f})")
     print(f"  battery {r.battery_mean_j:.1f} +- {r.battery_std_j:.1f} J (metered)")
     print(f"  path length {r.path_length_mean:.2f} m  steps {r.steps_mean:.0f}")
+    return 0
+
+
+def _goal_policy(path: str) -> tuple[Any, str] | None:
+    """(act(obs) -> action, label) of a goal-conditioned policy file (.onnx or network .pt);
+    None for a fixed-goal one."""
+    from econav.errors import CommandError
+
+    if path.endswith(".onnx"):
+        from econav.controller.policy import OnnxPolicy
+        from econav.errors import PolicyError
+
+        try:
+            onnx_policy = OnnxPolicy(path)
+        except PolicyError as e:
+            raise CommandError(f"{e} (check it with: econav validate {path})") from e
+        if not onnx_policy.metadata.goal_conditioned:
+            return None
+        algo = onnx_policy.metadata.training.get("config", {}).get("agent", {}).get("algo", "?")
+        return (lambda obs: onnx_policy.act(obs)[0]), f"{algo}, goal-conditioned, ONNX"
+    from econav.training.agent import greedy_action
+    from econav.training.checkpoint import load_checkpoint, policy_from_checkpoint
+    from econav.training.goal_dqn import GOAL_CONFIG
+
+    if GOAL_CONFIG not in load_checkpoint(path):
+        return None
+    cfg, net = policy_from_checkpoint(path)
+    return (lambda obs: greedy_action(net, obs)), f"{cfg.algo}, goal-conditioned"
+
+
+def _seed_range(text: str | None) -> range:
+    from econav.errors import CommandError
+    from econav.training.goal_pairs import HELD_OUT_SEEDS, TRAIN_SEEDS
+
+    if text is None:
+        return HELD_OUT_SEEDS
+    a, sep, b = text.partition("-")
+    try:
+        lo, hi = int(a), int(b if sep else a)
+    except ValueError:
+        raise CommandError(f"--world-seeds {text}: expected A-B, two seeds (e.g. 5000-5009)") from None
+    if not 0 <= lo <= hi or hi - lo >= 1000:
+        raise CommandError(f"--world-seeds {text}: need 0 <= A <= B and at most 1000 seeds")
+    pool = {s for seeds in TRAIN_SEEDS.values() for s in seeds}
+    if overlap := sorted(pool & set(range(lo, hi + 1))):
+        raise CommandError(
+            f"--world-seeds {text}: seeds {overlap[0]}..{overlap[-1]} are in the training pool "
+            f"({min(pool)}-{max(pool)}); judge on others"
+        )
+    return range(lo, hi + 1)
+
+
+def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
+    import json
+
+    from econav.errors import CommandError
+    from econav.firmware_sim.worldgen import KINDS
+    from econav.jsonout import dumps as json_dumps
+    from econav.tomlfile import check_range
+    from econav.training.goal_eval import DRIVERS, evaluate_goal, summarise
+
+    check_range(args.pairs, "--pairs", 1, 1000, error=CommandError)
+    kinds = [args.world] if args.world else list(KINDS)
+    worlds = [(k, s) for k in kinds for s in _seed_range(args.world_seeds)]
+    show = None if args.json else print
+    rows = evaluate_goal(policy, worlds, args.pairs, "runs/goal-pairs", progress=show)
+    summary = summarise(rows)
+    if args.rows:
+        with open(args.rows, "w") as f:
+            f.write(json_dumps(rows, indent=1) + "\n")
+    if args.json:
+        print(json.dumps({"policy": args.policy, "summary": summary}, indent=2, allow_nan=True))
+        return 0
+    print(f"{args.policy} ({label}), {len(worlds)} worlds x {args.pairs} pairs")
+    for kind, e in summary.items():
+        rates = "  ".join(
+            f"{d}: success {e[d]['success']:.0%} collisions {e[d]['collisions']:.0%}" for d in DRIVERS
+        )
+        print(f"  {kind}: {rates}")
+        b = {d: e[d]["battery_mean_j"] for d in DRIVERS}
+        print(
+            f"    paired over {e['paired']} pairs all three completed: battery policy {b['policy']:.0f} J, "
+            f"battery route {b['battery_route']:.0f} J, shortest route {b['shortest_route']:.0f} J"
+        )
+        print(
+            f"    policy / shortest x{e['policy/shortest_route']:.3f}, "
+            f"policy / battery route x{e['policy/battery_route']:.3f}"
+        )
     return 0

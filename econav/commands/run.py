@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING, Any
 
 from econav.commands.canbus import add_can_arguments, open_bus
+
+if TYPE_CHECKING:
+    from econav.controller.loop import LoopConfig
+    from econav.controller.navigator import Navigator
+    from econav.controller.state import ObservationSpec
 
 HELP = "run the onboard controller: Kalman fusion, ONNX policy, signed wheel commands, Zenoh telemetry"
 
@@ -16,7 +22,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs=2,
         type=float,
         metavar=("X", "Y"),
-        help="goal [m]; default and only choice: the policy's",
+        help="goal [m]: a fixed-goal policy's only choice and default is its own; a goal-conditioned "
+        "policy takes any goal on --map (or later ones on Zenoh: econav goal X Y)",
+    )
+    p.add_argument(
+        "--map",
+        metavar="FILE.npz",
+        help="terrain map (econav map) a goal-conditioned policy plans its routes on; required for one",
     )
     p.add_argument(
         "--mode", choices=("sync", "timer"), default="sync", help="cycle on SYNC frames or own timer"
@@ -69,27 +81,41 @@ def run(args: argparse.Namespace) -> int:
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     meta = policy.metadata
-    goal = meta.world.goal
-    if args.goal is not None:
-        wanted = (args.goal[0], args.goal[1])
-        if not all(math.isfinite(v) for v in wanted):
-            raise CommandError(f"--goal must be finite, got {wanted}")
-        if not meta.goal_conditioned and math.dist(wanted, goal) > 1e-6:
-            raise CommandError(
-                f"--goal {wanted[0]:g} {wanted[1]:g}: this policy was trained for the goal {goal} of "
-                f"the {meta.world.kind} world (seed {meta.world.seed}); the paper's state holds no goal "
-                "position, so it cannot drive anywhere else (omit --goal)"
-            )
-        goal = wanted
     period = 1.0 / args.rate if args.mode == "timer" else CONTROL_DT
-    config = LoopConfig(
-        goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period
-    )
+    navigator = None
+    if meta.world is None:  # goal-conditioned
+        navigator, config = _navigation(args, meta.obs_spec, period)
+        goal: tuple[float, float] | None = None if args.goal is None else (args.goal[0], args.goal[1])
+        label = "goal-conditioned"
+    else:
+        if args.map is not None:
+            raise CommandError(
+                f"--map: this policy drives the one route of the {meta.world.kind} world (seed "
+                f"{meta.world.seed}); only a goal-conditioned policy plans on a map"
+            )
+        goal = meta.world.goal
+        if args.goal is not None:
+            wanted = (args.goal[0], args.goal[1])
+            if not all(math.isfinite(v) for v in wanted):
+                raise CommandError(f"--goal must be finite, got {wanted}")
+            if math.dist(wanted, goal) > 1e-6:
+                raise CommandError(
+                    f"--goal {wanted[0]:g} {wanted[1]:g}: this policy was trained for the goal {goal} of "
+                    f"the {meta.world.kind} world (seed {meta.world.seed}); the paper's state holds no goal "
+                    "position, so it cannot drive anywhere else (omit --goal)"
+                )
+        config = LoopConfig(
+            goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period
+        )
+        label = f"{meta.world.kind} policy"
     try:
         key = key_from_env()
     except ValueError as e:
         raise CommandError(str(e)) from e
-    controller = OnboardController(policy, key, config)
+    controller = OnboardController(policy, key, config, navigator=navigator)
+    if navigator is not None and goal is not None and (refused := navigator.set_goal(goal)) is not None:
+        navigator.close()
+        raise CommandError(f"--goal {goal[0]:g} {goal[1]:g}: {refused}")
     interrupted: dict[str, int | None] = {"signal": None}
     closing = {"now": False}
 
@@ -118,9 +144,11 @@ def run(args: argparse.Namespace) -> int:
                     telemetry = Telemetry(args.robot, listen=args.telemetry)
             except Exception as e:  # Zenoh absent or the port taken: drive anyway, say so
                 log.warning("telemetry off: cannot open zenoh on %s (%s)", args.telemetry, e)
+        if telemetry is not None and navigator is not None:
+            telemetry.on_goal(controller.request_goal)
         bus = open_bus(args)
         runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
-        log.info("ready: %s policy, goal %s, %s mode", meta.world.kind, goal, args.mode)
+        log.info("ready: %s, goal %s, %s mode", label, goal, args.mode)
         runner.run(args.max_cycles, args.max_seconds)
     except KeyboardInterrupt:
         log.info("interrupted; commanding stop")
@@ -132,13 +160,16 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         if telemetry is not None:
             telemetry.close()
+        if navigator is not None:
+            navigator.close()
         summary = {
             "status": controller.status.value,
             "reason": controller.reason,
             "interrupted_by": None
             if interrupted["signal"] is None
             else signal.Signals(interrupted["signal"]).name,
-            "goal": goal,
+            "goal": controller.goal,
+            "navigation": None if navigator is None else _navigation_summary(navigator),
             "energy_estimated": controller.energy,
             "path_length_estimated": controller.path_length,
             "battery_j": controller.battery.energy_j,
@@ -157,6 +188,44 @@ def run(args: argparse.Namespace) -> int:
         if args.summary:
             _write_atomically(args.summary, text + "\n")
     return 0
+
+
+def _navigation(
+    args: argparse.Namespace, spec: ObservationSpec, period: float
+) -> tuple[Navigator, LoopConfig]:
+    """The navigator and loop config of a goal-conditioned policy on ``args.map``."""
+    from econav.controller.battery_model import load as load_model
+    from econav.controller.loop import LoopConfig
+    from econav.controller.map_file import PLANNING_CLEARANCE_M, load_map
+    from econav.controller.navigator import Navigator, PlannerProcess
+    from econav.controller.state import area_spec
+    from econav.errors import CommandError, MapError
+    from econav.protocol.vehicle import VEHICLE
+
+    if args.map is None:
+        raise CommandError("--map: a goal-conditioned policy plans its routes on a terrain map (econav map)")
+    try:
+        survey = load_map(args.map)
+    except MapError as e:
+        raise CommandError(f"--map: {e}") from e
+    x0, x1, y0, y1 = survey.bounds
+    radius = VEHICLE.footprint_radius + PLANNING_CLEARANCE_M
+    planner = PlannerProcess(survey, load_model(), radius, VEHICLE.max_grade)
+    navigator = Navigator(survey, planner, radius, VEHICLE.max_grade)
+    config = LoopConfig(goal=None, obs_spec=area_spec(x0, y0, x1 - x0, y1 - y0, spec), period_s=period)
+    return navigator, config
+
+
+def _navigation_summary(nav: Navigator) -> dict[str, Any]:
+    return {
+        "state": nav.state.value,
+        "refusal": nav.refusal or None,
+        "requested": nav.requested,
+        "plans": nav.plans,
+        "replans": nav.replans,
+        "marked_obstacles": nav.marks,
+        "route_energy_j": None if nav.route is None else nav.route_energy_j,
+    }
 
 
 def _write_atomically(path: str, text: str) -> None:

@@ -1,0 +1,361 @@
+"""Goals at run time: the onboard planner server and the route a goal-conditioned policy follows.
+
+The :class:`Navigator` owns the terrain map, the current goal and the route. A goal is refused
+with the reason when it lies outside the map or on ground the rover may not stand on
+(:meth:`Navigator.set_goal`), or when no route reaches it (the planner's answer). Planning runs
+outside the 50 Hz cycle: in a child process (:class:`PlannerProcess`; scipy's Dijkstra holds
+the GIL for 0.3 s on a 20 m map and 2 s on a 50 m one), or inline for tests
+(:class:`InlinePlanner`). The cycle only sends requests and polls for answers.
+
+It replans from the rover's pose when
+
+* the rover strays more than STRAY_M from its route (:data:`econav.controller.route.STRAY_M`), or
+* a range sensor sees, SEEN_DECISIONS decisions running, something within SEEN_M ahead that
+  the map lacks on the route's next ROUTE_AHEAD_M: a hit on map ground the planner counts as
+  free, within the rover's footprint of the route, and not the terrain itself rising into the
+  ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
+
+While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
+the controller keeps the rover stopped. numpy/scipy only.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import multiprocessing
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from multiprocessing.connection import Connection
+from typing import Any, Final, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from econav.controller.battery_model import BatteryModel
+from econav.controller.map_file import SurveyMap
+from econav.controller.planner import BatteryPlanner
+from econav.controller.route import STRAY_M, RouteProgress, goal_features
+from econav.errors import NoRouteError
+from econav.protocol.vehicle import RANGE_SENSORS
+
+SEEN_M: Final = 1.2
+"""Range reading below which a hit may be an obstacle the map lacks [m]."""
+SEEN_DECISIONS: Final = 3
+"""Decisions in a row a range sensor must see such a hit before the rover replans."""
+ROUTE_AHEAD_M: Final = 3.0
+"""Length of the route ahead that an unmapped obstacle must block [m]."""
+MARK_RADIUS_M: Final = 0.2
+"""Radius of the obstacle marked on the map at an unmapped hit [m]."""
+TERRAIN_MARGIN_M: Final = 0.1
+"""A hit whose map ground lies within this of the ray's height is the terrain, not an obstacle [m]."""
+SNAP_M: Final = 1.0
+"""Farthest a start on undrivable ground moves to the nearest drivable grid point [m]."""
+SENSOR_HEIGHT_M: Final = 0.2
+"""Height of the range sensors above the ground under the rover [m] (the chassis front face)."""
+
+
+class NavState(enum.Enum):
+    NO_GOAL = "no goal"
+    PLANNING = "planning"
+    FOLLOWING = "following"
+    REFUSED = "refused"
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    request: int
+    start: tuple[float, float]
+    start_yaw: float
+    goal: tuple[float, float]
+    marks: tuple[tuple[float, float], ...]
+    """Obstacle centres seen on the way, marked on the map (radius MARK_RADIUS_M) before planning."""
+
+
+@dataclass(frozen=True)
+class PlanAnswer:
+    request: int
+    points: NDArray[np.float64] | None
+    """(N, 2) route points [m], None when refused."""
+    energy_j: float
+    reason: str
+    """Why no route ("" when there is one)."""
+
+
+class Planner(Protocol):
+    """What the navigator needs of a planner: a request out, answers polled (never blocking)."""
+
+    def submit(self, req: PlanRequest) -> None: ...
+
+    def poll(self) -> PlanAnswer | None: ...
+
+    def close(self) -> None: ...
+
+
+def _marked(survey: SurveyMap, marks: Sequence[tuple[float, float]]) -> SurveyMap:
+    """``survey`` with a disc of radius MARK_RADIUS_M marked as obstacle at each of ``marks``."""
+    if not marks:
+        return survey
+    ny, nx = survey.heights.shape
+    xs = survey.x_min + np.arange(nx) * survey.resolution
+    ys = survey.y_min + np.arange(ny) * survey.resolution
+    gx, gy = np.meshgrid(xs, ys)
+    ob = survey.obstacles.copy()
+    for mx, my in marks:
+        ob |= (gx - mx) ** 2 + (gy - my) ** 2 <= MARK_RADIUS_M**2
+    return replace(survey, obstacles=ob)
+
+
+@dataclass
+class _Solver:
+    """The planning itself, shared by both planners: the lattice is rebuilt when the marks change.
+    A start on ground the rover may not stand on (it stands beside an obstacle just marked, or
+    the estimate strayed onto a grown rim) moves to the nearest drivable grid point within
+    SNAP_M; the route starts there."""
+
+    survey: SurveyMap
+    model: BatteryModel
+    radius_m: float
+    max_grade: float
+    _marks: tuple[tuple[float, float], ...] = ()
+    _planner: BatteryPlanner | None = None
+    _nearest: NDArray[np.intp] | None = None
+    _snap: NDArray[np.float64] | None = None
+
+    def answer(self, req: PlanRequest) -> PlanAnswer:
+        if self._planner is None or req.marks != self._marks:
+            terrain = _marked(self.survey, req.marks).planner_map(self.radius_m, self.max_grade)
+            self._planner, self._marks = BatteryPlanner(terrain, self.model, self.max_grade), req.marks
+            self._snap, self._nearest = ndimage.distance_transform_edt(~terrain.drivable, return_indices=True)
+        t = self._planner.map
+        start = req.start
+        cell = t.cell(*start)
+        if cell is not None and not t.drivable[cell]:
+            assert self._snap is not None and self._nearest is not None
+            if self._snap[cell] * t.resolution <= SNAP_M:
+                j, i = (int(v) for v in self._nearest[:, cell[0], cell[1]])
+                start = (t.x_min + i * t.resolution, t.y_min + j * t.resolution)
+        try:
+            route = self._planner.plan(start, req.goal, req.start_yaw)
+        except NoRouteError as e:
+            return PlanAnswer(req.request, None, math.nan, str(e))
+        return PlanAnswer(req.request, route.points[:, :2].copy(), route.energy_j, "")
+
+
+class InlinePlanner:
+    """Plans inside :meth:`submit` (tests, tools): deterministic, and it blocks the caller."""
+
+    def __init__(self, survey: SurveyMap, model: BatteryModel, radius_m: float, max_grade: float) -> None:
+        self._solver = _Solver(survey, model, radius_m, max_grade)
+        self._answers: list[PlanAnswer] = []
+
+    def submit(self, req: PlanRequest) -> None:
+        self._answers.append(self._solver.answer(req))
+
+    def poll(self) -> PlanAnswer | None:
+        return self._answers.pop(0) if self._answers else None
+
+    def close(self) -> None:
+        self._answers.clear()
+
+
+def _serve(conn: Connection, args: tuple[Any, ...]) -> None:
+    """The planner process: answer requests until the pipe closes."""
+    solver = _Solver(*args)
+    try:
+        while True:
+            try:
+                req = conn.recv()
+            except EOFError:
+                return
+            conn.send(solver.answer(req))
+    except (BrokenPipeError, KeyboardInterrupt):
+        return
+
+
+class PlannerProcess:
+    """Plans in a child process (spawned: it shares no state or threads with the loop)."""
+
+    def __init__(self, survey: SurveyMap, model: BatteryModel, radius_m: float, max_grade: float) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve,
+            args=(child, (survey, model, radius_m, max_grade)),
+            name="econav-planner",
+            daemon=True,
+        )
+        self._proc.start()
+        child.close()
+
+    def submit(self, req: PlanRequest) -> None:
+        self._conn.send(req)
+
+    def poll(self) -> PlanAnswer | None:
+        if not self._conn.poll():
+            if not self._proc.is_alive():
+                raise RuntimeError(f"the planner process died (exit code {self._proc.exitcode})")
+            return None
+        answer: PlanAnswer = self._conn.recv()
+        return answer
+
+    def close(self) -> None:
+        self._conn.close()
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+
+
+@dataclass
+class Navigator:
+    """The goal, the route and when to replan (see the module docstring)."""
+
+    survey: SurveyMap
+    planner: Planner
+    radius_m: float
+    """The rover's footprint radius plus the planning clearance [m]."""
+    max_grade: float
+    state: NavState = NavState.NO_GOAL
+    goal: tuple[float, float] | None = None
+    """The goal being driven to [m] (None: none yet, or the last one was refused)."""
+    requested: tuple[float, float] | None = None
+    """The last goal asked for [m], accepted or not."""
+    route: RouteProgress | None = None
+    route_energy_j: float = math.nan
+    """The planner's prediction for the current route [J]."""
+    refusal: str = ""
+    """Why the last goal was refused ("" when it was not)."""
+    marks: list[tuple[float, float]] = field(default_factory=list)
+    """Obstacles the rover saw that the map lacked [m]."""
+    plans: int = 0
+    """Routes received (the first and every replan)."""
+    replans: dict[str, int] = field(default_factory=dict)
+    """Replans by cause ("strayed", "obstacle")."""
+    _request: int = 0
+    _want_plan: bool = False
+    _seen: int = 0
+    _drivable: NDArray[np.bool_] | None = None
+
+    @property
+    def waiting(self) -> str | None:
+        """Why the rover may not follow a route now (None: it may)."""
+        if self.state is NavState.FOLLOWING:
+            return None
+        if self.state is NavState.REFUSED:
+            return f"goal refused: {self.refusal}"
+        if self.state is NavState.PLANNING:
+            return "planning the route"
+        return "no goal"
+
+    def set_goal(self, goal: tuple[float, float]) -> str | None:
+        """Take ``goal`` [m]: None, and a plan from the next pose; or the reason it is refused."""
+        x, y = goal
+        self.requested = (float(x), float(y))
+        reason = None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            reason = f"the goal {goal} is not finite"
+        elif not self.survey.contains(x, y):
+            x0, x1, y0, y1 = self.survey.bounds
+            reason = f"the goal ({x:g}, {y:g}) lies outside the map (x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m)"
+        else:
+            if self._drivable is None:
+                self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable
+            i = round((x - self.survey.x_min) / self.survey.resolution)
+            j = round((y - self.survey.y_min) / self.survey.resolution)
+            if not self._drivable[j, i]:
+                reason = f"the goal ({x:g}, {y:g}) is not drivable on the map (an obstacle, or too steep)"
+        if reason is not None:
+            self._refuse(reason)
+            return reason
+        self.goal, self.route, self.refusal = (float(x), float(y)), None, ""
+        self.state, self._want_plan = NavState.PLANNING, True
+        return None
+
+    def update(self, x: float, y: float, heading: float, ranges: tuple[float, float] | None = None) -> None:
+        """Once a decision, with the estimated pose (x, y [m], heading [rad]) and the range
+        readings [m]: take the planner's answers, follow the route, and replan when needed."""
+        while (answer := self.planner.poll()) is not None:
+            if answer.request != self._request:
+                continue  # an answer to a request since superseded
+            if answer.points is None:
+                self._refuse(answer.reason)
+            else:
+                self.route, self.route_energy_j = RouteProgress(answer.points), answer.energy_j
+                self.state = NavState.FOLLOWING
+                self.plans += 1
+        if self.state is NavState.FOLLOWING and self.route is not None:
+            self.route.update(x, y)
+            if self.route.offset_m > STRAY_M:
+                self._replan("strayed")
+            elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
+                self.marks.append(hit)
+                self._drivable = None
+                self._replan("obstacle")
+        if self._want_plan and self.goal is not None:
+            self._request += 1
+            self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
+            self._want_plan = False
+
+    def features(self, x: float, y: float, heading: float) -> NDArray[np.float32]:
+        """The goal and route entries of the goal-conditioned state (:func:`.route.goal_features`)."""
+        assert self.goal is not None and self.route is not None, "features need a route"
+        return goal_features(x, y, heading, self.goal, self.route)
+
+    def _refuse(self, reason: str) -> None:
+        """No goal any more: the rover stays stopped, saying why."""
+        self.state, self.refusal, self.route, self.goal = NavState.REFUSED, reason, None, None
+        self._want_plan = False
+
+    def _replan(self, why: str) -> None:
+        self.replans[why] = self.replans.get(why, 0) + 1
+        self.state, self._want_plan, self._seen = NavState.PLANNING, True, 0
+
+    def _unmapped_hit(
+        self, x: float, y: float, heading: float, ranges: tuple[float, float]
+    ) -> tuple[float, float] | None:
+        """The nearest range hit that blocks the route and the map lacks, once seen SEEN_DECISIONS
+        decisions running (module docstring); None otherwise."""
+        assert self.route is not None
+        if self._drivable is None:
+            self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable
+        c, s = math.cos(heading), math.sin(heading)
+        ahead = self.route.points[
+            self.route.index : self.route.index + round(ROUTE_AHEAD_M / self.route.spacing_m)
+        ]
+        ground = float(self._height(x, y))
+        best: tuple[float, tuple[float, float]] | None = None
+        for (sx, sy, _, syaw), r in zip(RANGE_SENSORS.poses, ranges, strict=True):
+            if r >= SEEN_M:
+                continue
+            ox, oy = x + c * sx - s * sy, y + s * sx + c * sy
+            hx, hy = ox + r * math.cos(heading + syaw), oy + r * math.sin(heading + syaw)
+            if not self.survey.contains(hx, hy):
+                continue
+            i = round((hx - self.survey.x_min) / self.survey.resolution)
+            j = round((hy - self.survey.y_min) / self.survey.resolution)
+            if not self._drivable[j, i]:
+                continue  # the map knows it
+            if float(np.min(np.hypot(ahead[:, 0] - hx, ahead[:, 1] - hy))) > self.radius_m:
+                continue  # beside the route
+            # the ray leaves the sensor level with the ground under the rover (slope along the heading)
+            along = float(self._height(x + c * 0.5, y + s * 0.5)) - ground
+            ray_z = ground + SENSOR_HEIGHT_M + (sx + r) * along / 0.5
+            if float(self._height(hx, hy)) > ray_z - TERRAIN_MARGIN_M:
+                continue  # the terrain rising into the ray
+            if best is None or r < best[0]:
+                best = (r, (hx, hy))
+        self._seen = self._seen + 1 if best is not None else 0
+        if best is None or self._seen < SEEN_DECISIONS:
+            return None
+        return best[1]
+
+    def _height(self, x: float, y: float) -> float:
+        from econav.controller.terrain_map import bilinear
+
+        s = self.survey
+        return float(bilinear(s.heights, s.x_min, s.y_min, s.resolution, x, y))
+
+    def close(self) -> None:
+        self.planner.close()

@@ -1,0 +1,239 @@
+"""Goals at run time: the map file, the navigator (refusals, routes, replans) and the loop with it."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from econav.controller.battery_model import load as load_model
+from econav.controller.loop import LoopConfig, OnboardController, Status
+from econav.controller.map_file import SurveyMap, load_map, save_map
+from econav.controller.navigator import SEEN_DECISIONS, InlinePlanner, Navigator, NavState, PlannerProcess
+from econav.controller.route import GOAL_OBS_SIZE
+from econav.controller.telemetry import parse_goal
+from econav.errors import MapError
+from econav.protocol.codec import DriveMode
+from econav.protocol.secoc import DEVELOPMENT_KEY
+from tests.test_controller_loop import FixedPolicy, Rover, command
+
+RADIUS = 0.6
+
+
+def flat_map(size=10.0, res=0.1, wall=False, ring=False):
+    n = round(size / res) + 1
+    xs = -size / 2 + np.arange(n) * res
+    gx, gy = np.meshgrid(xs, xs)
+    ob = np.zeros((n, n), bool)
+    if wall:  # a wall across x = 0 from y = -5 to y = 2: routes from west to east go round its top
+        ob |= (np.abs(gx) < 0.15) & (gy < 2.0)
+    if ring:  # a closed ring round (3, 3): unreachable inside
+        r = np.hypot(gx - 3.0, gy - 3.0)
+        ob |= (r > 1.3) & (r < 1.5)
+    return SurveyMap(np.zeros((n, n)), ob, -size / 2, -size / 2, res, 0.05)
+
+
+def navigator(m=None):
+    m = m or flat_map()
+    return Navigator(m, InlinePlanner(m, load_model(), RADIUS, 0.35), RADIUS, 0.35)
+
+
+# ---- map file --------------------------------------------------------------------------------
+def test_map_file_round_trip(tmp_path):
+    m = flat_map(wall=True)
+    save_map(tmp_path / "m.npz", m)
+    back = load_map(tmp_path / "m.npz")
+    assert np.array_equal(back.obstacles, m.obstacles) and back.resolution == m.resolution
+    assert back.bounds == pytest.approx((-5, 5, -5, 5))
+
+
+def _write(path, **over):
+    n = 11
+    data = dict(format=np.array("econav-map"), version=np.array(1), heights=np.zeros((n, n)),
+                obstacles=np.zeros((n, n), bool), origin=np.array([0.0, 0.0]), resolution=np.array(0.1),
+                rolling_resistance=np.array(0.05))  # fmt: skip
+    data.update(over)
+    np.savez(path, **{k: v for k, v in data.items() if v is not None})
+
+
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        ({"heights": None}, "key 'heights' is missing"),
+        ({"heights": np.full((11, 11), np.nan)}, "121 non-finite values (first at row 0, column 0)"),
+        ({"heights": np.zeros(11)}, "2-D float grid"),
+        ({"obstacles": np.zeros((11, 10), bool)}, "bool grid of shape (11, 11)"),
+        ({"obstacles": np.zeros((11, 11))}, "bool grid"),
+        ({"resolution": np.array(0.0)}, "key 'resolution' is 0 m"),
+        ({"resolution": np.array([0.1, 0.1])}, "one finite number"),
+        ({"origin": np.array([0.0, np.inf])}, "key 'origin'"),
+        ({"format": np.array("other")}, "expected 'econav-map'"),
+        ({"version": np.array(2)}, "reads version 1"),
+        ({"rolling_resistance": np.array(1.5)}, "[0, 1)"),
+        ({"heights": np.array([[object()] * 2] * 2)}, "not a readable .npz map"),
+    ],
+)
+def test_a_bad_map_file_is_refused_naming_the_fault(tmp_path, over, message):
+    _write(tmp_path / "m.npz", **over)
+    with pytest.raises(MapError, match=None) as e:
+        load_map(tmp_path / "m.npz")
+    assert message in str(e.value)
+
+
+def test_not_a_map_file(tmp_path):
+    (tmp_path / "t.npz").write_text("heights")
+    with pytest.raises(MapError, match="no zip header"):
+        load_map(tmp_path / "t.npz")
+    with pytest.raises(MapError, match="no such map file"):
+        load_map(tmp_path / "absent.npz")
+
+
+def test_planner_map_grows_obstacles_by_the_radius():
+    m = flat_map(wall=True)
+    d = m.planner_map(RADIUS, 0.35).drivable
+    j = round((-2.0 + 5) / 0.1)
+    row = d[j]
+    xs = -5 + np.arange(len(row)) * 0.1
+    blocked = xs[~row]
+    assert blocked.min() == pytest.approx(-0.8, abs=0.11) and blocked.max() == pytest.approx(0.8, abs=0.11)
+
+
+# ---- navigator -------------------------------------------------------------------------------
+def test_goals_off_the_map_or_on_an_obstacle_are_refused_with_the_reason():
+    nav = navigator(flat_map(wall=True))
+    assert "outside the map (x -5..5 m, y -5..5 m)" in nav.set_goal((7.0, 0.0))
+    assert nav.state is NavState.REFUSED and nav.goal is None and nav.waiting.startswith("goal refused")
+    assert "not drivable" in nav.set_goal((0.0, 0.0))
+    assert "not finite" in nav.set_goal((math.nan, 0.0))
+
+
+def test_an_unreachable_goal_is_refused_by_the_planner():
+    nav = navigator(flat_map(ring=True))
+    assert nav.set_goal((3.0, 3.0)) is None and nav.state is NavState.PLANNING
+    nav.update(-3.0, -3.0, 0.0)  # submits
+    nav.update(-3.0, -3.0, 0.0)  # takes the answer
+    assert nav.state is NavState.REFUSED and "no drivable route" in nav.refusal and nav.goal is None
+
+
+def test_a_route_round_the_wall_then_a_replan_when_the_rover_strays():
+    nav = navigator(flat_map(wall=True))
+    nav.set_goal((3.0, -3.0))
+    nav.update(-3.0, -3.0, 0.0)
+    nav.update(-3.0, -3.0, 0.0)
+    assert nav.state is NavState.FOLLOWING and nav.plans == 1 and nav.waiting is None
+    assert nav.route.points[:, 1].max() > 2.0  # over the wall's end
+    assert nav.features(-3.0, -3.0, 0.0).shape == (GOAL_OBS_SIZE - 8,)
+    nav.update(-1.5, -4.5, 0.0)  # more than STRAY_M from the route
+    assert nav.replans == {"strayed": 1} and nav.state is NavState.PLANNING
+    nav.update(-1.5, -4.5, 0.0)
+    nav.update(-1.5, -4.5, 0.0)
+    assert nav.state is NavState.FOLLOWING and nav.plans == 2
+
+
+def test_an_obstacle_the_map_lacks_is_marked_and_routed_round():
+    nav = navigator()
+    nav.set_goal((4.0, 0.0))
+    for _ in range(2):
+        nav.update(-4.0, 0.0, 0.0)
+    assert nav.state is NavState.FOLLOWING
+    straight = nav.route.points.copy()
+    assert np.abs(straight[:, 1]).max() < 0.3
+    for i in range(SEEN_DECISIONS):  # a boulder 0.8 m ahead on the route, seen by both sensors
+        nav.update(-2.0, 0.0, 0.0, (0.8, 0.8))
+        assert nav.replans == ({} if i < SEEN_DECISIONS - 1 else {"obstacle": 1})
+    assert nav.marks[0] == pytest.approx((-2.0 + 0.21 + 0.8, 0.12), abs=0.01)
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.FOLLOWING
+    d = np.hypot(nav.route.points[:, 0] - nav.marks[0][0], nav.route.points[:, 1] - nav.marks[0][1])
+    assert d.min() > RADIUS  # round the marked boulder
+
+
+def test_range_hits_beside_the_route_or_on_known_obstacles_change_nothing():
+    nav = navigator()
+    nav.set_goal((4.0, 0.0))
+    nav.update(-4.0, 0.0, 0.0)
+    nav.update(-4.0, 0.0, 0.0)
+    for _ in range(5):  # facing north, off the route: the hits lie 1 m north of it
+        nav.update(-2.0, 0.0, math.pi / 2, (1.0, 1.0))
+    assert nav.replans == {} and nav.marks == []
+
+
+def test_the_planner_process_answers_without_blocking():
+    m = flat_map()
+    planner = PlannerProcess(m, load_model(), RADIUS, 0.35)
+    nav = Navigator(m, planner, RADIUS, 0.35)
+    try:
+        nav.set_goal((4.0, 0.0))
+        nav.update(-4.0, 0.0, 0.0)
+        for _ in range(500):
+            nav.update(-4.0, 0.0, 0.0)
+            if nav.state is NavState.FOLLOWING:
+                break
+            import time
+
+            time.sleep(0.01)
+        assert nav.state is NavState.FOLLOWING
+    finally:
+        nav.close()
+
+
+# ---- the loop --------------------------------------------------------------------------------
+def test_the_loop_waits_for_a_goal_and_a_route_then_drives_with_the_goal_state():
+    m = flat_map()
+    policy = FixedPolicy(0)
+    nav = navigator(m)
+    c = OnboardController(policy, DEVELOPMENT_KEY, LoopConfig(goal=None), navigator=nav)
+    rover = Rover(c, x=-4.0)
+    outs = [rover.step() for _ in range(30)]
+    assert command(outs[-1])[0] is DriveMode.STOP and c.reason == "no goal" and policy.states == []
+    c.request_goal(4.0, 0.0)
+    outs = [rover.step(0.3) for _ in range(30)]
+    assert c.status is Status.DRIVING and command(outs[-1])[0] is DriveMode.ENABLE
+    assert policy.states[-1].shape == (GOAL_OBS_SIZE,)
+    tel = outs[-1].telemetry["navigation"]
+    assert tel["state"] == "following" and tel["requested"] == (4.0, 0.0) and tel["route_length_m"] > 7
+    c.request_goal(40.0, 0.0)  # off the map: refused, the rover stops and says why
+    out = rover.step(0.3)
+    assert command(out)[0] is DriveMode.STOP and "outside the map" in c.reason
+
+
+def test_a_controller_needs_either_a_goal_or_a_navigator():
+    with pytest.raises(ValueError, match="either a goal"):
+        OnboardController(FixedPolicy(), DEVELOPMENT_KEY, LoopConfig(goal=None))
+    c = OnboardController(FixedPolicy(), DEVELOPMENT_KEY, LoopConfig(goal=(1.0, 1.0)))
+    with pytest.raises(ValueError, match="takes no goals"):
+        c.request_goal(1.0, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("payload", "message"),
+    [
+        (b"x" * 300, "at most 256"),
+        (b"\xff", "not UTF-8 JSON"),
+        (b"[1, 2]", '{"x": X, "y": Y}'),
+        (b'{"x": 1}', '{"x": X, "y": Y}'),
+        (b'{"x": true, "y": 1}', "goal x must be a finite number"),
+        (b'{"x": 1, "y": "2"}', "goal y must be a finite number"),
+        (b'{"x": 1e999, "y": 2}', "finite"),
+    ],
+)
+def test_a_bad_goal_payload_is_refused_naming_the_fault(payload, message):
+    with pytest.raises(ValueError) as e:
+        parse_goal(payload)
+    assert message in str(e.value)
+    assert parse_goal(json.dumps({"x": 1, "y": -2.5}).encode()) == (1.0, -2.5)
+
+
+def test_a_start_on_a_grown_rim_plans_from_the_nearest_drivable_point():
+    nav = navigator(flat_map(wall=True))
+    nav.set_goal((3.0, -3.0))
+    nav.update(-0.5, -4.0, 0.0)  # 0.5 m from the wall: inside its grown rim
+    nav.update(-0.5, -4.0, 0.0)
+    assert nav.state is NavState.FOLLOWING
+    assert nav.route.points[0] == pytest.approx((-0.8, -4.0), abs=0.11)
+    nav2 = navigator(flat_map(wall=True))
+    nav2.set_goal((3.0, -3.0))
+    nav2.update(0.0, -4.0, 0.0)  # inside the wall: 0.85 m to drivable ground, within SNAP_M
+    nav2.update(0.0, -4.0, 0.0)
+    assert nav2.state is NavState.FOLLOWING

@@ -1,0 +1,150 @@
+"""Judging a goal-conditioned policy on held-out worlds, beside pure-pursuit drives of two routes.
+
+For each start/goal pair of each world (:mod:`econav.training.goal_pairs`, seeds outside the
+training pool), three drives from the same start in the same env (same plant, sensors, step
+limit, outcomes):
+
+* ``policy``: the policy, following the battery planner's route (its state holds the route);
+* ``battery_route``: the pure-pursuit tracker (:class:`econav.training.tracker.RouteTracker`,
+  default settings, true pose) on the same route;
+* ``shortest_route``: the tracker on the shortest drivable route (the ECEM oracle's length
+  search, :func:`econav.training.oracle.plan`).
+
+Each drive reports its outcome, metered battery energy, ECEM, 3-D length and steps. The summary
+per kind gives success, collision and time-out rates per driver and the paired battery figures:
+means over the pairs every driver completed, and the mean of the per-pair ratios.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from econav.errors import NoRouteError
+from econav.firmware_sim.worldgen import make_world
+from econav.training.goal_env import GoalEnv
+from econav.training.goal_pairs import bank
+from econav.training.oracle import plan
+from econav.training.tracker import RouteTracker
+
+DRIVERS = ("policy", "battery_route", "shortest_route")
+Policy = Callable[[NDArray[np.float32]], int]
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    outcome: str
+    battery_j: float
+    energy_u: float
+    length_m: float
+    steps: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("outcome", "battery_j", "energy_u", "length_m", "steps")}
+
+
+def _drive(
+    env: GoalEnv, options: dict[str, Any], act: Callable[[GoalEnv, NDArray[np.float32]], int]
+) -> DriveResult:
+    obs, info = env.reset(seed=0, options=options)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(act(env, obs))
+        done = term or trunc
+    return DriveResult(
+        info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"]
+    )
+
+
+def _tracked(route: NDArray[np.float64]) -> Callable[[GoalEnv, NDArray[np.float32]], int]:
+    tracker = RouteTracker(route)
+
+    def act(env: GoalEnv, _obs: NDArray[np.float32]) -> int:
+        t = env.plant.truth()
+        return tracker.act(float(t.position[0]), float(t.position[1]), t.yaw)
+
+    return act
+
+
+def evaluate_goal(
+    policy: Policy,
+    worlds: Sequence[tuple[str, int]],
+    pairs: int,
+    cache: str,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per (world, pair): the pair, its routes and the three drives (module docstring)."""
+    banks = bank(worlds, pairs, cache, jobs=1)
+    rows: list[dict[str, Any]] = []
+    for world in worlds:
+        env = GoalEnv({world: banks[world]})
+        w = make_world(*world)
+        try:
+            for i, pair in enumerate(banks[world]):
+                row: dict[str, Any] = {"kind": world[0], "seed": world[1], "pair": i, "start": pair.start,
+                                       "goal": pair.goal, "route_energy_j": pair.energy_j}  # fmt: skip
+                opts = {"world": world, "pair": i}
+                row["policy"] = _drive(env, opts, lambda _e, obs: policy(obs)).to_dict()
+                row["battery_route"] = _drive(env, opts, _tracked(pair.route)).to_dict()
+                try:
+                    shortest = plan(w, pair.start, pair.goal).shortest.points[:, :2]
+                except NoRouteError:
+                    row["shortest_route"] = None
+                else:
+                    row["shortest_route"] = _drive(
+                        env, {**opts, "route": shortest}, _tracked(shortest)
+                    ).to_dict()
+                rows.append(row)
+                if progress is not None:
+                    progress(
+                        f"{world[0]} {world[1]} pair {i}: "
+                        + ", ".join(f"{d} {_brief(row[d])}" for d in DRIVERS)
+                    )
+        finally:
+            env.close()
+    return rows
+
+
+def _brief(d: dict[str, Any] | None) -> str:
+    if d is None:
+        return "no route"
+    return f"{d['outcome']} {d['battery_j']:.0f} J" if d["outcome"] == "goal" else d["outcome"]
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per kind (and "all"): rates per driver, and the paired battery figures."""
+    out: dict[str, dict[str, Any]] = {}
+    kinds = sorted({r["kind"] for r in rows})
+    for kind in [*kinds, "all"]:
+        sel = [r for r in rows if kind in ("all", r["kind"])]
+        entry: dict[str, Any] = {"pairs": len(sel), "worlds": len({(r["kind"], r["seed"]) for r in sel})}
+        for d in DRIVERS:
+            drives = [r[d] for r in sel if r[d] is not None]
+            n = max(len(drives), 1)
+            entry[d] = {
+                "success": sum(x["outcome"] == "goal" for x in drives) / n,
+                "collisions": sum(x["outcome"] == "collision" for x in drives) / n,
+                "timeouts": sum(x["outcome"] == "timeout" for x in drives) / n,
+                "strayed": sum(x["outcome"] == "strayed" for x in drives) / n,
+            }
+        both = [r for r in sel if all(r[d] is not None and r[d]["outcome"] == "goal" for d in DRIVERS)]
+        entry["paired"] = len(both)
+        for d in DRIVERS:
+            entry[d]["battery_mean_j"] = (
+                float(np.mean([r[d]["battery_j"] for r in both])) if both else math.nan
+            )
+            entry[d]["energy_mean_u"] = float(np.mean([r[d]["energy_u"] for r in both])) if both else math.nan
+        for a, b in (
+            ("policy", "shortest_route"),
+            ("policy", "battery_route"),
+            ("battery_route", "shortest_route"),
+        ):
+            ratios = [r[a]["battery_j"] / r[b]["battery_j"] for r in both]
+            entry[f"{a}/{b}"] = float(np.mean(ratios)) if ratios else math.nan
+        out[kind] = entry
+    return out

@@ -27,6 +27,7 @@ Finally the batch-1 onnxruntime latency (median, p99) is measured on one thread.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,7 +37,6 @@ import numpy as np
 import onnx
 
 from econav.controller.policy import FIELDS, OPSET, OnnxPolicy, PolicyMetadata
-from econav.controller.state import OBS_SIZE
 from econav.errors import PolicyError
 
 Q_TOLERANCE: Final[float] = 1e-5
@@ -154,18 +154,22 @@ def _check_against_checkpoint(
     from econav.errors import CheckpointError
     from econav.export.onnx_export import torch_q_values
     from econav.training.agent import greedy_action
-    from econav.training.checkpoint import policy_from_checkpoint
+    from econav.training.checkpoint import load_checkpoint, policy_from_checkpoint
     from econav.training.env import EconavEnv, EnvConfig
+    from econav.training.goal_dqn import GOAL_CONFIG
 
     try:
         cfg, net = policy_from_checkpoint(checkpoint)
+        goal_config = load_checkpoint(checkpoint).get(GOAL_CONFIG)
     except CheckpointError as e:
         report.add("checkpoint", False, str(e))
         return
     trained = policy.metadata.training.get("config")
-    if trained != cfg.to_dict():
+    # as JSON has it (tuples as lists): the metadata went through JSON
+    run_config = cfg.to_dict() if goal_config is None else json.loads(json.dumps(goal_config))
+    if trained != run_config:
         diff = sorted(
-            k for k in cfg.to_dict() if not isinstance(trained, dict) or trained.get(k) != cfg.to_dict()[k]
+            k for k in run_config if not isinstance(trained, dict) or trained.get(k) != run_config[k]
         )
         report.add(
             "checkpoint",
@@ -173,9 +177,10 @@ def _check_against_checkpoint(
             f"the policy was exported from another run (config differs in: {', '.join(diff)})",
         )
         return
-    report.add("checkpoint", True, f"{cfg.algo}, world {cfg.world}, seed {cfg.seed}")
+    where = "goal-conditioned" if goal_config is not None else f"world {cfg.world}"
+    report.add("checkpoint", True, f"{cfg.algo}, {where}, seed {cfg.seed}")
     rng = np.random.default_rng(seed)
-    x = rng.uniform(0.0, 1.0, (states, OBS_SIZE)).astype(np.float32)
+    x = rng.uniform(0.0, 1.0, (states, policy.obs_size)).astype(np.float32)
     q_torch = torch_q_values(net, x)
     q_onnx = policy.session.run(None, {"state": x})[0]
     err = float(np.max(np.abs(q_onnx - q_torch)))
@@ -189,7 +194,17 @@ def _check_against_checkpoint(
     )
     if episodes <= 0:
         return
-    env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env).without_training_aids())
+    env: Any
+    if goal_config is not None:  # the first training world's pairs: the route's env, as trained
+        from econav.training.goal_dqn import GoalTrainConfig
+        from econav.training.goal_env import GoalEnv
+        from econav.training.goal_pairs import bank, train_worlds
+
+        gc = GoalTrainConfig(**goal_config)
+        world = train_worlds(gc.kinds, 1)[0]
+        env = GoalEnv({world: bank([world], gc.pairs_per_world, gc.bank_cache)[world]})
+    else:
+        env = EconavEnv(cfg.world, cfg.world_seed, config=EnvConfig(**cfg.env).without_training_aids())
     compared, mismatch = 0, None
     try:
         for episode in range(episodes):

@@ -66,6 +66,12 @@ class GoalTrainConfig:
     """Episodes on one world before a worker moves to another."""
     envs: int = 2
     """Env worker processes."""
+    expert_share: float = 0.5
+    """Share of the exploratory (epsilon) actions taken from the pure-pursuit tracker on the route
+    (``info["expert_action"]``, computed from the true pose) instead of uniformly at random: guided
+    exploration, so that the replay buffer holds drives that reach goals from the start, as
+    demonstrations do in DQfD (Hester et al. 2018). The policy still acts on its observation
+    alone, and greedy evaluation never sees the tracker."""
     eval_every: int = 25_000
     """Steps between greedy evaluations (0: none)."""
     eval_pairs: int = 2
@@ -84,6 +90,7 @@ class GoalTrainConfig:
         for name in ("worlds_per_kind", "pairs_per_world", "episodes_per_world", "envs", "eval_pairs"):
             check_range(getattr(self, name), name, 1)
         check_range(self.eval_every, "eval_every", 0)
+        check_range(self.expert_share, "expert_share", 0, 1)
         check_range(self.eval_worlds_per_kind, "eval_worlds_per_kind", 1, self.worlds_per_kind)
         self.dqn()  # refuses bad agent fields
         GoalReward(**self.reward)
@@ -92,7 +99,9 @@ class GoalTrainConfig:
         return DQNConfig(**{**GOAL_AGENT_DEFAULTS, **self.agent})
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as JSON has them (tuples as lists), as the policy metadata stores them."""
+        out: dict[str, Any] = json.loads(json.dumps(asdict(self)))
+        return out
 
 
 def _make_env(
@@ -182,13 +191,16 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
 
     bar = tqdm(total=dqn.total_steps, disable=not progress, unit="step", dynamic_ncols=True)
     try:
-        obs, _ = envs.reset(seed=dqn.seed)
+        obs, infos = envs.reset(seed=dqn.seed)
         while step < dqn.total_steps:
             eps = epsilon(dqn, step)
             with torch.no_grad():
                 greedy = online(torch.from_numpy(np.asarray(obs, np.float32))).argmax(dim=1).numpy()
             explore = rng.random(cfg.envs) < eps
-            actions = np.where(explore, rng.integers(N_ACTIONS, size=cfg.envs), greedy)
+            guided = rng.random(cfg.envs) < cfg.expert_share
+            random_actions = rng.integers(N_ACTIONS, size=cfg.envs)
+            exploratory = np.where(guided, np.asarray(infos["expert_action"]), random_actions)
+            actions = np.where(explore, exploratory, greedy)
             envs.step_async(actions)  # the workers step while the learner updates
             t0 = time.monotonic()
             for _ in range(cfg.envs):
@@ -228,6 +240,7 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
                         f"{info['energy_total']:.3f}", f"{eps:.3f}",
                     ])  # fmt: skip
                     returns[i] = 0.0
+                    metrics.flush()
             obs = next_obs
             bar.update(cfg.envs)
             if next_eval is not None and step >= next_eval:

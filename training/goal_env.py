@@ -30,7 +30,9 @@ route (:func:`econav.training.tracker.route_step_limit`).
 ## Info
 As EconavEnv's (``energy``, ``energy_total``, ``battery_j``, ``battery_total_j``, ``path_length``,
 ``goal_dist``, ``outcome``, ``position``), plus ``world`` (kind, seed), ``pair`` (index in the
-world's bank), ``route_energy_j`` (the planner's prediction) and ``route_length_m``.
+world's bank), ``route_energy_j`` (the planner's prediction), ``route_length_m``, and
+``expert_action``: what the pure-pursuit tracker (:class:`econav.training.tracker.RouteTracker`,
+true pose) would do next on the route, for guided exploration (never part of the observation).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ from econav.protocol.timing import PHYSICS_STEPS_PER_DECISION
 from econav.tomlfile import check_range
 from econav.training.env import DECISIONS_PER_GPS_FIX, FAILURES, SETTLE_STEPS, EnvConfig, episode_outcome
 from econav.training.goal_pairs import GoalPair
-from econav.training.tracker import route_step_limit
+from econav.training.tracker import RouteTracker, route_step_limit
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         route = np.asarray(opts["route"], np.float64) if "route" in opts else self.pair.route
         self.progress = RouteProgress(route)
         self.t_max = route_step_limit(route)
+        self._expert = RouteTracker(route)
         plant = self.plant
         plant.reset(*self.pair.start, self.pair.start_yaw)
         plant.step(SETTLE_STEPS)
@@ -223,7 +226,9 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
 
     def _info(self, energy: float, battery: float, outcome: str) -> dict[str, Any]:
         p = self._position
+        t = self.plant.truth()
         return {
+            "expert_action": self._expert.act(float(t.position[0]), float(t.position[1]), t.yaw),
             "energy": energy,
             "energy_total": self._energy_total,
             "battery_j": battery,

@@ -1,0 +1,127 @@
+"""The goal-conditioned task: pair banks, the goal env, the trainer, and its policy files."""
+
+import math
+
+import numpy as np
+import pytest
+
+from econav.controller.policy import OnnxPolicy
+from econav.controller.route import GOAL_OBS_NAMES, GOAL_OBS_SIZE
+from econav.errors import PolicyError
+from econav.export.onnx_export import export_checkpoint
+from econav.export.validate import validate
+from econav.training.goal_dqn import GoalTrainConfig, train_goal
+from econav.training.goal_env import GoalEnv
+from econav.training.goal_pairs import (
+    EDGE_MARGIN_M,
+    MIN_PAIR_DIST_M,
+    bank,
+    draw_pairs,
+    load_pairs,
+    save_pairs,
+)
+from econav.training.tracker import RouteTracker
+
+WORLD = ("desert", 1000)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory):
+    return bank([WORLD], 3, tmp_path_factory.mktemp("bank"))[WORLD]
+
+
+def test_pairs_are_far_apart_inside_the_world_and_repeat(pairs, tmp_path):
+    for p in pairs:
+        assert math.dist(p.start, p.goal) >= MIN_PAIR_DIST_M
+        assert all(-10 + EDGE_MARGIN_M <= v <= 10 - EDGE_MARGIN_M for v in (*p.start, *p.goal))
+        assert p.route[0] == pytest.approx(p.start, abs=1e-9) and p.route[-1] == pytest.approx(
+            p.goal, abs=1e-9
+        )
+        assert p.energy_j > 0
+    again = draw_pairs(*WORLD, 2)
+    assert [q.start for q in again] == [p.start for p in pairs[:2]]
+    save_pairs(tmp_path / "b.npz", pairs)
+    back = load_pairs(tmp_path / "b.npz")
+    assert [b.goal for b in back] == [p.goal for p in pairs] and np.array_equal(back[1].route, pairs[1].route)
+
+
+def test_the_tracker_reaches_a_goal_in_the_goal_env_and_is_paid_for_it(pairs):
+    env = GoalEnv({WORLD: pairs})
+    outcomes = []
+    try:
+        for i, pair in enumerate(pairs):
+            obs, info = env.reset(seed=1, options={"world": WORLD, "pair": i})
+            assert (
+                obs.shape == (GOAL_OBS_SIZE,) and obs.dtype == np.float32 and np.all((obs >= 0) & (obs <= 1))
+            )
+            tracker = RouteTracker(pair.route)
+            total, done = 0.0, False
+            while not done:
+                t = env.plant.truth()
+                action = tracker.act(float(t.position[0]), float(t.position[1]), t.yaw)
+                assert action == info["expert_action"]  # the info's expert is this tracker
+                obs, r, term, trunc, info = env.step(action)
+                total, done = total + r, term or trunc
+            outcomes.append(info["outcome"])
+            if info["outcome"] == "goal":
+                rc = env.reward_config
+                paid = rc.progress_per_m * info["route_length_m"] - rc.battery_per_j * info["battery_total_j"]
+                assert total == pytest.approx(paid + rc.goal_bonus, abs=rc.progress_per_m * 0.8)
+    finally:
+        env.close()
+    assert "goal" in outcomes, outcomes
+
+
+def test_driving_away_from_the_route_strays(pairs):
+    env = GoalEnv({WORLD: pairs})
+    try:
+        env.reset(seed=2, options={"world": WORLD, "pair": 1})
+        far = np.array([pairs[1].start, (pairs[1].start[0] + 0.1, pairs[1].start[1])])
+        env.reset(seed=2, options={"world": WORLD, "pair": 1, "route": far})  # a route 0.1 m long
+        done, info = False, {}
+        while not done:
+            _, _, term, trunc, info = env.step(0)
+            done = term or trunc
+        assert info["outcome"] in ("strayed", "collision", "goal")
+        with pytest.raises(ValueError, match="not in this env's pool"):
+            env.reset(options={"world": ("forest", 3)})
+        with pytest.raises(ValueError, match="outside the world's 3 pairs"):
+            env.reset(options={"world": WORLD, "pair": 3})
+    finally:
+        env.close()
+
+
+def test_train_export_and_validate_a_goal_conditioned_policy(tmp_path, pairs):
+    cfg = GoalTrainConfig(
+        agent={"total_steps": 600, "learning_starts": 200, "hidden": 32, "d_attn": 16, "heads": 2,
+               "buffer_size": 2000, "target_update": 200},
+        kinds=("desert",), worlds_per_kind=1, pairs_per_world=2, eval_every=400, eval_pairs=1,
+        eval_worlds_per_kind=1, bank_cache=str(tmp_path / "bank"),
+    )  # fmt: skip
+    summary = train_goal(cfg, tmp_path / "run", progress=False)
+    assert summary["steps"] == 600 and summary["env_steps_per_s"] > 0
+    for name in ("best.pt", "last.pt", "metrics.csv", "eval.csv", "summary.json", "config.json"):
+        assert (tmp_path / "run" / name).exists()
+    result = export_checkpoint(tmp_path / "run" / "best.pt", tmp_path / "goal.onnx")
+    m = result.metadata
+    assert m.goal_conditioned and m.world is None and m.obs_names == GOAL_OBS_NAMES
+    policy = OnnxPolicy(tmp_path / "goal.onnx")
+    assert policy.obs_size == GOAL_OBS_SIZE and policy.act(np.full(GOAL_OBS_SIZE, 0.5, np.float32))[
+        0
+    ] in range(6)
+    report = validate(tmp_path / "goal.onnx", tmp_path / "run" / "best.pt", states=500, episodes=1)
+    assert report.ok, [c for c in report.checks if not c.ok]
+
+
+def test_goal_metadata_must_match_its_state_layout():
+    from dataclasses import replace
+
+    from econav.controller.policy.schema import check_metadata, current_metadata
+    from econav.controller.state import DEFAULT_SPEC
+
+    goal = current_metadata(None, DEFAULT_SPEC, {}, "0")
+    check_metadata(goal)
+    with pytest.raises(PolicyError, match="for a goal-conditioned policy this econav builds the state"):
+        check_metadata(replace(goal, obs_names=goal.obs_names[:8]))
+    with pytest.raises(PolicyError, match="must be null for a goal-conditioned policy"):
+        check_metadata(replace(goal, goal_conditioned=False, obs_names=goal.obs_names[:8]))

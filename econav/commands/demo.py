@@ -4,40 +4,75 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "drive the simulated rover from start to goal with the shipped policy over CAN; writes a run folder"
+HELP = (
+    "drive the simulated rover from start to goal with the shipped policy over CAN (with --goal: the "
+    "goal-conditioned policy to any goal on any world seed); writes a run folder"
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from econav.commands.terrain import add_world_choice
 
     add_world_choice(p, default="desert")
-    p.add_argument("--policy", metavar="FILE.onnx", help="default: policies/<world>.onnx")
+    p.add_argument(
+        "--policy",
+        metavar="FILE.onnx",
+        help="default: policies/goal.onnx with --goal, else policies/<world>.onnx",
+    )
+    p.add_argument("--world-seed", type=int, help="world seed (default: the kind's default world)")
+    p.add_argument(
+        "--goal",
+        nargs=2,
+        type=float,
+        metavar=("X", "Y"),
+        help="drive here [m] with a goal-conditioned policy on the battery-optimal route it plans",
+    )
+    p.add_argument(
+        "--start", nargs=2, type=float, metavar=("X", "Y"), help="start here [m] (default: the world's)"
+    )
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/demo-<world>-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim at 50 Hz instead of lockstep")
     p.add_argument("--max-seconds", type=float, default=120.0, help="wall-time limit of the drive")
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     import time
     from pathlib import Path
 
     from econav.commands.sil import print_summary
     from econav.errors import CommandError
     from econav.sil import Scenario, run_scenario
-    from econav.tomlfile import check_range
+    from econav.tomlfile import check_range, check_seed
 
     check_range(args.max_seconds, "--max-seconds", 0, lo_open=True, error=CommandError)
     if args.policy is not None and not args.policy.strip():
         raise CommandError("--policy: must be an ONNX policy file, got ''")
-    scn = Scenario(name=f"demo-{args.world}", world=args.world, policy=args.policy, realtime=args.realtime,
-                   max_seconds=args.max_seconds)  # fmt: skip
-    if not scn.policy_path.is_file():
-        raise CommandError(f"no policy {scn.policy_path} (train and export one, or pass --policy)")
+    check_seed(args.world_seed, "--world-seed", error=CommandError)
+    for flag, xy in (("--goal", args.goal), ("--start", args.start)):
+        if xy is not None and not all(math.isfinite(v) for v in xy):
+            raise CommandError(f"{flag} must be finite, got {xy}")
+    if args.start is not None and args.goal is None:
+        raise CommandError("--start needs --goal (a fixed-goal policy starts where it was trained)")
+    try:
+        scn = Scenario(
+            name=f"demo-{args.world}", world=args.world, world_seed=args.world_seed, policy=args.policy,
+            realtime=args.realtime, max_seconds=args.max_seconds,
+            goal=None if args.goal is None else (args.goal[0], args.goal[1]),
+            start=None if args.start is None else (args.start[0], args.start[1]),
+        )  # fmt: skip
+        policy = scn.policy_path
+    except FileNotFoundError as e:
+        raise CommandError(f"{e} (train and export one, or pass --policy)") from None
+    if not policy.is_file():
+        raise CommandError(f"no policy {policy} (train and export one, or pass --policy)")
     out = Path(args.out or f"runs/demo-{args.world}-{time.strftime('%Y%m%d-%H%M%S')}")
-    from econav.errors import PolicyError
+    from econav.errors import PolicyError, ScenarioError
 
     try:
         summary = run_scenario(scn, out)
+    except ScenarioError as e:
+        raise CommandError(str(e)) from e
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     print_summary(summary, out)

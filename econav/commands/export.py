@@ -45,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {result.path} ({result.size_bytes} bytes), content hash {m.content_hash}")
     if m.signer:
         print(f"  signed by {m.signer}")
-    algo, steps = m.training["config"]["algo"], m.training["steps"]
+    trained = m.training["config"]
+    algo = trained["algo"] if m.world is not None else trained["agent"].get("algo", "ad-dueling")
+    steps = m.training["steps"]
     if m.world is None:
         kinds = ", ".join(m.training["config"].get("kinds", []))
         print(f"  {algo}, goal-conditioned, trained on worlds of {kinds}, {steps} steps")

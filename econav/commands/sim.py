@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from econav.commands.canbus import add_can_arguments, open_bus
 from econav.commands.terrain import add_world_arguments, load_world
+
+if TYPE_CHECKING:
+    from econav.firmware_sim.world import World
 
 TRUTH_COLUMNS = (
     "cycle", "t", "x", "y", "z", "yaw", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr", "bumper", "freewheel",
@@ -56,6 +60,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--compass-noise-scale", type=float, default=1.0, metavar="X", help="compass noise x X")
     p.add_argument(
+        "--start",
+        nargs=2,
+        type=float,
+        metavar=("X", "Y"),
+        help="start here [m] instead of the world's default",
+    )
+    p.add_argument(
+        "--face",
+        nargs=2,
+        type=float,
+        metavar=("X", "Y"),
+        help="start facing this point [m] (default: the goal)",
+    )
+    p.add_argument(
+        "--extra-obstacle",
+        nargs=3,
+        type=float,
+        action="append",
+        default=[],
+        metavar=("X", "Y", "R"),
+        help="add a boulder (a cylinder of radius R, 0.5 m tall) at X Y [m] that maps lack; repeatable",
+    )
+    p.add_argument(
         "--driver-outage",
         nargs=2,
         type=float,
@@ -94,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
         key = key_from_env()
     except ValueError as e:
         raise CommandError(str(e)) from e
-    world = load_world(args)
+    world = _edited_world(load_world(args), args)
 
     truth_file, on_truth = None, None
     if args.truth:
@@ -173,3 +200,32 @@ def run(args: argparse.Namespace) -> int:
         if truth_file is not None:
             truth_file.close()
     return 0
+
+
+EXTRA_OBSTACLE_HEIGHT_M = 0.5
+"""Height of an --extra-obstacle boulder [m]: above the range sensors' 0.2 m."""
+
+
+def _edited_world(world: World, args: argparse.Namespace) -> World:
+    """``world`` with --start, --face and --extra-obstacle applied (CommandError if one is bad)."""
+    import math
+    from dataclasses import replace
+
+    from econav.errors import CommandError
+    from econav.firmware_sim.world import Obstacle
+
+    for flag, xy in (("--start", args.start), ("--face", args.face)):
+        if xy is not None and not (all(math.isfinite(v) for v in xy) and world.contains(xy[0], xy[1], 0.5)):
+            raise CommandError(
+                f"{flag} {xy[0]:g} {xy[1]:g}: must be finite and at least 0.5 m inside {world.bounds}"
+            )
+    extra = []
+    for x, y, r in args.extra_obstacle:
+        if not (math.isfinite(x) and math.isfinite(y) and world.contains(x, y) and 0.05 <= r <= 2.0):
+            raise CommandError(
+                f"--extra-obstacle {x:g} {y:g} {r:g}: needs a point in the world and 0.05 <= R <= 2 m"
+            )
+        extra.append(Obstacle(x, y, r, EXTRA_OBSTACLE_HEIGHT_M))
+    start = tuple(args.start) if args.start is not None else world.start
+    goal = tuple(args.face) if args.face is not None else world.goal  # start_yaw faces the goal
+    return replace(world, start=start, goal=goal, obstacles=world.obstacles + tuple(extra))

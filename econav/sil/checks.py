@@ -81,6 +81,13 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             counts.get(k, 0) >= least,
             f"driver rejected {counts.get(k, 0)} ({k}); at least {least}",
         )
+    if expect.reason is not None:
+        add("reason", expect.reason in (s.get("reason") or ""), f"final reason {s.get('reason')!r}; "
+            f"expected it to contain {expect.reason!r}")  # fmt: skip
+    nav = s.get("navigation") or {}
+    for why, least in expect.replans.items():
+        n = (nav.get("replans") or {}).get(why, 0)
+        add(f"replans_{why}", n >= least, f"{n} replan(s) for {why}; at least {least}")
     for reason in expect.stops:
         seen = (s.get("controller_stops") or {}).get(reason, 0)
         add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")

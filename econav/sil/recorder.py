@@ -49,6 +49,10 @@ class Recorder:
             self._writer.add_message(self._channels[topic], now, json.dumps(payload).encode(), now)
             self.samples += 1
 
+    def put(self, key_expr: str, payload: str) -> None:
+        """Publish ``payload`` on ``key_expr`` from the recorder's session (a goal to the controller)."""
+        self._session.put(key_expr, payload)
+
     def close(self) -> None:
         with self._lock:
             self._closed = True

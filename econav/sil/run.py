@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from econav.errors import ScenarioError
 from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.attacks import AttackReport, attack
@@ -32,7 +33,8 @@ def run_scenario(
     from econav.controller.policy import OnnxPolicy
 
     out.mkdir(parents=True, exist_ok=True)
-    OnnxPolicy(scn.policy_path)  # refuse a bad policy before starting anything (PolicyError)
+    meta = OnnxPolicy(scn.policy_path).metadata  # refuse a bad policy before starting anything (PolicyError)
+    goal_run = _goal_run(scn, meta.goal_conditioned, out)
     can_port, z_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{z_port}"
     f = scn.faults
@@ -61,6 +63,7 @@ def run_scenario(
         ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
         ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
         ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
+        ctl_args += goal_run
         ctl = procs.start("controller", ctl_args)
         wait_line(out / "controller.out", "ready:", ctl)
         sim_args = [
@@ -83,6 +86,12 @@ def run_scenario(
             sim_args += ["--driver-outage", str(f.driver_outage[0]), str(f.driver_outage[1])]
         if f.compass_noise_scale != 1.0:
             sim_args += ["--compass-noise-scale", str(f.compass_noise_scale)]
+        if scn.start is not None:
+            sim_args += ["--start", *(str(v) for v in scn.start)]
+        if scn.goal is not None:
+            sim_args += ["--face", *(str(v) for v in scn.goal)]
+        for ob in f.extra_obstacles:
+            sim_args += ["--extra-obstacle", *(str(v) for v in ob)]
         sim = procs.start("sim", sim_args)
         rogue_thread = None
         if f.rogue:
@@ -96,6 +105,10 @@ def run_scenario(
                 target=lambda: attack(kind, can_port, attackers_stop, attack_report, seed),
                 name="attack",
                 daemon=True,
+            ).start()
+        if scn.goals and recorder is not None:
+            threading.Thread(
+                target=_send_goals, args=(scn, can_port, recorder, lambda: ctl.poll() is None), daemon=True
             ).start()
         next_progress = time.monotonic() + progress_every_s
         if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
@@ -148,3 +161,36 @@ def _progress_line(latest: dict[str, Any]) -> str:
         f"energy {energy.get('estimated', 0.0):6.2f} u  compute {1e3 * (loop.get('compute_s') or 0):.2f} ms  "
         f"overruns {loop.get('overruns', 0)}"
     )
+
+
+def _goal_run(scn: Scenario, goal_conditioned: bool, out: Path) -> list[str]:
+    """The controller's extra arguments for a goal-conditioned policy (its map, written to the
+    run folder, and first goal); ScenarioError where the scenario and the policy disagree."""
+    if not goal_conditioned:
+        if scn.goal is not None or scn.goals:
+            raise ScenarioError(
+                f"{scn.name}: goal and goals need a goal-conditioned policy; "
+                f"{scn.policy_path} drives one route"
+            )
+        return []
+    from econav.controller.map_file import save_map
+    from econav.firmware_sim.maps import survey
+    from econav.firmware_sim.worldgen import make_world
+
+    save_map(out / "map.npz", survey(make_world(scn.world, scn.world_seed)))
+    args = ["--map", str(out / "map.npz")]
+    if scn.goal is not None:
+        args += ["--goal", *(str(v) for v in scn.goal)]
+    return args
+
+
+def _send_goals(scn: Scenario, can_port: int, recorder: Recorder, alive: Callable[[], bool]) -> None:
+    """Send each of scn.goals on Zenoh once the sim's SYNC reaches its time."""
+    import json
+
+    from econav.controller.telemetry import DEFAULT_ROBOT, GOAL_TOPIC, key
+
+    for t, x, y in sorted(scn.goals):
+        if await_sim_cycle(can_port, round(t / CONTROL_DT), scn.max_seconds * 10, alive) is None:
+            return
+        recorder.put(key(DEFAULT_ROBOT, GOAL_TOPIC), json.dumps({"x": x, "y": y}))

@@ -92,6 +92,8 @@ class ScenarioFaults:
     """Seed of the attacker's random choices."""
     attack_rate: int = 40
     """Frames the ``fuzz`` and ``fuzz_drive`` attackers send per SYNC."""
+    extra_obstacles: list[list[float]] = field(default_factory=list)
+    """[[x, y, r], ...] [m]: boulders in the simulated world that the map file lacks."""
 
     def __post_init__(self) -> None:
         if self.attack is not None:
@@ -110,6 +112,10 @@ class ScenarioFaults:
             check_range(length, "delay_bursts[1]", 0, every)
         _check_interval(self.gps_outage, "gps_outage")
         _check_interval(self.driver_outage, "driver_outage")
+        for i, ob in enumerate(self.extra_obstacles):
+            if len(ob) != 3:
+                raise ValueError(f"extra_obstacles[{i}]: must be [x, y, r] [m], got {ob!r}")
+            check_range(ob[2], f"extra_obstacles[{i}] r", 0.05, 2.0)
 
 
 @dataclass(frozen=True)
@@ -145,6 +151,10 @@ class Expect:
     """Frames the controller refused, by reason, at least these (e.g. {"sync_bad_mac": 100})."""
     min_nmt_rejected: int | None = None
     """NMT commands the driver refused (forged, replayed or malformed) at least this many."""
+    reason: str | None = None
+    """Text the controller's final reason must contain (e.g. "goal refused")."""
+    replans: dict[str, int] = field(default_factory=dict)
+    """Goal-conditioned runs: replans by cause ("strayed", "obstacle") at least these."""
 
     def __post_init__(self) -> None:
         if isinstance(self.outcome, list):
@@ -180,7 +190,7 @@ class Scenario:
     """World kind: one of :func:`worlds`."""
     world_seed: int | None = None
     policy: str | None = None
-    """ONNX policy file (default: policies/<world>.onnx)."""
+    """ONNX policy file (default: policies/goal.onnx with a goal, else policies/<world>.onnx)."""
     realtime: bool = False
     """False: lockstep (as fast as the processes go, deterministic); True: the sim paces 50 Hz."""
     max_seconds: float = 120.0
@@ -190,6 +200,14 @@ class Scenario:
     lockstep_timeout_s: float = 0.5
     """Lockstep: the sim freewheels a cycle after this long without a command [s] (generous, so a
     busy machine never changes the traffic)."""
+    start: tuple[float, float] | None = None
+    """Start [m] instead of the world's default (the rover faces its first goal)."""
+    goal: tuple[float, float] | None = None
+    """A goal-conditioned policy's first goal [m], given on the controller's command line; the
+    controller plans on the world's map file (written to the run folder, without extra_obstacles)."""
+    goals: list[list[float]] = field(default_factory=list)
+    """[[t, x, y], ...]: later goals [m], each sent on Zenoh (econav/<robot>/goal) once the sim
+    reaches t [s of sim time]."""
     faults: ScenarioFaults = field(default_factory=ScenarioFaults)
     expect: Expect = field(default_factory=Expect)
 
@@ -203,10 +221,20 @@ class Scenario:
             raise ValueError("policy: must be an ONNX policy file, got ''")
         check_range(self.max_seconds, "max_seconds", 0, lo_open=True)
         check_range(self.lockstep_timeout_s, "lockstep_timeout_s", 0, lo_open=True)
+        for i, g in enumerate(self.goals):
+            if len(g) != 3:
+                raise ValueError(f"goals[{i}]: must be [t, x, y] [s, m, m], got {g!r}")
+            check_range(g[0], f"goals[{i}] t", 0)
+        if self.goals and not self.faults.zenoh:
+            raise ValueError("goals: later goals go on Zenoh; they need faults.zenoh = true")
 
     @property
     def policy_path(self) -> Path:
-        return Path(self.policy) if self.policy else policy_path(self.world)
+        """The policy file: ``policy``, else the shipped goal-conditioned one for a run with a
+        goal, else the world's shipped one."""
+        if self.policy:
+            return Path(self.policy)
+        return policy_path("goal" if self.goal is not None or self.goals else self.world)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -53,12 +53,14 @@ def summarise(
     sim = read_json(out / "sim.json")
     driver = sim.get("driver") or {}
     accepted = {bytes.fromhex(h) for h in driver.pop("accepted_commands", [])}
-    oracle = plan(world).min_energy
+    goal = final_goal(scn, world.goal)
+    start = scn.start or world.start
+    oracle = plan(world, start, goal).min_energy
     points = columns(truth, POSITION)
     true_energy = path_energy(points) if len(points) > 1 else 0.0
     length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
     wheels = np.abs(columns(truth, WHEELS))
-    goal_dist = math.dist(points[-1, :2], world.goal) if len(points) else None
+    goal_dist = math.dist(points[-1, :2], goal) if len(points) else None
     summary: dict[str, Any] = {
         "scenario": scn.name,
         "world": scn.world,
@@ -69,6 +71,8 @@ def summarise(
         "controller_killed": controller_killed,
         "outcome": ctl.get("status", NO_CONTROLLER_SUMMARY),
         "reason": ctl.get("reason"),
+        "goal": goal,
+        "navigation": ctl.get("navigation"),
         "true_goal_distance_m": goal_dist,
         "energy_true_u": true_energy,
         "energy_estimated_u": ctl.get("energy_estimated"),
@@ -116,6 +120,14 @@ def summarise(
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def final_goal(scn: Scenario, default: tuple[float, float]) -> tuple[float, float]:
+    """The goal a run ends at: the last of scn.goals, else scn.goal, else the world's."""
+    if scn.goals:
+        _, x, y = sorted(scn.goals)[-1]
+        return (float(x), float(y))
+    return scn.goal if scn.goal is not None else default
 
 
 def injected_faults(faults: ScenarioFaults) -> dict[str, Any]:

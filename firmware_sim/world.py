@@ -33,6 +33,11 @@ class Obstacle:
     shape: ObstacleShape = "cylinder"
 
 
+EXTRA_OBSTACLE_HEIGHT_M = 0.5
+"""Height of a boulder added to a world that its map lacks (``econav sim --extra-obstacle``) [m]:
+above the range sensors' 0.2 m."""
+
+
 @dataclass(frozen=True)
 class World:
     """A generated world. Build one with :func:`econav.firmware_sim.worldgen.make_world`."""

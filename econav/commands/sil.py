@@ -23,7 +23,7 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     compute = loop.get("compute") or {}
     print(f"\n{s['scenario']}: {s['outcome']} ({s['reason']}) after {s['sim_time_s']:.1f} s of sim time")
     print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
-          f"oracle minimum {s['oracle_min_energy_u']:.2f} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
+          f"oracle minimum {fmt(s['oracle_min_energy_u'])} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
     bat = s.get("battery") or {}
     if bat.get("metered_j") is not None:
         gaps = f", {bat['gaps']} gap(s) ({bat['unmetered_s']:.1f} s unmetered)" if bat.get("gaps") else ""

@@ -202,17 +202,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-EXTRA_OBSTACLE_HEIGHT_M = 0.5
-"""Height of an --extra-obstacle boulder [m]: above the range sensors' 0.2 m."""
-
-
 def _edited_world(world: World, args: argparse.Namespace) -> World:
     """``world`` with --start, --face and --extra-obstacle applied (CommandError if one is bad)."""
     import math
     from dataclasses import replace
 
     from econav.errors import CommandError
-    from econav.firmware_sim.world import Obstacle
+    from econav.firmware_sim.world import EXTRA_OBSTACLE_HEIGHT_M, Obstacle
 
     for flag, xy in (("--start", args.start), ("--face", args.face)):
         if xy is not None and not (all(math.isfinite(v) for v in xy) and world.contains(xy[0], xy[1], 0.5)):

@@ -153,6 +153,7 @@ class Expect:
     """NMT commands the driver refused (forged, replayed or malformed) at least this many."""
     reason: str | None = None
     """Text the controller's final reason must contain (e.g. "goal refused")."""
+
     replans: dict[str, int] = field(default_factory=dict)
     """Goal-conditioned runs: replans by cause ("strayed", "obstacle") at least these."""
 
@@ -175,6 +176,7 @@ class Expect:
             check_choice(k, "controller_rejected", controller_reasons())
             check_range(least, f"controller_rejected.{k}", 0)
         check_range(self.min_nmt_rejected, "min_nmt_rejected", 0)
+
         for reason in self.stops:
             if not reason.strip():
                 raise ValueError(f"stops: must be the stop reasons the controller reports, got {reason!r}")

@@ -6,7 +6,7 @@ the processes recorded; it also draws path.png and runs the checks."""
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,9 +43,11 @@ def summarise(
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect."""
     from econav.controller.energy import path_energy
+    from econav.errors import NoRouteError
     from econav.firmware_sim.plot import Overlay, draw_world
+    from econav.firmware_sim.world import EXTRA_OBSTACLE_HEIGHT_M, Obstacle
     from econav.firmware_sim.worldgen import make_world
-    from econav.training.oracle import plan
+    from econav.training.oracle import Route, plan
 
     world = make_world(scn.world, scn.world_seed)
     truth = read_truth(out / "truth.csv")
@@ -55,7 +57,10 @@ def summarise(
     accepted = {bytes.fromhex(h) for h in driver.pop("accepted_commands", [])}
     goal = final_goal(scn, world.goal)
     start = scn.start or world.start
-    oracle = plan(world, start, goal).min_energy
+    try:
+        oracle: Route | None = plan(world, start, goal).min_energy
+    except NoRouteError:  # a goal the controller refused: no oracle figure
+        oracle = None
     points = columns(truth, POSITION)
     true_energy = path_energy(points) if len(points) > 1 else 0.0
     length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
@@ -80,8 +85,8 @@ def summarise(
         "path_length_estimated_m": ctl.get("path_length_estimated"),
         "battery": battery_figures(truth, ctl.get("battery_ledger")),
         "sim_time_s": float(truth["t"][-1]) if len(truth) else 0.0,
-        "oracle_min_energy_u": oracle.energy,
-        "energy_ratio": true_energy / oracle.energy if oracle.energy > 0 else None,
+        "oracle_min_energy_u": None if oracle is None else oracle.energy,
+        "energy_ratio": true_energy / oracle.energy if oracle is not None and oracle.energy > 0 else None,
         "max_wheel_speed_rad_s": float(wheels.max()) if len(wheels) else 0.0,
         "max_ground_speed_m_s": _max_ground_speed(truth),
         "loop": ctl.get("loop"),
@@ -104,15 +109,14 @@ def summarise(
     }
     if len(points) > 1:
         cum = np.concatenate([[0.0], np.cumsum(_segment_energies(points))])
-        draw_world(
-            world,
-            out / "path.png",
-            [
-                Overlay(oracle.points, "oracle min-energy", "white", "--"),
-                Overlay(points, "driven", energy=cum),
-            ],
-            f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u (oracle {oracle.energy:.2f} u)",
-        )
+        overlays = [Overlay(points, "driven", energy=cum)]
+        title = f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u"
+        if oracle is not None:
+            overlays.insert(0, Overlay(oracle.points, "oracle min-energy", "white", "--"))
+            title += f" (oracle {oracle.energy:.2f} u)"
+        extra = tuple(Obstacle(x, y, r, EXTRA_OBSTACLE_HEIGHT_M) for x, y, r in scn.faults.extra_obstacles)
+        drawn = replace(world, start=start, goal=goal, obstacles=world.obstacles + extra)
+        draw_world(drawn, out / "path.png", overlays, title)
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
     if recorder is not None and len(truth):
         summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)

@@ -16,10 +16,12 @@ and the goal distance by its diagonal (:func:`econav.controller.state.area_spec`
 controller does with its map.
 
 ## Rewards (:class:`GoalReward`)
-    r = w_p * (route length gained) - w_b * (metered battery energy of the step)
+    r = w_p * (route length truly gained) - w_b * (metered battery energy of the step)
         + goal_bonus on arrival - failure_penalty on a collision, tip-over, leaving the world or
         straying
 
+The route length gained is measured on the true pose every step (the observation's 5 Hz GPS
+fix would pay it in lumps every fifth step); the reward is not part of what the policy sees.
 The battery is what is minimised; the progress term pays for the distance covered, and with
 w_p / w_b = 50 J/m above the ~20 J/m a drive at cruise speed costs, reaching the goal pays.
 
@@ -140,6 +142,9 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self.goal = self.pair.goal
         route = np.asarray(opts["route"], np.float64) if "route" in opts else self.pair.route
         self.progress = RouteProgress(route)
+        """Where the rover is along the route by its sensors (the observation, straying)."""
+        self.truth_progress = RouteProgress(route)
+        """Where it truly is along the route, every step (the reward's progress term)."""
         self.t_max = route_step_limit(route)
         self._expert = RouteTracker(route)
         plant = self.plant
@@ -174,9 +179,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._position = truth.position
         if self._steps % DECISIONS_PER_GPS_FIX == 0:
             self._take_fix(truth)
-        before = self.progress.travelled_m
         obs = self._observe(truth)
-        gained = self.progress.travelled_m - before
+        gained = self.truth_progress.update(float(truth.position[0]), float(truth.position[1]))
         goal_dist = math.hypot(self.goal[0] - truth.position[0], self.goal[1] - truth.position[1])
         outcome = episode_outcome(
             self.config, self._world, truth, goal_dist, self._sensors.bumper(), self._steps >= self.t_max

@@ -14,6 +14,11 @@ at 50 Hz.
 
 instead reads a recorded real-time SIL run's CAN log and prints the end-to-end latency from each
 SYNC to the wheel command answering it, as the hub timestamped both (target p99 <= 2 ms).
+
+With ``--goal-policy policies/goal.onnx`` it also runs the goal-conditioned controller at 50 Hz
+on the default desert world's map, asking for a new goal every REPLAN_EVERY_S so that the
+planner process (on core 1 with the hub) plans while the loop runs: the navigation issue's
+target is these figures unchanged with planning on.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+REPLAN_EVERY_S = 2.0
+"""Seconds between the goals the goal-conditioned run asks for."""
 CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
 """The machine's cores, read before main() pins itself (children inherit the pinning)."""
 
@@ -61,7 +68,7 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
     t0 = time.perf_counter()
     try:
         while not stop.is_set():  # type: ignore[attr-defined]
-            x += 0.6 * 0.02
+            x = -7.0 + (k * 0.6 * 0.02) % 14.0  # back and forth over the 20 m map
             frames = [
                 (FrameId.MOTOR_STATUS, {"SpeedFL": 5.5, "SpeedFR": 5.5, "SpeedRL": 5.5, "SpeedRR": 5.5}),
                 (FrameId.COMPASS, {"Heading": 0.27}),
@@ -101,8 +108,13 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
         bus.shutdown()
 
 
-def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None = None) -> dict[str, object]:
-    """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs."""
+def loop_timing(
+    policy_path: str, rate: float, seconds: float, log: Path | None = None, goal: bool = False
+) -> dict[str, object]:
+    """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs;
+    with ``goal``, a goal-conditioned policy planning on the desert map with a new goal every
+    REPLAN_EVERY_S."""
+    import threading
 
     from econav.controller.loop import LoopConfig, OnboardController
     from econav.controller.policy import OnnxPolicy
@@ -115,8 +127,22 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
     policy = OnnxPolicy(policy_path)
     m = policy.metadata
     sync = log is not None
-    config = LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec, period_s=1.0 / rate)
-    controller = OnboardController(policy, DEVELOPMENT_KEY, config)
+    navigator = None
+    if goal:
+        navigator, config = goal_navigator(m.obs_spec, 1.0 / rate)
+    else:
+        assert m.world is not None
+        config = LoopConfig(goal=m.world.goal, obs_spec=m.obs_spec, period_s=1.0 / rate)
+    controller = OnboardController(policy, DEVELOPMENT_KEY, config, navigator=navigator)
+    done = threading.Event()
+
+    def ask_goals() -> None:
+        goals = [(7.0, -3.0), (-7.0, 3.0)]
+        n = 0
+        while not done.wait(REPLAN_EVERY_S if n else 0.0):
+            controller.request_goal(*goals[n % 2])
+            n += 1
+
     port = free_port()
     hub = subprocess.Popen(
         [sys.executable, "-m", "econav", "bus", "--port", str(port), "--status-every", "0",
@@ -131,18 +157,47 @@ def loop_timing(policy_path: str, rate: float, seconds: float, log: Path | None 
         bus = hub_client(port)
         time.sleep(2 * RAW_MODE_DELAY_S)
         feed.start()
+        asker = threading.Thread(target=ask_goals, daemon=True)
+        if navigator is not None:
+            asker.start()
         try:
             runner = ControllerRunner(controller, bus, mode="sync" if sync else "timer", rate_hz=rate)
             stats = runner.run(max_seconds=seconds)
         finally:
+            done.set()
             bus.shutdown()
+            if navigator is not None:
+                navigator.close()
     finally:
         stop.set()
         if feed.is_alive() or feed.exitcode is None:
             feed.join(5)
         hub.terminate()
         hub.wait(10)
-    return stats.summary() | {"decisions": controller.counters.decisions}
+    plans = {} if navigator is None else {"plans": navigator.plans, "goals": navigator.requested}
+    return stats.summary() | {"decisions": controller.counters.decisions} | plans
+
+
+def goal_navigator(spec: object, period: float) -> tuple[object, object]:
+    """A navigator on the default desert world's map, its planner process on the other core."""
+    from econav.controller.battery_model import load as load_model
+    from econav.controller.loop import LoopConfig
+    from econav.controller.map_file import PLANNING_CLEARANCE_M
+    from econav.controller.navigator import Navigator, PlannerProcess
+    from econav.controller.state import ObservationSpec, area_spec
+    from econav.firmware_sim.maps import survey
+    from econav.firmware_sim.worldgen import make_world
+    from econav.protocol.vehicle import VEHICLE
+
+    assert isinstance(spec, ObservationSpec)
+    m = survey(make_world("desert"))
+    radius = VEHICLE.footprint_radius + PLANNING_CLEARANCE_M
+    planner = PlannerProcess(m, load_model(), radius, VEHICLE.max_grade)
+    if len(CORES) > 1:
+        os.sched_setaffinity(planner.pid, {CORES[-1]})
+    x0, x1, y0, y1 = m.bounds
+    config = LoopConfig(goal=None, obs_spec=area_spec(x0, y0, x1 - x0, y1 - y0, spec), period_s=period)
+    return Navigator(m, planner, radius, VEHICLE.max_grade), config
 
 
 def sync_latency(log: Path) -> None:
@@ -170,6 +225,7 @@ def main() -> None:
     p.add_argument("--policy", default="policies/desert.onnx")
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 200.0])
     p.add_argument("--sync-log", type=Path, help="report SYNC -> command latency of a recorded CAN log")
+    p.add_argument("--goal-policy", help="also time a goal-conditioned policy planning as it drives")
     args = p.parse_args()
     if args.sync_log:
         sync_latency(args.sync_log)
@@ -182,15 +238,20 @@ def main() -> None:
     try:
         print(f"{'rate':>6} {'cycles':>7} {'overruns':>8} {'period err p50/p99/max [ms]':>28} "
               f"{'start late p50/p99/max [ms]':>28} {'compute p50/p99/max [ms]':>26}")  # fmt: skip
-        for rate in args.rates:
-            s = loop_timing(args.policy, rate, args.seconds)
+        runs = [(f"{rate:.0f}", args.policy, rate, False) for rate in args.rates]
+        if args.goal_policy:
+            runs.append(("50+plan", args.goal_policy, 50.0, True))
+        for label, policy, rate, goal in runs:
+            s = loop_timing(policy, rate, args.seconds, goal=goal)
             pe, e, c = s["period_error"], s["start_error"], s["compute"]
             assert isinstance(pe, dict) and isinstance(e, dict) and isinstance(c, dict)
-            print(f"{rate:>6.0f} {s['cycles']:>7} {s['overruns']:>8} "
+            print(f"{label:>6} {s['cycles']:>7} {s['overruns']:>8} "
                   f"{pe['p50_ms']:>8.3f} {pe['p99_ms']:>8.3f} {pe['max_ms']:>9.3f} "
                   f"{e['p50_ms']:>8.3f} {e['p99_ms']:>8.3f} {e['max_ms']:>9.3f} "
                   f"{c['p50_ms']:>8.3f} {c['p99_ms']:>8.3f} {c['max_ms']:>8.3f}")  # fmt: skip
             assert not math.isnan(e["p99_ms"])
+            if goal:
+                print(f"  with planning: {s['plans']} routes planned, last goal {s['goals']}")
         with tempfile.TemporaryDirectory() as d:
             log = Path(d) / "sync.log"
             s = loop_timing(args.policy, 50.0, args.seconds, log)

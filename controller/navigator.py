@@ -189,6 +189,12 @@ class PlannerProcess:
         self._proc.start()
         child.close()
 
+    @property
+    def pid(self) -> int:
+        """The planner process's id (to pin it to a core)."""
+        assert self._proc.pid is not None
+        return self._proc.pid
+
     def submit(self, req: PlanRequest) -> None:
         self._conn.send(req)
 

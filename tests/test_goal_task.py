@@ -96,7 +96,7 @@ def test_train_export_and_validate_a_goal_conditioned_policy(tmp_path, pairs):
         agent={"total_steps": 600, "learning_starts": 200, "hidden": 32, "d_attn": 16, "heads": 2,
                "buffer_size": 2000, "target_update": 200},
         kinds=("desert",), worlds_per_kind=1, pairs_per_world=2, eval_every=400, eval_pairs=1,
-        eval_worlds_per_kind=1, bank_cache=str(tmp_path / "bank"),
+        eval_worlds_per_kind=1, bank_cache=str(tmp_path / "bank"), demo_steps=200, pretrain_updates=20,
     )  # fmt: skip
     summary = train_goal(cfg, tmp_path / "run", progress=False)
     assert summary["steps"] == 600 and summary["env_steps_per_s"] > 0
@@ -125,3 +125,23 @@ def test_goal_metadata_must_match_its_state_layout():
         check_metadata(replace(goal, obs_names=goal.obs_names[:8]))
     with pytest.raises(PolicyError, match="must be null for a goal-conditioned policy"):
         check_metadata(replace(goal, goal_conditioned=False, obs_names=goal.obs_names[:8]))
+
+
+def test_margin_loss_is_zero_only_when_the_expert_action_leads_by_the_margin():
+    import torch
+
+    from econav.training.goal_dqn import margin_loss
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, q):
+            super().__init__()
+            self.q = torch.tensor(q)
+
+        def forward(self, obs):
+            return self.q.expand(len(obs), -1)
+
+    obs = np.zeros((2, GOAL_OBS_SIZE), np.float32)
+    leads = Fixed([[2.0, 1.0, 0.0, 0.0, 0.0, 0.0]])
+    assert float(margin_loss(leads, obs, np.array([0, 0]), 0.8)) == pytest.approx(0.0)
+    assert float(margin_loss(leads, obs, np.array([1, 1]), 0.8)) == pytest.approx(2.0 + 0.8 - 1.0)
+    assert float(margin_loss(leads, obs, np.array([0, 0]), 1.5)) == pytest.approx(0.5)

@@ -7,6 +7,13 @@ every kind, rewarded on metered battery energy) and the stepping: ``envs`` worke
 (gymnasium's AsyncVectorEnv) step one env each while the learner updates, so both cores work.
 Each worker's experience goes through its own n-step accumulator.
 
+With ``demo_steps`` the run starts as DQfD does (Hester et al. 2018): the pure-pursuit tracker
+(true pose) drives that many steps, its transitions fill the replay buffer and its (state,
+action) pairs a demonstration set; ``pretrain_updates`` updates then learn from them alone
+(TD loss plus the large-margin loss that makes the tracker's action the greedy one), and every
+later update adds the margin loss over a demonstration batch, so the TD loss (battery energy)
+can move the policy off the tracker's choices only where they cost more.
+
 Greedy evaluations every ``eval_every`` steps drive ``eval_pairs`` pairs of the training worlds
 that training never starts from (bank indices past ``pairs_per_world``); the network with the
 best success rate (ties: the lower mean battery energy) is kept as best.pt. Worlds outside the
@@ -72,6 +79,17 @@ class GoalTrainConfig:
     exploration, so that the replay buffer holds drives that reach goals from the start, as
     demonstrations do in DQfD (Hester et al. 2018). The policy still acts on its observation
     alone, and greedy evaluation never sees the tracker."""
+    demo_steps: int = 0
+    """Env steps driven by the pure-pursuit tracker alone before the agent acts (DQfD's
+    demonstrations, Hester et al. 2018): their transitions go to the replay buffer, and their
+    (state, tracker action) pairs to a demonstration set for the margin loss."""
+    pretrain_updates: int = 0
+    """Updates on the demonstrations (TD and margin loss) before the agent acts."""
+    margin: float = 0.8
+    """DQfD's large margin l(a_E, a) for every action a but the demonstrator's."""
+    margin_weight: float = 1.0
+    """Weight of the margin loss  max_a[Q(s, a) + l(a_E, a)] - Q(s, a_E)  over a demonstration
+    batch, added to every TD update (0: none)."""
     eval_every: int = 25_000
     """Steps between greedy evaluations (0: none)."""
     eval_pairs: int = 2
@@ -91,6 +109,10 @@ class GoalTrainConfig:
             check_range(getattr(self, name), name, 1)
         check_range(self.eval_every, "eval_every", 0)
         check_range(self.expert_share, "expert_share", 0, 1)
+        for name in ("demo_steps", "pretrain_updates"):
+            check_range(getattr(self, name), name, 0)
+        for name in ("margin", "margin_weight"):
+            check_range(getattr(self, name), name, 0)
         check_range(self.eval_worlds_per_kind, "eval_worlds_per_kind", 1, self.worlds_per_kind)
         self.dqn()  # refuses bad agent fields
         GoalReward(**self.reward)
@@ -144,6 +166,16 @@ def evaluate_pairs(
     return out
 
 
+def margin_loss(net: nn.Module, obs: np.ndarray, expert: np.ndarray, margin: float) -> torch.Tensor:
+    """DQfD's supervised loss over demonstration states: mean of
+    max_a[Q(s, a) + margin * (a != a_E)] - Q(s, a_E)."""
+    q = net(torch.from_numpy(obs))
+    a = torch.from_numpy(expert).long().unsqueeze(1)
+    bonus = torch.full_like(q, margin).scatter(1, a, 0.0)
+    loss: torch.Tensor = ((q + bonus).max(dim=1).values - q.gather(1, a).squeeze(1)).mean()
+    return loss
+
+
 def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     """Train a goal-conditioned policy into ``out_dir``; returns the summary (also summary.json)."""
     out = Path(out_dir)
@@ -183,6 +215,26 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     ew.writerow(["step", "wall_s", "success", "collisions", "battery_mean_j", "outcomes"])
     best: tuple[float, float] | None = None
     step = updates = episodes = 0
+    demo_obs = np.zeros((cfg.demo_steps + cfg.envs, GOAL_OBS_SIZE), np.float32)
+    demo_act = np.zeros(cfg.demo_steps + cfg.envs, np.int64)
+    n_demo = 0
+
+    def update(step: int) -> None:
+        nonlocal updates
+        batch = buffer.sample(dqn.batch_size, beta_schedule(step, dqn.per_beta0, dqn.total_steps))
+        loss, td = td_loss(dqn, online, target, batch)
+        if n_demo and cfg.margin_weight:
+            idx = rng.integers(0, n_demo, dqn.batch_size)
+            loss = loss + cfg.margin_weight * margin_loss(online, demo_obs[idx], demo_act[idx], cfg.margin)
+        optimizer.zero_grad()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
+        nn.utils.clip_grad_norm_(online.parameters(), dqn.max_grad_norm)
+        optimizer.step()
+        buffer.update_priorities(batch.indices, td)
+        updates += 1
+        if updates % max(1, dqn.target_update // dqn.train_freq) == 0:
+            target.load_state_dict(online.state_dict())
+
     returns = np.zeros(cfg.envs)
     next_eval = cfg.eval_every or None
     start = time.monotonic()
@@ -192,30 +244,35 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     bar = tqdm(total=dqn.total_steps, disable=not progress, unit="step", dynamic_ncols=True)
     try:
         obs, infos = envs.reset(seed=dqn.seed)
+        pretrained = cfg.demo_steps == 0
         while step < dqn.total_steps:
+            expert = np.asarray(infos["expert_action"])
+            demonstrating = step < cfg.demo_steps
             eps = epsilon(dqn, step)
-            with torch.no_grad():
-                greedy = online(torch.from_numpy(np.asarray(obs, np.float32))).argmax(dim=1).numpy()
-            explore = rng.random(cfg.envs) < eps
-            guided = rng.random(cfg.envs) < cfg.expert_share
-            random_actions = rng.integers(N_ACTIONS, size=cfg.envs)
-            exploratory = np.where(guided, np.asarray(infos["expert_action"]), random_actions)
-            actions = np.where(explore, exploratory, greedy)
+            if not demonstrating and not pretrained:  # DQfD pre-training on the demonstrations
+                t0 = time.monotonic()
+                for _ in range(cfg.pretrain_updates):
+                    update(step)
+                learn_s += time.monotonic() - t0
+                pretrained = True
+            if demonstrating:
+                actions = expert
+                demo_obs[n_demo : n_demo + cfg.envs] = obs
+                demo_act[n_demo : n_demo + cfg.envs] = expert
+                n_demo += cfg.envs
+            else:
+                with torch.no_grad():
+                    greedy = online(torch.from_numpy(np.asarray(obs, np.float32))).argmax(dim=1).numpy()
+                explore = rng.random(cfg.envs) < eps
+                guided = rng.random(cfg.envs) < cfg.expert_share
+                random_actions = rng.integers(N_ACTIONS, size=cfg.envs)
+                actions = np.where(explore, np.where(guided, expert, random_actions), greedy)
             envs.step_async(actions)  # the workers step while the learner updates
             t0 = time.monotonic()
             for _ in range(cfg.envs):
                 step += 1
-                if step >= dqn.learning_starts and step % dqn.train_freq == 0:
-                    batch = buffer.sample(dqn.batch_size, beta_schedule(step, dqn.per_beta0, dqn.total_steps))
-                    loss, td = td_loss(dqn, online, target, batch)
-                    optimizer.zero_grad()
-                    loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
-                    nn.utils.clip_grad_norm_(online.parameters(), dqn.max_grad_norm)
-                    optimizer.step()
-                    buffer.update_priorities(batch.indices, td)
-                    updates += 1
-                if step % dqn.target_update == 0:
-                    target.load_state_dict(online.state_dict())
+                if not demonstrating and step >= dqn.learning_starts and step % dqn.train_freq == 0:
+                    update(step)
             learn_s += time.monotonic() - t0
             next_obs, rewards, terms, truncs, infos = envs.step_wait()
             for i in range(cfg.envs):
@@ -237,7 +294,7 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
                     mw.writerow([
                         episodes, step, "-".join(map(str, info["world"])), info["pair"], info["outcome"],
                         f"{returns[i]:.3f}", info["steps"], f"{info['battery_total_j']:.1f}",
-                        f"{info['energy_total']:.3f}", f"{eps:.3f}",
+                        f"{info['energy_total']:.3f}", "demo" if demonstrating else f"{eps:.3f}",
                     ])  # fmt: skip
                     returns[i] = 0.0
                     metrics.flush()

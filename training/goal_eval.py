@@ -29,7 +29,7 @@ from econav.errors import NoRouteError
 from econav.firmware_sim.worldgen import make_world
 from econav.training.goal_env import GoalEnv
 from econav.training.goal_pairs import bank
-from econav.training.oracle import plan
+from econav.training.oracle import build_graph, plan
 from econav.training.tracker import RouteTracker
 
 DRIVERS = ("policy", "battery_route", "shortest_route")
@@ -84,6 +84,7 @@ def evaluate_goal(
     for world in worlds:
         env = GoalEnv({world: banks[world]})
         w = make_world(*world)
+        graph = build_graph(w)
         try:
             for i, pair in enumerate(banks[world]):
                 row: dict[str, Any] = {"kind": world[0], "seed": world[1], "pair": i, "start": pair.start,
@@ -92,7 +93,7 @@ def evaluate_goal(
                 row["policy"] = _drive(env, opts, lambda _e, obs: policy(obs)).to_dict()
                 row["battery_route"] = _drive(env, opts, _tracked(pair.route)).to_dict()
                 try:
-                    shortest = plan(w, pair.start, pair.goal).shortest.points[:, :2]
+                    shortest = plan(w, pair.start, pair.goal, graph=graph).shortest.points[:, :2]
                 except NoRouteError:
                     row["shortest_route"] = None
                 else:

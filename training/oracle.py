@@ -175,13 +175,16 @@ def plan(
     rover: RoverParams = PIONEER_3AT,
     params: EcemParams = PAPER,
     neighbours: tuple[tuple[int, int], ...] = NEIGHBOURS_16,
+    graph: GridGraph | None = None,
 ) -> OracleResult:
-    """Minimum-energy and shortest routes from ``start`` to ``goal`` (default: the world's).
+    """Minimum-energy and shortest routes from ``start`` to ``goal`` (default: the world's), on
+    ``graph`` when given (:func:`build_graph` of this world, rover, params and neighbours: many
+    start/goal pairs on one world build it once).
 
     Raises:
         NoRouteError: the start or goal is not drivable, or no drivable route joins them.
     """
-    graph = build_graph(world, rover, params, neighbours)
+    graph = graph or build_graph(world, rover, params, neighbours)
     s = _node(world, start or world.start)
     g = _node(world, goal or world.goal)
     for name, node in (("start", s), ("goal", g)):

@@ -49,3 +49,39 @@ def test_a_trusted_key_refuses_an_unsigned_policy(tmp_path, capsys):
     assert main([*args, "--no-telemetry", "--can-port", "1"]) == 2
     err = capsys.readouterr().err
     assert "refusing to drive" in err and "not signed" in err and "Traceback" not in err
+
+
+def _goal_policy(tmp_path):
+    """A goal-conditioned policy file (an untrained network: only its metadata matters here)."""
+    from econav.controller.policy.schema import current_metadata
+    from econav.controller.route import GOAL_OBS_SIZE
+    from econav.controller.state import DEFAULT_SPEC
+    from econav.export.onnx_export import attach_metadata, to_onnx_bytes, write_policy
+    from econav.training.agent import DQNConfig, build
+
+    net, _ = build(DQNConfig(algo="dqn", hidden=16), GOAL_OBS_SIZE)
+    meta = current_metadata(None, DEFAULT_SPEC, {"config": {"agent": {"algo": "dqn"}}, "steps": 0}, "0")
+    return write_policy(attach_metadata(to_onnx_bytes(net, GOAL_OBS_SIZE), meta), tmp_path / "goal.onnx").path
+
+
+def test_a_goal_conditioned_policy_needs_a_good_map_and_a_goal_on_it(tmp_path, capsys):
+    from econav.controller.map_file import SurveyMap, save_map
+
+    policy = str(_goal_policy(tmp_path))
+    assert main(["run", "--policy", policy, "--no-telemetry"]) == 2
+    assert "--map: a goal-conditioned policy plans its routes on a terrain map" in capsys.readouterr().err
+    (tmp_path / "bad.npz").write_text("no map")
+    assert main(["run", "--policy", policy, "--map", str(tmp_path / "bad.npz"), "--no-telemetry"]) == 2
+    assert "--map: " in (err := capsys.readouterr().err) and "not an .npz map" in err
+    import numpy as np
+
+    save_map(tmp_path / "m.npz", SurveyMap(np.zeros((11, 11)), np.zeros((11, 11), bool), 0.0, 0.0, 0.1, 0.05))
+    args = ["run", "--policy", policy, "--map", str(tmp_path / "m.npz"), "--no-telemetry", "--can-port", "1"]
+    assert main([*args, "--goal", "5", "5"]) == 2
+    assert "--goal 5 5: the goal (5, 5) lies outside the map (x 0..1 m, y 0..1 m)" in capsys.readouterr().err
+
+
+def test_a_route_policy_takes_no_map(tmp_path, capsys):
+    args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--map", str(tmp_path / "m.npz")]
+    assert main(args) == 2
+    assert "only a goal-conditioned policy plans on a map" in capsys.readouterr().err

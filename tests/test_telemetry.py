@@ -78,3 +78,35 @@ def test_only_loopback_endpoints_are_accepted():
         zenoh_config(listen=["tcp/0.0.0.0:7447"])
     with pytest.raises(ValueError, match="not a loopback"):
         zenoh_config(connect=["udp/224.0.0.224:7446"])
+
+
+def test_a_goal_goes_to_the_controller_and_its_answer_comes_back(capsys):
+    """``econav goal`` against a stand-in controller: a valid goal reaches on_goal, a bad payload
+    is counted, and the command prints the navigation answer."""
+    from econav.cli import main
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    tel = Telemetry("r9", listen=endpoint)
+    goals = []
+
+    def on_goal(x, y):  # answer as a controller does: the navigation telemetry with the request
+        goals.append((x, y))
+        state = "refused" if x > 100 else "planning"
+        for _ in range(20):
+            tel.publish(
+                {**SAMPLE, "navigation": {"requested": [x, y], "state": state, "reason": "off the map"}}
+            )
+            time.sleep(0.02)
+
+    tel.on_goal(on_goal)
+    try:
+        session, _ = subscribe("r9", lambda *_: None, connect=endpoint)
+        session.put("econav/r9/goal", b'{"x": "far"}')  # refused, counted
+        session.close()
+        assert main(["goal", "3", "-2", "--robot", "r9", "--connect", endpoint]) == 0
+        assert "accepted goal (3, -2): planning" in capsys.readouterr().out
+        assert main(["goal", "300", "0", "--robot", "r9", "--connect", endpoint]) == 1
+        assert "refused: off the map" in capsys.readouterr().out
+    finally:
+        tel.close()
+    assert goals == [(3.0, -2.0), (300.0, 0.0)] and tel.bad_goals == 1

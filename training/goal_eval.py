@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,8 @@ class DriveResult:
     energy_u: float
     length_m: float
     steps: int
+    path: NDArray[np.float64]
+    """(steps + 1, 3) true positions [m]."""
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("outcome", "battery_j", "energy_u", "length_m", "steps")}
@@ -52,13 +55,15 @@ def _drive(
     env: GoalEnv, options: dict[str, Any], act: Callable[[GoalEnv, NDArray[np.float32]], int]
 ) -> DriveResult:
     obs, info = env.reset(seed=0, options=options)
-    done = False
+    done, path = False, [info["position"]]
     while not done:
         obs, _, term, trunc, info = env.step(act(env, obs))
+        path.append(info["position"])
         done = term or trunc
     return DriveResult(
-        info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"]
-    )
+        info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"],
+        np.array(path),
+    )  # fmt: skip
 
 
 def _tracked(route: NDArray[np.float64]) -> Callable[[GoalEnv, NDArray[np.float32]], int]:
@@ -77,8 +82,10 @@ def evaluate_goal(
     pairs: int,
     cache: str,
     progress: Callable[[str], None] | None = None,
+    figures: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """One row per (world, pair): the pair, its routes and the three drives (module docstring)."""
+    """One row per (world, pair): the pair, its routes and the three drives (module docstring);
+    with ``figures``, a PNG per world there of its first pair's routes and drives."""
     banks = bank(worlds, pairs, cache, jobs=1)
     rows: list[dict[str, Any]] = []
     for world in worlds:
@@ -90,16 +97,20 @@ def evaluate_goal(
                 row: dict[str, Any] = {"kind": world[0], "seed": world[1], "pair": i, "start": pair.start,
                                        "goal": pair.goal, "route_energy_j": pair.energy_j}  # fmt: skip
                 opts = {"world": world, "pair": i}
-                row["policy"] = _drive(env, opts, lambda _e, obs: policy(obs)).to_dict()
-                row["battery_route"] = _drive(env, opts, _tracked(pair.route)).to_dict()
+                drives = {
+                    "policy": _drive(env, opts, lambda _e, obs: policy(obs)),
+                    "battery_route": _drive(env, opts, _tracked(pair.route)),
+                }
+                shortest = None
                 try:
                     shortest = plan(w, pair.start, pair.goal, graph=graph).shortest.points[:, :2]
                 except NoRouteError:
                     row["shortest_route"] = None
                 else:
-                    row["shortest_route"] = _drive(
-                        env, {**opts, "route": shortest}, _tracked(shortest)
-                    ).to_dict()
+                    drives["shortest_route"] = _drive(env, {**opts, "route": shortest}, _tracked(shortest))
+                row.update({d: r.to_dict() for d, r in drives.items()})
+                if figures is not None and i == 0:
+                    _draw(figures / f"{world[0]}-{world[1]}.png", w, pair, shortest, drives)
                 rows.append(row)
                 if progress is not None:
                     progress(
@@ -149,3 +160,23 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             entry[f"{a}/{b}"] = float(np.mean(ratios)) if ratios else math.nan
         out[kind] = entry
     return out
+
+
+def _draw(
+    path: Path, world: Any, pair: Any, shortest: NDArray[np.float64] | None, drives: dict[str, DriveResult]
+) -> None:
+    """One pair's planned routes and the three drives over the world's height map."""
+    from dataclasses import replace
+
+    from econav.firmware_sim.plot import Overlay, draw_world
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    overlays = [Overlay(pair.route, "battery-optimal route", "white", "--")]
+    if shortest is not None:
+        overlays.append(Overlay(shortest, "shortest route", "grey", ":"))
+    colours = {"policy": "red", "battery_route": "yellow", "shortest_route": "cyan"}
+    for d, r in drives.items():
+        arrived = f", {r.battery_j:.0f} J" if r.outcome == "goal" else ""
+        overlays.append(Overlay(r.path, f"{d.replace('_', ' ')} drive: {r.outcome}{arrived}", colours[d]))
+    drawn = replace(world, start=pair.start, goal=pair.goal)
+    draw_world(drawn, path, overlays, f"{world.kind} world {world.seed}: a held-out start and goal")

@@ -38,6 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
     )
+    p.add_argument(
+        "--png-dir",
+        metavar="DIR",
+        help="goal-conditioned policy: draw each world's first pair's routes and drives",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -157,7 +162,10 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
     kinds = [args.world] if args.world else list(KINDS)
     worlds = [(k, s) for k in kinds for s in _seed_range(args.world_seeds)]
     show = None if args.json else print
-    rows = evaluate_goal(policy, worlds, args.pairs, "runs/goal-pairs", progress=show)
+    from pathlib import Path
+
+    figures = None if args.png_dir is None else Path(args.png_dir)
+    rows = evaluate_goal(policy, worlds, args.pairs, "runs/goal-pairs", progress=show, figures=figures)
     summary = summarise(rows)
     if args.rows:
         with open(args.rows, "w") as f:

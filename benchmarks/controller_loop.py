@@ -137,7 +137,7 @@ def loop_timing(
     done = threading.Event()
 
     def ask_goals() -> None:
-        goals = [(7.0, -3.0), (-7.0, 3.0)]
+        goals = [(7.0, 3.0), (-7.0, 3.0)]  # off the fed rover's line y = -3: never reached
         n = 0
         while not done.wait(REPLAN_EVERY_S if n else 0.0):
             controller.request_goal(*goals[n % 2])

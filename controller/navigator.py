@@ -242,7 +242,13 @@ class Navigator:
     _request: int = 0
     _want_plan: bool = False
     _seen: int = 0
-    _drivable: NDArray[np.bool_] | None = None
+    _drivable: NDArray[np.bool_] = field(init=False, repr=False)
+    """Where the rover may stand on the map (the marks included): made here, before the loop
+    runs, and updated cell by cell at a mark (the distance transform takes ~20 ms on a 20 m map,
+    a cycle's budget)."""
+
+    def __post_init__(self) -> None:
+        self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable.copy()
 
     @property
     def waiting(self) -> str | None:
@@ -266,8 +272,6 @@ class Navigator:
             x0, x1, y0, y1 = self.survey.bounds
             reason = f"the goal ({x:g}, {y:g}) lies outside the map (x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m)"
         else:
-            if self._drivable is None:
-                self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable
             i = round((x - self.survey.x_min) / self.survey.resolution)
             j = round((y - self.survey.y_min) / self.survey.resolution)
             if not self._drivable[j, i]:
@@ -297,7 +301,7 @@ class Navigator:
                 self._replan("strayed")
             elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
                 self.marks.append(hit)
-                self._drivable = None
+                self._mark_drivable(hit)
                 self._replan("obstacle")
         if self._want_plan and self.goal is not None:
             self._request += 1
@@ -324,8 +328,6 @@ class Navigator:
         """The nearest range hit that blocks the route and the map lacks, once seen SEEN_DECISIONS
         decisions running (module docstring); None otherwise."""
         assert self.route is not None
-        if self._drivable is None:
-            self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable
         c, s = math.cos(heading), math.sin(heading)
         ahead = self.route.points[
             self.route.index : self.route.index + round(ROUTE_AHEAD_M / self.route.spacing_m)
@@ -356,6 +358,20 @@ class Navigator:
         if best is None or self._seen < SEEN_DECISIONS:
             return None
         return best[1]
+
+    def _mark_drivable(self, mark: tuple[float, float]) -> None:
+        """No standing within a mark's radius, grown as the planner grows obstacles."""
+        m = self.survey
+        r = MARK_RADIUS_M + self.radius_m + m.resolution / 2
+        ny, nx = self._drivable.shape
+        i0 = max(0, math.floor((mark[0] - r - m.x_min) / m.resolution))
+        i1 = min(nx, math.ceil((mark[0] + r - m.x_min) / m.resolution) + 1)
+        j0 = max(0, math.floor((mark[1] - r - m.y_min) / m.resolution))
+        j1 = min(ny, math.ceil((mark[1] + r - m.y_min) / m.resolution) + 1)
+        gx, gy = np.meshgrid(
+            m.x_min + np.arange(i0, i1) * m.resolution, m.y_min + np.arange(j0, j1) * m.resolution
+        )
+        self._drivable[j0:j1, i0:i1] &= (gx - mark[0]) ** 2 + (gy - mark[1]) ** 2 > r * r
 
     def _height(self, x: float, y: float) -> float:
         from econav.controller.terrain_map import bilinear

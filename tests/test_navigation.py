@@ -147,6 +147,7 @@ def test_an_obstacle_the_map_lacks_is_marked_and_routed_round():
     assert nav.state is NavState.FOLLOWING
     d = np.hypot(nav.route.points[:, 0] - nav.marks[0][0], nav.route.points[:, 1] - nav.marks[0][1])
     assert d.min() > RADIUS  # round the marked boulder
+    assert "not drivable" in nav.set_goal(nav.marks[0])  # the mark is on the navigator's map too
 
 
 def test_range_hits_beside_the_route_or_on_known_obstacles_change_nothing():

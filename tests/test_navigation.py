@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from test_controller_loop import FixedPolicy, Rover, command
 
 from econav.controller.battery_model import load as load_model
 from econav.controller.loop import LoopConfig, OnboardController, Status
@@ -15,7 +16,6 @@ from econav.controller.telemetry import parse_goal
 from econav.errors import MapError
 from econav.protocol.codec import DriveMode
 from econav.protocol.secoc import DEVELOPMENT_KEY
-from tests.test_controller_loop import FixedPolicy, Rover, command
 
 RADIUS = 0.6
 

@@ -28,6 +28,8 @@ numpy/scipy only: the onboard controller loads maps.
 from __future__ import annotations
 
 import math
+import os
+import stat
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,8 +47,13 @@ VERSION: Final = 1
 KEYS: Final[tuple[str, ...]] = (
     "format", "version", "heights", "obstacles", "origin", "resolution", "rolling_resistance",
 )  # fmt: skip
-MAX_CELLS: Final = 4_000_000
-"""Largest grid a map may have [points] (2,000 x 2,000: 200 m square at 0.1 m)."""
+MAX_CELLS: Final = 300_000
+"""Largest grid a map may have [points]: a 50 m square at 0.1 m has 251,001, and the planner's
+lattice takes ~2.6 kB and ~10 us to build per point (0.8 GB, ~4 s at this bound)."""
+MAX_MEMBER_BYTES: Final = 8 * MAX_CELLS + 4096
+"""Largest uncompressed member of a map file (float64 heights of MAX_CELLS points and a header)."""
+MAX_COORDINATE_M: Final = 1e7
+"""Largest |origin| [m]: a local frame (beyond it the grid's spacing is lost to rounding)."""
 RESOLUTION_RANGE: Final = (0.01, 10.0)
 """Allowed grid spacing [m]."""
 PLANNING_CLEARANCE_M: Final = 0.25
@@ -105,8 +112,10 @@ class SurveyMap:
 
 
 def save_map(path: str | Path, m: SurveyMap) -> None:
-    """Write ``m`` as a map file (a temporary name, then renamed)."""
+    """Write ``m`` as a map file (a temporary name, then renamed); MapError if ``path`` is a folder."""
     path = Path(path)
+    if path.is_dir():
+        raise MapError(f"{path}: is a folder; give the map file's name")
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(
         tmp,
@@ -128,37 +137,28 @@ def load_map(path: str | Path) -> SurveyMap:
         MapError: unreadable, not a map, or a key missing or wrong (the message names it).
     """
     where = str(path)
-    try:
-        with open(path, "rb") as f:
-            magic = f.read(4)
-        if magic != b"PK\x03\x04":
-            raise MapError(f"{where}: not an .npz map (no zip header; save one with numpy.savez)")
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except MapError:
-        raise
-    except FileNotFoundError:
-        raise MapError(f"{where}: no such map file") from None
-    except IsADirectoryError:
-        raise MapError(f"{where}: is a folder, not a map file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise MapError(f"{where}: not a readable .npz map ({type(e).__name__}: {e})") from None
+    data = _read_members(path, where)
     missing = [k for k in KEYS if k not in data]
     if missing:
         raise MapError(
             f"{where}: not an econav map: key {missing[0]!r} is missing (a map has {', '.join(KEYS)})"
         )
-    if str(data["format"]) != FORMAT:
-        raise MapError(f"{where}: key 'format' is {str(data['format'])!r}; expected {FORMAT!r}")
-    if data["version"].shape != () or int(data["version"]) != VERSION:
-        raise MapError(f"{where}: key 'version' is {data['version']!r}; this econav reads version {VERSION}")
+    fmt = data["format"]
+    if fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != FORMAT:
+        raise MapError(f"{where}: key 'format' is {fmt!r}; expected {FORMAT!r}")
+    version = data["version"]
+    if version.shape != () or version.dtype.kind not in "iu" or int(version) != VERSION:
+        raise MapError(
+            f"{where}: key 'version' is {version!r}; this econav reads version {VERSION} (an integer)"
+        )
     h, ob = data["heights"], data["obstacles"]
-    if h.ndim != 2 or min(h.shape) < 2 or not np.issubdtype(h.dtype, np.floating):
+    if h.ndim != 2 or min(h.shape) < 2 or h.dtype.kind != "f":
         raise MapError(
             f"{where}: key 'heights' must be a 2-D float grid of at least 2 x 2, got {h.dtype} {h.shape}"
         )
     if h.size > MAX_CELLS:
         raise MapError(f"{where}: key 'heights' has {h.size:,} points; at most {MAX_CELLS:,}")
+    h = h.astype(np.float64)  # a longdouble beyond float64's range becomes inf here: checked next
     bad = ~np.isfinite(h)
     if bad.any():
         j, i = np.argwhere(bad)[0]
@@ -170,18 +170,24 @@ def load_map(path: str | Path) -> SurveyMap:
             f"{where}: key 'obstacles' must be a bool grid of shape {h.shape}, got {ob.dtype} {ob.shape}"
         )
     origin = data["origin"]
-    if origin.shape != (2,) or not np.issubdtype(origin.dtype, np.number) or not np.all(np.isfinite(origin)):
-        raise MapError(f"{where}: key 'origin' must be two finite numbers (x_min, y_min) [m], got {origin!r}")
+    if origin.shape != (2,) or origin.dtype.kind not in "iuf":
+        raise MapError(f"{where}: key 'origin' must be two real numbers (x_min, y_min) [m], got {origin!r}")
+    origin = origin.astype(np.float64)
+    if not np.all(np.isfinite(origin)) or np.abs(origin).max() > MAX_COORDINATE_M:
+        raise MapError(
+            f"{where}: key 'origin' must be finite and within {MAX_COORDINATE_M:g} m of 0 (a local frame), "
+            f"got {origin.tolist()}"
+        )
     res = _scalar(data, "resolution", where)
     lo, hi = RESOLUTION_RANGE
     if not lo <= res <= hi:
-        raise MapError(f"{where}: key 'resolution' is {res:g} m; it must be {lo:g}-{hi:g} m")
+        raise MapError(f"{where}: key 'resolution' is {res!r} m; it must be {lo:g}-{hi:g} m")
     crr = _scalar(data, "rolling_resistance", where)
     if not 0 <= crr < 1:
-        raise MapError(f"{where}: key 'rolling_resistance' is {crr:g}; it must be in [0, 1)")
+        raise MapError(f"{where}: key 'rolling_resistance' is {crr!r}; it must be in [0, 1)")
     return SurveyMap(
-        heights=h.astype(np.float64),
-        obstacles=ob,
+        heights=np.asarray(h, np.float64),
+        obstacles=np.asarray(ob, np.bool_),
         x_min=float(origin[0]),
         y_min=float(origin[1]),
         resolution=res,
@@ -191,6 +197,42 @@ def load_map(path: str | Path) -> SurveyMap:
 
 def _scalar(data: dict[str, NDArray[np.generic]], key: str, where: str) -> float:
     v = data[key]
-    if v.shape != () or not np.issubdtype(v.dtype, np.number) or not math.isfinite(float(v)):
-        raise MapError(f"{where}: key {key!r} must be one finite number, got {v!r}")
+    if v.shape != () or v.dtype.kind not in "iuf" or not math.isfinite(float(v)):
+        raise MapError(f"{where}: key {key!r} must be one finite real number, got {v!r}")
     return float(v)
+
+
+def _read_members(path: str | Path, where: str) -> dict[str, NDArray[np.generic]]:
+    """The map's keys (only those of :data:`KEYS`) as arrays, each member's size checked before
+    it is read; MapError for anything that is not a regular, readable .npz file."""
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise MapError(f"{where}: is a folder or a device, not a map file")
+        with open(path, "rb") as f:
+            magic = f.read(4)
+        if magic != b"PK\x03\x04":
+            raise MapError(f"{where}: not an .npz map (no zip header; save one with numpy.savez)")
+        with np.load(path, allow_pickle=False) as z:
+            data = {}
+            for key in KEYS:
+                if key not in z.files:
+                    continue
+                size = z.zip.getinfo(f"{key}.npy").file_size
+                if size > MAX_MEMBER_BYTES:
+                    raise MapError(
+                        f"{where}: key {key!r} holds {size:,} bytes; a map's largest is {MAX_MEMBER_BYTES:,}"
+                    )
+                value = z[key]
+                if not isinstance(value, np.ndarray):
+                    raise MapError(f"{where}: key {key!r} is not an array")
+                data[key] = value
+            return data
+    except MapError:
+        raise
+    except FileNotFoundError:
+        raise MapError(f"{where}: no such map file") from None
+    except IsADirectoryError:
+        raise MapError(f"{where}: is a folder, not a map file") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, RuntimeError, NotImplementedError,
+            MemoryError) as e:  # fmt: skip
+        raise MapError(f"{where}: not a readable .npz map ({type(e).__name__}: {e})") from None

@@ -140,7 +140,12 @@ class _Solver:
             route = self._planner.plan(start, req.goal, req.start_yaw)
         except NoRouteError as e:
             return PlanAnswer(req.request, None, math.nan, str(e))
-        return PlanAnswer(req.request, route.points[:, :2].copy(), route.energy_j, "")
+        points = route.points[:, :2]
+        if start != req.start:  # the route begins where the rover is, then joins the planned one
+            points = np.vstack([req.start, points])
+        if float(np.hypot(*np.ptp(points, axis=0))) == 0.0:
+            return PlanAnswer(req.request, None, math.nan, "the rover stands on the goal")
+        return PlanAnswer(req.request, points.copy(), route.energy_j, "")
 
 
 class InlinePlanner:
@@ -270,12 +275,12 @@ class Navigator:
             reason = f"the goal {goal} is not finite"
         elif not self.survey.contains(x, y):
             x0, x1, y0, y1 = self.survey.bounds
-            reason = f"the goal ({x:g}, {y:g}) lies outside the map (x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m)"
+            reason = f"the goal ({x}, {y}) lies outside the map (x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m)"
         else:
             i = round((x - self.survey.x_min) / self.survey.resolution)
             j = round((y - self.survey.y_min) / self.survey.resolution)
             if not self._drivable[j, i]:
-                reason = f"the goal ({x:g}, {y:g}) is not drivable on the map (an obstacle, or too steep)"
+                reason = f"the goal ({x}, {y}) is not drivable on the map (an obstacle, or too steep)"
         if reason is not None:
             self._refuse(reason)
             return reason
@@ -285,7 +290,10 @@ class Navigator:
 
     def update(self, x: float, y: float, heading: float, ranges: tuple[float, float] | None = None) -> None:
         """Once a decision, with the estimated pose (x, y [m], heading [rad]) and the range
-        readings [m]: take the planner's answers, follow the route, and replan when needed."""
+        readings [m]: take the planner's answers, follow the route, and replan when needed. A
+        pose that is not finite changes nothing (the estimator never gives one)."""
+        if not all(math.isfinite(v) for v in (x, y, heading)):
+            return
         while (answer := self.planner.poll()) is not None:
             if answer.request != self._request:
                 continue  # an answer to a request since superseded

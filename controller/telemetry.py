@@ -50,6 +50,7 @@ import json
 import logging
 import math
 import queue
+import re
 import threading
 from collections.abc import Callable
 from typing import Any, Final
@@ -71,8 +72,19 @@ QUEUE_CYCLES: Final[int] = 100
 """Cycles of telemetry the queue holds (2 s at 50 Hz) before it drops the oldest."""
 
 
+ROBOT_ID: Final = re.compile(r"[A-Za-z0-9_-]{1,64}")
+"""A robot id: one Zenoh key chunk of letters, digits, '_' and '-' (no '/', '*', '$')."""
+
+
+def check_robot(robot: str) -> str:
+    """``robot`` if it is a valid robot id (:data:`ROBOT_ID`), else ValueError naming it."""
+    if not ROBOT_ID.fullmatch(robot):
+        raise ValueError(f"robot id {robot!r}: must be 1-64 letters, digits, '_' or '-' (one key chunk)")
+    return robot
+
+
 def key(robot: str, topic: str) -> str:
-    return f"econav/{robot}/{topic}"
+    return f"econav/{check_robot(robot)}/{topic}"
 
 
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None) -> Any:
@@ -185,8 +197,15 @@ def parse_goal(payload: bytes) -> tuple[float, float]:
     """A goal payload, ``{"x": X, "y": Y}`` in UTF-8 JSON [m], as (x, y); ValueError naming the fault."""
     if len(payload) > MAX_GOAL_BYTES:
         raise ValueError(f"payload of {len(payload)} bytes; a goal is at most {MAX_GOAL_BYTES}")
+
+    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        keys = [k for k, _ in pairs]
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"a key appears twice in {keys}")
+        return dict(pairs)
+
     try:
-        doc = json.loads(payload.decode("utf-8"))
+        doc = json.loads(payload.decode("utf-8"), object_pairs_hook=unique)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"not UTF-8 JSON ({e})") from None
     if not isinstance(doc, dict) or set(doc) != {"x", "y"}:
@@ -203,12 +222,15 @@ def subscribe(
     callback: Callable[[str, dict[str, Any]], None],
     connect: str | None = None,
     listen: str | None = None,
+    topics: str = "**",
 ) -> tuple[Any, Any]:
-    """Connect to a controller's telemetry; callback(topic, payload) per sample.
+    """Connect to a controller's telemetry; callback(topic, payload) per sample of ``topics``
+    (a key expression below econav/<robot>/, every topic by default).
 
     Returns (session, subscriber); close the session when done."""
     import zenoh
 
+    check_robot(robot)
     session = zenoh.open(zenoh_config([listen] if listen else None, [connect] if connect else None))
     prefix = f"econav/{robot}/"
 
@@ -220,5 +242,5 @@ def subscribe(
             return
         callback(k.removeprefix(prefix), payload)
 
-    sub = session.declare_subscriber(f"econav/{robot}/**", on_sample)
+    sub = session.declare_subscriber(f"econav/{robot}/{topics}", on_sample)
     return session, sub

@@ -86,8 +86,10 @@ class TerrainMap:
     def cell(self, x: float, y: float) -> tuple[int, int] | None:
         """(j, i) of the grid point nearest (x, y), None outside the map."""
         ny, nx = self.heights.shape
-        i = round((x - self.x_min) / self.resolution)
-        j = round((y - self.y_min) / self.resolution)
+        fi, fj = (x - self.x_min) / self.resolution, (y - self.y_min) / self.resolution
+        if not (-0.5 <= fi < nx - 0.5 and -0.5 <= fj < ny - 0.5):  # NaN and inf fail too
+            return None
+        i, j = round(fi), round(fj)
         return (j, i) if 0 <= i < nx and 0 <= j < ny else None
 
     def height_at(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:

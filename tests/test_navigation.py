@@ -64,8 +64,8 @@ def _write(path, **over):
         ({"heights": np.zeros(11)}, "2-D float grid"),
         ({"obstacles": np.zeros((11, 10), bool)}, "bool grid of shape (11, 11)"),
         ({"obstacles": np.zeros((11, 11))}, "bool grid"),
-        ({"resolution": np.array(0.0)}, "key 'resolution' is 0 m"),
-        ({"resolution": np.array([0.1, 0.1])}, "one finite number"),
+        ({"resolution": np.array(0.0)}, "key 'resolution' is 0.0 m"),
+        ({"resolution": np.array([0.1, 0.1])}, "one finite real number"),
         ({"origin": np.array([0.0, np.inf])}, "key 'origin'"),
         ({"format": np.array("other")}, "expected 'econav-map'"),
         ({"version": np.array(2)}, "reads version 1"),
@@ -232,9 +232,35 @@ def test_a_start_on_a_grown_rim_plans_from_the_nearest_drivable_point():
     nav.update(-0.5, -4.0, 0.0)  # 0.5 m from the wall: inside its grown rim
     nav.update(-0.5, -4.0, 0.0)
     assert nav.state is NavState.FOLLOWING
-    assert nav.route.points[0] == pytest.approx((-0.8, -4.0), abs=0.11)
+    assert nav.route.points[0] == pytest.approx((-0.5, -4.0))  # from where the rover is
+    assert np.hypot(nav.route.points[:, 0] + 0.8, nav.route.points[:, 1] + 4.0).min() < 0.11  # via the rim
     nav2 = navigator(flat_map(wall=True))
     nav2.set_goal((3.0, -3.0))
     nav2.update(0.0, -4.0, 0.0)  # inside the wall: 0.85 m to drivable ground, within SNAP_M
     nav2.update(0.0, -4.0, 0.0)
     assert nav2.state is NavState.FOLLOWING
+
+
+def test_a_start_that_snaps_onto_the_goal_gives_a_route_from_where_the_rover_is():
+    res = 0.1
+    x = np.arange(100) * res
+    heights = np.tile(np.clip(x - 5.0, 0, 1.6) * 0.6, (100, 1))  # 60 % grade for x in 5..6.6
+    m = SurveyMap(heights, np.zeros((100, 100), bool), 0.0, 0.0, res, 0.05)
+    nav = navigator(m)
+    d = nav._drivable[50]
+    goal = (float(x[~d].min() - res), 5.0)  # the drivable point nearest the slope
+    assert nav.set_goal(goal) is None
+    nav.update(goal[0] + 0.8, 5.0, 0.0)  # on the slope, 0.8 m from the goal: snaps onto it
+    nav.update(goal[0] + 0.8, 5.0, 0.0)
+    assert nav.state is NavState.FOLLOWING and nav.route.points[0] == pytest.approx((goal[0] + 0.8, 5.0))
+
+
+def test_a_pose_beyond_any_float_changes_nothing():
+    nav = navigator()
+    nav.set_goal((4.0, 0.0))
+    nav.update(-4.0, 0.0, 0.0)
+    nav.update(-4.0, 0.0, 0.0)
+    nav.update(1e308, 0.0, 0.0)  # far outside: a replan that the planner refuses, no exception
+    nav.update(1e308, 0.0, 0.0)
+    nav.update(2.0, 2.0, math.inf, (0.5, 0.5))
+    assert nav.state in (NavState.REFUSED, NavState.PLANNING, NavState.FOLLOWING)

@@ -78,7 +78,9 @@ def test_a_goal_conditioned_policy_needs_a_good_map_and_a_goal_on_it(tmp_path, c
     save_map(tmp_path / "m.npz", SurveyMap(np.zeros((11, 11)), np.zeros((11, 11), bool), 0.0, 0.0, 0.1, 0.05))
     args = ["run", "--policy", policy, "--map", str(tmp_path / "m.npz"), "--no-telemetry", "--can-port", "1"]
     assert main([*args, "--goal", "5", "5"]) == 2
-    assert "--goal 5 5: the goal (5, 5) lies outside the map (x 0..1 m, y 0..1 m)" in capsys.readouterr().err
+    assert (
+        "--goal 5 5: the goal (5.0, 5.0) lies outside the map (x 0..1 m, y 0..1 m)" in capsys.readouterr().err
+    )
 
 
 def test_a_route_policy_takes_no_map(tmp_path, capsys):

@@ -104,7 +104,7 @@ def test_a_goal_goes_to_the_controller_and_its_answer_comes_back(capsys):
         session.put("econav/r9/goal", b'{"x": "far"}')  # refused, counted
         session.close()
         assert main(["goal", "3", "-2", "--robot", "r9", "--connect", endpoint]) == 0
-        assert "accepted goal (3, -2): planning" in capsys.readouterr().out
+        assert "accepted goal (3.0, -2.0): planning" in capsys.readouterr().out
         assert main(["goal", "300", "0", "--robot", "r9", "--connect", endpoint]) == 1
         assert "refused: off the map" in capsys.readouterr().out
     finally:

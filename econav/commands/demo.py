@@ -10,6 +10,10 @@ HELP = (
 )
 
 
+START_MARGIN_M = 0.5
+"""How far inside the world a --start or --goal must lie [m] (the sim's --start and --face rule)."""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from econav.commands.terrain import add_world_choice
 
@@ -52,6 +56,16 @@ def run(args: argparse.Namespace) -> int:
     for flag, xy in (("--goal", args.goal), ("--start", args.start)):
         if xy is not None and not all(math.isfinite(v) for v in xy):
             raise CommandError(f"{flag} must be finite, got {xy}")
+    if args.goal is not None or args.start is not None:
+        from econav.firmware_sim.worldgen import make_world
+
+        world = make_world(args.world, args.world_seed)
+        for flag, xy in (("--goal", args.goal), ("--start", args.start)):
+            if xy is not None and not world.contains(xy[0], xy[1], START_MARGIN_M):
+                raise CommandError(
+                    f"{flag} {xy[0]} {xy[1]}: must lie at least {START_MARGIN_M} m inside the world "
+                    f"(x, y bounds {world.bounds})"
+                )
     if args.start is not None and args.goal is None:
         raise CommandError("--start needs --goal (a fixed-goal policy starts where it was trained)")
     try:
@@ -73,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         summary = run_scenario(scn, out)
     except ScenarioError as e:
         raise CommandError(str(e)) from e
+    except RuntimeError as e:  # a process of the run exited at once (its own message says why)
+        raise CommandError(f"{e} (see {out})") from e
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     print_summary(summary, out)

@@ -7,6 +7,8 @@ import argparse
 HELP = (
     "send a running goal-conditioned controller a goal (Zenoh key econav/<robot>/goal) and print its answer"
 )
+MAX_WAIT_S = 3600.0
+"""Longest --wait [s]."""
 ANSWER_WAIT_S = 5.0
 """How long to wait for the controller's answer (its navigation telemetry) [s]."""
 
@@ -30,12 +32,18 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from econav.cli import require_positive
-    from econav.controller.telemetry import GOAL_TOPIC, key, subscribe
+    from econav.controller.telemetry import GOAL_TOPIC, check_robot, key, subscribe
     from econav.errors import CommandError
 
     if not (math.isfinite(args.x) and math.isfinite(args.y)):
         raise CommandError(f"the goal must be finite, got ({args.x}, {args.y})")
     require_positive(args, "wait")
+    if args.wait > MAX_WAIT_S:
+        raise CommandError(f"--wait {args.wait:g}: at most {MAX_WAIT_S:g} s")
+    try:
+        check_robot(args.robot)
+    except ValueError as e:
+        raise CommandError(f"--robot: {e}") from None
     goal = [args.x, args.y]
     answer: dict[str, object] = {}
     got = threading.Event()
@@ -46,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
             got.set()
 
     try:
-        session, _sub = subscribe(args.robot, on, connect=args.connect)
+        # the answer's key only: a subscriber of econav/<robot>/** would match the goal publisher
+        # itself, and "a controller subscribes" could not be told
+        session, _sub = subscribe(args.robot, on, connect=args.connect, topics="navigation")
     except ValueError as e:
         raise CommandError(str(e)) from e
     try:
@@ -64,5 +74,5 @@ def run(args: argparse.Namespace) -> int:
     if answer.get("state") == "refused":
         print(f"refused: {answer.get('reason')}")
         return 1
-    print(f"accepted goal ({args.x:g}, {args.y:g}): {answer.get('state')}")
+    print(f"accepted goal ({args.x}, {args.y}): {answer.get('state')}")
     return 0

@@ -76,6 +76,12 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise CommandError(f"--rate must be a finite number > 0, got {args.rate}")
     require_positive(args, "max_seconds", "max_cycles")
+    from econav.controller.telemetry import check_robot
+
+    try:
+        check_robot(args.robot)
+    except ValueError as e:
+        raise CommandError(f"--robot: {e}") from None
     try:
         policy = OnnxPolicy(args.policy, trusted_key=args.trusted_key)
     except PolicyError as e:

@@ -55,12 +55,16 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from econav.controller.telemetry import subscribe
+    from econav.controller.telemetry import check_robot, subscribe
     from econav.errors import CommandError
     from econav.tomlfile import check_range
 
     check_range(args.seconds, "--seconds", 0, lo_open=True, error=CommandError)
     check_range(args.every, "--every", 0, 3600, lo_open=True, error=CommandError)
+    try:
+        check_robot(args.robot)
+    except ValueError as e:
+        raise CommandError(f"--robot: {e}") from None
 
     latest: dict[str, object] = {}
     lock = threading.Lock()

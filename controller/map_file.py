@@ -158,7 +158,8 @@ def load_map(path: str | Path) -> SurveyMap:
         )
     if h.size > MAX_CELLS:
         raise MapError(f"{where}: key 'heights' has {h.size:,} points; at most {MAX_CELLS:,}")
-    h = h.astype(np.float64)  # a longdouble beyond float64's range becomes inf here: checked next
+    with np.errstate(over="ignore"):  # a longdouble beyond float64's range becomes inf: checked next
+        h = h.astype(np.float64)
     bad = ~np.isfinite(h)
     if bad.any():
         j, i = np.argwhere(bad)[0]
@@ -172,7 +173,8 @@ def load_map(path: str | Path) -> SurveyMap:
     origin = data["origin"]
     if origin.shape != (2,) or origin.dtype.kind not in "iuf":
         raise MapError(f"{where}: key 'origin' must be two real numbers (x_min, y_min) [m], got {origin!r}")
-    origin = origin.astype(np.float64)
+    with np.errstate(over="ignore"):
+        origin = origin.astype(np.float64)
     if not np.all(np.isfinite(origin)) or np.abs(origin).max() > MAX_COORDINATE_M:
         raise MapError(
             f"{where}: key 'origin' must be finite and within {MAX_COORDINATE_M:g} m of 0 (a local frame), "

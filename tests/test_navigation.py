@@ -71,6 +71,12 @@ def _write(path, **over):
         ({"version": np.array(2)}, "reads version 1"),
         ({"rolling_resistance": np.array(1.5)}, "[0, 1)"),
         ({"heights": np.array([[object()] * 2] * 2)}, "not a readable .npz map"),
+        ({"version": np.array(1.0)}, "(an integer)"),
+        ({"origin": np.array([1e8, 0.0])}, "within 1e+07 m of 0"),
+        ({"origin": np.array([1.0 + 2j, 0.0])}, "two real numbers"),
+        ({"heights": np.full((11, 11), np.longdouble("1e400"))}, "121 non-finite values"),
+        ({"resolution": np.array(True)}, "one finite real number"),
+        ({"heights": np.zeros((600, 600))}, "holds 2,880,128 bytes"),
     ],
 )
 def test_a_bad_map_file_is_refused_naming_the_fault(tmp_path, over, message):
@@ -81,6 +87,11 @@ def test_a_bad_map_file_is_refused_naming_the_fault(tmp_path, over, message):
 
 
 def test_not_a_map_file(tmp_path):
+    import os
+
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(MapError, match="not a map file"):
+        load_map(tmp_path / "fifo")  # refused, not read (a FIFO would block)
     (tmp_path / "t.npz").write_text("heights")
     with pytest.raises(MapError, match="no zip header"):
         load_map(tmp_path / "t.npz")

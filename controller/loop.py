@@ -43,6 +43,7 @@ from __future__ import annotations
 import enum
 import math
 import queue
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -117,6 +118,13 @@ MAX_FRAMES_PER_CYCLE = 4
 """Most frames of one protected id the controller takes in one cycle. Each sender sends an id at
 most once a cycle; a bus stalled for 50 ms (the delay50 scenario) delivers up to 3 in one cycle
 behind it. More is a second sender walking the alive counter round ("too_many_frames")."""
+GOAL_QUEUE = 8
+"""Goals that may wait for the next cycle; more are dropped and counted (a flood)."""
+RESYNC_FRAMES = 10
+"""Frames of one protected id over which counter re-syncs are counted."""
+RESYNC_LIMIT = 4
+"""Re-syncs among an id's last RESYNC_FRAMES frames that count as forged: at 30 % loss a re-sync
+(4 frames lost in a row) comes with 0.8 % of frames, and 4 of 10 about once in a million."""
 FAULT_CLEARING = frozenset({DriverState.ENABLED, DriverState.STOPPED, DriverState.DISABLED})
 """Driver states that end a fault only after the controller's FAULT_RESET (a restart goes
 through boot instead)."""
@@ -249,7 +257,9 @@ class OnboardController:
         self.policy = policy
         self.config = config
         self.navigator = navigator
-        self._goal_requests: queue.SimpleQueue[tuple[float, float]] = queue.SimpleQueue()
+        self._goal_requests: queue.Queue[tuple[float, float]] = queue.Queue(maxsize=GOAL_QUEUE)
+        self.goals_dropped = 0
+        """Goals refused because GOAL_QUEUE were already waiting for the next cycle."""
         self.estimator = PoseEstimator(estimator or EstimatorParams())
         self.slope = SlopeEstimator()
         self.key = key
@@ -271,6 +281,10 @@ class OnboardController:
         """Planar distance the estimate has travelled: |speed| integrated over the cycles [m]."""
         self._last_k: int | None = None
         self._frames_this_cycle: dict[int, tuple[int, int]] = {}
+        self._resyncs: dict[int, deque[bool]] = {}
+        """Per protected id: whether each of its last frames re-synced the alive counter."""
+        self._resync_k: dict[int, int] = {}
+        """Per protected id: the cycle of its last re-sync."""
         """frame id -> (cycle, protected frames of that id taken in it)."""
         self._fault_since_k: int | None = None
         """Cycle of the DRIVER_STATE that began the driver's current fault (None: no fault)."""
@@ -355,7 +369,12 @@ class OnboardController:
                 self._forged(k, frame_id)
                 return
         behind = protected and self.checker.behind(frame_id, data)
-        if protected and (status := self.checker.sequence(frame_id, data)) not in USABLE:
+        status = self.checker.sequence(frame_id, data) if protected else E2EStatus.OK
+        if protected and self._resync_forged(k, frame_id, status, taken):
+            self._reject("resync_forged", frame_id)
+            self._forged(k, frame_id)
+            return
+        if protected and status not in USABLE:
             self._reject(status.value, frame_id)
             # a second sender of this id: it won the counter race (a repeat), or it jumped ahead
             # and the genuine sender's next frame now steps back
@@ -420,6 +439,21 @@ class OnboardController:
                 return
             s.driver_nmt, s.driver_hb_k = nmt, k
 
+    def _resync_forged(self, k: int, frame_id: int, status: E2EStatus, taken: int) -> bool:
+        """Whether a counter re-sync (WRONG_SEQUENCE: a jump past the lost frames loss explains)
+        is a second sender's: one in a cycle that already had a frame of this id, a frame after
+        one in the same cycle (a forger jumps the counter, then sends its value in sequence), or
+        RESYNC_LIMIT of the id's last RESYNC_FRAMES frames (a forger re-syncing at every genuine
+        frame). One sender sends an id once a cycle, and loss alone re-syncs only after
+        max_delta frames lost in a row."""
+        history = self._resyncs.setdefault(frame_id, deque(maxlen=RESYNC_FRAMES))
+        resync = status is E2EStatus.WRONG_SEQUENCE
+        history.append(resync)
+        same_cycle = self._resync_k.get(frame_id) == k
+        if resync:
+            self._resync_k[frame_id] = k
+        return (resync and taken > 1) or same_cycle or (resync and sum(history) >= RESYNC_LIMIT)
+
     def _forged(self, k: int, frame_id: int) -> None:
         """Evidence, in cycle k, of a second sender of ``frame_id``: towards the attack latch, and
         for DRIVER_STATE a mark on the battery ledger, whose readings it may have replaced."""
@@ -474,11 +508,16 @@ class OnboardController:
         plans a route or refuses it with the reason (telemetry "navigation")."""
         if self.navigator is None:
             raise ValueError("this controller drives a fixed-goal policy: it takes no goals")
-        self._goal_requests.put((float(x), float(y)))
+        try:
+            self._goal_requests.put_nowait((float(x), float(y)))
+        except queue.Full:
+            self.goals_dropped += 1
 
     def _take_goals(self) -> None:
         nav = self.navigator
-        while nav is not None and not self._goal_requests.empty():
+        for _ in range(GOAL_QUEUE):  # bounded: a flood of goals cannot hold the cycle
+            if nav is None or self._goal_requests.empty():
+                return
             goal = self._goal_requests.get_nowait()
             if self.status is Status.GOAL:  # a new goal after arriving: drive on
                 self._set_status(Status.STOPPED, "new goal")

@@ -46,6 +46,9 @@ SEEN_DECISIONS: Final = 3
 """Decisions in a row a range sensor must see such a hit before the rover replans."""
 ROUTE_AHEAD_M: Final = 3.0
 """Length of the route ahead that an unmapped obstacle must block [m]."""
+MAX_MARKS: Final = 20
+"""Obstacles the map lacks that one goal may meet; the next one refuses the goal (a map this
+wrong, or range readings this hostile, is no ground to drive on)."""
 MARK_RADIUS_M: Final = 0.2
 """Radius of the obstacle marked on the map at an unmapped hit [m]."""
 TERRAIN_MARGIN_M: Final = 0.1
@@ -308,6 +311,9 @@ class Navigator:
             if self.route.offset_m > STRAY_M:
                 self._replan("strayed")
             elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
+                if len(self.marks) >= MAX_MARKS:
+                    self._refuse(f"more than {MAX_MARKS} obstacles the map lacks; check the map")
+                    return
                 self.marks.append(hit)
                 self._mark_drivable(hit)
                 self._replan("obstacle")

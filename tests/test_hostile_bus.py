@@ -313,7 +313,8 @@ def test_a_forger_who_jumps_the_counter_ahead_is_caught_by_the_genuine_frame_ste
     assert c.attacked and c.reason == "bus under attack"
     assert c.status is Status.STOPPED
     assert c.counters.rejected["wrong_sequence"] >= 3
-    assert c.battery.forged == c.counters.rejected["wrong_sequence"]  # the ledger knows it was fed
+    forged = c.counters.rejected["wrong_sequence"] + c.counters.rejected.get("resync_forged", 0)
+    assert c.battery.forged == forged  # the ledger knows it was fed
 
 
 @pytest.mark.parametrize(
@@ -391,3 +392,47 @@ def test_a_genuine_fault_is_reset_and_driven_on_without_a_forgery():
     rover.driver_state = DriverState.ENABLED
     [rover.step(0.3) for _ in range(10)]
     assert c.status is Status.DRIVING and c.counters.rejected == {} and c.battery.forged == 0
+
+
+@pytest.mark.parametrize("jump", [4, 7, 11])
+def test_a_forger_that_jumps_the_alive_counter_to_take_over_an_id_is_caught(jump):
+    # after each genuine RANGE frame (counter g) the forger sends g + jump, which re-syncs the
+    # receiver, and g + jump + 1 in sequence with a phantom obstacle; the genuine g + 1 then
+    # re-syncs again. Loss re-syncs only after 4 frames lost in a row, never twice in a cycle
+    from econav.protocol.codec import FrameEncoder
+
+    c, _, rover = make_loop()
+    [rover.step(0.3) for _ in range(20)]
+    forger, send = FrameEncoder(), rover.send
+
+    def send_and_forge(fid, signals):
+        send(fid, signals)
+        if fid == FrameId.RANGE:
+            g = rover.enc.counters[fid]
+            for counter in ((g + jump) % 15, (g + jump + 1) % 15):
+                forger.counters[fid] = (counter - 1) % 15
+                phantom = {"Bumper": 0, "RangeLeft": 0.7, "RangeRight": 0.7}
+                c.receive(fid, forger.encode(fid, phantom), rover.k)
+
+    rover.send = send_and_forge
+    [rover.step(0.3) for _ in range(5)]
+    assert c.counters.rejected.get("resync_forged", 0) >= 3
+    assert c.attacked and c.reason == "bus under attack"
+
+
+def test_loss_alone_never_counts_as_a_resync_forgery():
+    # 4 frames lost in a row, now and then: a re-sync each time, one frame per cycle, no forgery
+    c, _, rover = make_loop()
+    send = rover.send
+
+    def lossy(fid, signals):
+        if fid in (FrameId.RANGE, FrameId.COMPASS) and rover.k % 50 < 5:
+            rover.enc.encode(fid, signals)  # sent, and lost on the bus: the counter moves on
+            return
+        send(fid, signals)
+
+    rover.send = lossy
+    for _ in range(400):
+        rover.step(0.3)
+    assert c.counters.rejected.get("wrong_sequence", 0) >= 6
+    assert "resync_forged" not in c.counters.rejected and not c.attacked

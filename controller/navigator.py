@@ -37,6 +37,7 @@ from econav.controller.battery_model import BatteryModel
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
 from econav.controller.route import STRAY_M, RouteProgress, goal_features
+from econav.controller.terrain_map import bilinear
 from econav.errors import NoRouteError
 from econav.protocol.vehicle import RANGE_SENSORS
 
@@ -96,17 +97,29 @@ class Planner(Protocol):
     def close(self) -> None: ...
 
 
+def _disc(m: SurveyMap, centre: tuple[float, float], r: float) -> tuple[slice, slice, NDArray[np.bool_]]:
+    """The rows and columns of the grid round ``centre`` [m] and, over them, the points within
+    ``r`` [m] of it."""
+    ny, nx = m.heights.shape
+    i0 = max(0, math.floor((centre[0] - r - m.x_min) / m.resolution))
+    i1 = min(nx, math.ceil((centre[0] + r - m.x_min) / m.resolution) + 1)
+    j0 = max(0, math.floor((centre[1] - r - m.y_min) / m.resolution))
+    j1 = min(ny, math.ceil((centre[1] + r - m.y_min) / m.resolution) + 1)
+    gx, gy = np.meshgrid(
+        m.x_min + np.arange(i0, i1) * m.resolution, m.y_min + np.arange(j0, j1) * m.resolution
+    )
+    inside: NDArray[np.bool_] = (gx - centre[0]) ** 2 + (gy - centre[1]) ** 2 <= r * r
+    return slice(j0, j1), slice(i0, i1), inside
+
+
 def _marked(survey: SurveyMap, marks: Sequence[tuple[float, float]]) -> SurveyMap:
     """``survey`` with a disc of radius MARK_RADIUS_M marked as obstacle at each of ``marks``."""
     if not marks:
         return survey
-    ny, nx = survey.heights.shape
-    xs = survey.x_min + np.arange(nx) * survey.resolution
-    ys = survey.y_min + np.arange(ny) * survey.resolution
-    gx, gy = np.meshgrid(xs, ys)
     ob = survey.obstacles.copy()
-    for mx, my in marks:
-        ob |= (gx - mx) ** 2 + (gy - my) ** 2 <= MARK_RADIUS_M**2
+    for mark in marks:
+        rows, cols, inside = _disc(survey, mark, MARK_RADIUS_M)
+        ob[rows, cols] |= inside
     return replace(survey, obstacles=ob)
 
 
@@ -342,6 +355,9 @@ class Navigator:
         """The nearest range hit that blocks the route and the map lacks, once seen SEEN_DECISIONS
         decisions running (module docstring); None otherwise."""
         assert self.route is not None
+        if min(ranges) >= SEEN_M:  # nothing close: the usual decision costs no more than this
+            self._seen = 0
+            return None
         c, s = math.cos(heading), math.sin(heading)
         ahead = self.route.points[
             self.route.index : self.route.index + round(ROUTE_AHEAD_M / self.route.spacing_m)
@@ -375,21 +391,11 @@ class Navigator:
 
     def _mark_drivable(self, mark: tuple[float, float]) -> None:
         """No standing within a mark's radius, grown as the planner grows obstacles."""
-        m = self.survey
-        r = MARK_RADIUS_M + self.radius_m + m.resolution / 2
-        ny, nx = self._drivable.shape
-        i0 = max(0, math.floor((mark[0] - r - m.x_min) / m.resolution))
-        i1 = min(nx, math.ceil((mark[0] + r - m.x_min) / m.resolution) + 1)
-        j0 = max(0, math.floor((mark[1] - r - m.y_min) / m.resolution))
-        j1 = min(ny, math.ceil((mark[1] + r - m.y_min) / m.resolution) + 1)
-        gx, gy = np.meshgrid(
-            m.x_min + np.arange(i0, i1) * m.resolution, m.y_min + np.arange(j0, j1) * m.resolution
-        )
-        self._drivable[j0:j1, i0:i1] &= (gx - mark[0]) ** 2 + (gy - mark[1]) ** 2 > r * r
+        r = MARK_RADIUS_M + self.radius_m + self.survey.resolution / 2
+        rows, cols, inside = _disc(self.survey, mark, r)
+        self._drivable[rows, cols] &= ~inside
 
     def _height(self, x: float, y: float) -> float:
-        from econav.controller.terrain_map import bilinear
-
         s = self.survey
         return float(bilinear(s.heights, s.x_min, s.y_min, s.resolution, x, y))
 

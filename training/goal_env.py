@@ -194,7 +194,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         elif outcome in (*FAILURES, "strayed"):
             reward -= rc.failure_penalty
         terminated = outcome not in ("running", "timeout")
-        return obs, reward, terminated, outcome == "timeout", self._info(energy, battery, outcome)
+        return obs, reward, terminated, outcome == "timeout", self._info(energy, battery, outcome, truth)
 
     def close(self) -> None:
         if self._plant is not None:
@@ -228,9 +228,11 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self.progress.update(*xy)
         return goal_observation(base, *xy, heading, self.goal, self.progress)
 
-    def _info(self, energy: float, battery: float, outcome: str) -> dict[str, Any]:
+    def _info(
+        self, energy: float, battery: float, outcome: str, truth: RoverTruth | None = None
+    ) -> dict[str, Any]:
         p = self._position
-        t = self.plant.truth()
+        t = truth or self.plant.truth()
         return {
             "expert_action": self._expert.act(float(t.position[0]), float(t.position[1]), t.yaw),
             "energy": energy,

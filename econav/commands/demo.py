@@ -10,10 +10,6 @@ HELP = (
 )
 
 
-START_MARGIN_M = 0.5
-"""How far inside the world a --start or --goal must lie [m] (the sim's --start and --face rule)."""
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from econav.commands.terrain import add_world_choice
 
@@ -57,15 +53,12 @@ def run(args: argparse.Namespace) -> int:
         if xy is not None and not all(math.isfinite(v) for v in xy):
             raise CommandError(f"{flag} must be finite, got {xy}")
     if args.goal is not None or args.start is not None:
+        from econav.commands.sim import check_placement
         from econav.firmware_sim.worldgen import make_world
 
         world = make_world(args.world, args.world_seed)
         for flag, xy in (("--goal", args.goal), ("--start", args.start)):
-            if xy is not None and not world.contains(xy[0], xy[1], START_MARGIN_M):
-                raise CommandError(
-                    f"{flag} {xy[0]} {xy[1]}: must lie at least {START_MARGIN_M} m inside the world "
-                    f"(x, y bounds {world.bounds})"
-                )
+            check_placement(world, flag, xy)  # the sim's own rule, checked before anything starts
     if args.start is not None and args.goal is None:
         raise CommandError("--start needs --goal (a fixed-goal policy starts where it was trained)")
     try:

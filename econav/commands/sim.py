@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from econav.commands.canbus import add_can_arguments, open_bus
@@ -202,6 +203,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+START_MARGIN_M = 0.5
+"""How far inside the world a start (and the point it faces, or a goal) must lie [m]."""
+
+
+def check_placement(world: World, flag: str, xy: Sequence[float] | None) -> None:
+    """CommandError naming ``flag`` unless ``xy`` [m] is None or finite and START_MARGIN_M inside."""
+    import math
+
+    from econav.errors import CommandError
+
+    if xy is not None and not (
+        all(math.isfinite(v) for v in xy) and world.contains(xy[0], xy[1], START_MARGIN_M)
+    ):
+        raise CommandError(
+            f"{flag} {xy[0]} {xy[1]}: must be finite and at least {START_MARGIN_M} m inside the world "
+            f"(x, y bounds {world.bounds})"
+        )
+
+
 def _edited_world(world: World, args: argparse.Namespace) -> World:
     """``world`` with --start, --face and --extra-obstacle applied (CommandError if one is bad)."""
     import math
@@ -211,10 +231,7 @@ def _edited_world(world: World, args: argparse.Namespace) -> World:
     from econav.firmware_sim.world import EXTRA_OBSTACLE_HEIGHT_M, Obstacle
 
     for flag, xy in (("--start", args.start), ("--face", args.face)):
-        if xy is not None and not (all(math.isfinite(v) for v in xy) and world.contains(xy[0], xy[1], 0.5)):
-            raise CommandError(
-                f"{flag} {xy[0]:g} {xy[1]:g}: must be finite and at least 0.5 m inside {world.bounds}"
-            )
+        check_placement(world, flag, xy)
     extra = []
     for x, y, r in args.extra_obstacle:
         if not (math.isfinite(x) and math.isfinite(y) and world.contains(x, y) and 0.05 <= r <= 2.0):

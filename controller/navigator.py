@@ -142,7 +142,7 @@ class _Solver:
     def answer(self, req: PlanRequest) -> PlanAnswer:
         if self._planner is None or req.marks != self._marks:
             terrain = _marked(self.survey, req.marks).planner_map(self.radius_m, self.max_grade)
-            self._planner, self._marks = BatteryPlanner(terrain, self.model, self.max_grade), req.marks
+            self._planner, self._marks = BatteryPlanner(terrain, self.model), req.marks
             self._snap, self._nearest = ndimage.distance_transform_edt(~terrain.drivable, return_indices=True)
         t = self._planner.map
         start = req.start

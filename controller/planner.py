@@ -11,9 +11,12 @@ consecutive headings are 18.4-26.6 degrees apart). From state (p, h) the rover m
 Costs are the fitted battery model's (:class:`~econav.controller.battery_model.BatteryModel`):
 a move of planar length L and height change dz costs ``model.energy(L, dz, 0, L / cruise,
 C_rr)``; a heading change dpsi costs ``k_turn * |dpsi| + p_time * |dpsi| / turn_rate``. A move
-needs both ends drivable and its grade |dz| / L within ``max_grade`` (either direction, as the
-ECEM oracle). The route starts in the start heading nearest ``start_yaw`` (or any heading) and
-ends at the goal in any heading, so turning is charged where the ECEM oracle makes it free.
+needs both ends drivable, its grade |dz| / L within ``max_grade`` (either direction) and the
+terrain's grade across it, at both ends, within ``max_cross_grade``: the defaults are the grades
+the rover climbs and holds (:attr:`econav.protocol.vehicle.VehicleSpec.held_grade`), steeper
+than which it stalls or slides off the route. The route starts in the start heading nearest
+``start_yaw`` (or any heading) and ends at the goal in any heading, so turning is charged where
+the ECEM oracle makes it free.
 
 A lattice route can only bend by whole heading steps, so it holds small zigzags a tracker
 would never drive. The route is then shortened by line of sight (:meth:`BatteryPlanner.shortcut`,
@@ -53,8 +56,10 @@ DIRECTIONS: Final[tuple[tuple[int, int], ...]] = tuple(
 N_HEADINGS: Final = len(DIRECTIONS)
 HEADINGS: Final[NDArray[np.float64]] = np.array([math.atan2(dj, di) for di, dj in DIRECTIONS])
 """Heading of each direction [rad]."""
-MAX_GRADE: Final = VEHICLE.max_grade
-"""Steepest grade a move may have (the Pioneer 3-AT's rating) [-]."""
+MAX_GRADE: Final = VEHICLE.held_grade
+"""Steepest grade a move may have by default [-]."""
+MAX_CROSS_GRADE: Final = VEHICLE.held_cross_grade
+"""Steepest grade across a move by default [-]."""
 
 
 def _swept(di: int, dj: int) -> tuple[tuple[int, int], ...]:
@@ -100,11 +105,27 @@ class BatteryRoute:
 class BatteryPlanner:
     """The lattice of one map under one battery model; :meth:`plan` answers a start and goal."""
 
-    def __init__(self, terrain: TerrainMap, model: BatteryModel, max_grade: float = MAX_GRADE) -> None:
+    def __init__(
+        self,
+        terrain: TerrainMap,
+        model: BatteryModel,
+        max_grade: float = MAX_GRADE,
+        max_cross_grade: float = MAX_CROSS_GRADE,
+    ) -> None:
         self.map = terrain
         self.model = model
         self.max_grade = max_grade
+        self.max_cross_grade = max_cross_grade
+        gy, gx = np.gradient(terrain.heights, terrain.resolution)
+        self._gradient = (gx.ravel(), gy.ravel())
+        """The terrain's slope d z / d x, d z / d y at each grid point [-], flat."""
         self.graph = self._build()
+
+    def _cross(self, nodes: NDArray[np.int64], heading: float) -> NDArray[np.float64]:
+        """|grade| across ``heading`` [rad] at grid points ``nodes`` (flat indices) [-]."""
+        gx, gy = self._gradient
+        cross: NDArray[np.float64] = np.abs(gy[nodes] * math.cos(heading) - gx[nodes] * math.sin(heading))
+        return cross
 
     def _turn_cost(self, dpsi: NDArray[np.float64] | float) -> NDArray[np.float64]:
         m = self.model
@@ -132,6 +153,10 @@ class BatteryPlanner:
             planar = math.hypot(di, dj) * t.resolution
             dz = flat_h[dst] - flat_h
             ok &= np.abs(dz) <= self.max_grade * planar
+            heading = math.atan2(dj, di)
+            ok &= (self._cross(jj * nx + ii, heading) <= self.max_cross_grade) & (
+                self._cross(dst, heading) <= self.max_cross_grade
+            )
             cost = m.energy(planar, dz, 0.0, planar / m.cruise_speed, t.rolling_resistance)
             target[d] = np.where(ok, dst, -1)
             move[d] = np.where(ok, cost, np.inf)
@@ -218,7 +243,8 @@ class BatteryPlanner:
     # ---- line-of-sight shortening ----------------------------------------------------------
     def _straight(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
         """Model energy [J] of driving straight from a to b (turns excluded); inf where the line
-        crosses undrivable ground or a step steeper than max_grade."""
+        crosses undrivable ground, a step steeper than max_grade or ground steeper than
+        max_cross_grade across it (at the grid point nearest each point of the line)."""
         t, m = self.map, self.model
         planar = float(np.hypot(*(b - a)))
         n = max(1, math.ceil(planar / (t.resolution / 2)))
@@ -229,6 +255,12 @@ class BatteryPlanner:
         dz = np.diff(t.height_at(x, y))
         step = planar / n
         if np.any(np.abs(dz) > self.max_grade * step + 1e-12):
+            return math.inf
+        ny, nx = t.shape
+        i = np.clip(np.rint((x - t.x_min) / t.resolution), 0, nx - 1).astype(np.int64)
+        j = np.clip(np.rint((y - t.y_min) / t.resolution), 0, ny - 1).astype(np.int64)
+        across = self._cross(j * nx + i, math.atan2(b[1] - a[1], b[0] - a[0]))
+        if np.any(across > self.max_cross_grade + 1e-12):
             return math.inf
         return float(m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance).sum())
 

@@ -32,6 +32,15 @@ class VehicleSpec:
     """Largest wheel angular speed the motor driver allows [rad/s]."""
     max_grade: float = 0.35
     """Steepest grade the rover is rated to climb, rise over run [-] (datasheet: 35 %)."""
+    held_grade: float = 0.2
+    """Steepest grade the battery planner's routes climb [-]: with ``held_cross_grade`` across
+    it the ground under the rover is at most 0.25 steep, the steepest plane the simulated rover
+    climbs near cruise speed (``python benchmarks/slope_hold.py``: 0.57 m/s up 0.25 against
+    0.63 up 0.10; 0.45 up 0.30; it slides back down 0.35, the rating)."""
+    held_cross_grade: float = 0.15
+    """Steepest grade across its heading on which the simulated rover holds its line [-]
+    (``python benchmarks/slope_hold.py``, 4 s across a plane: slid 0.04 m downhill at 0.15,
+    0.83 m at 0.20, 4.6 m at 0.25). The battery planner's routes cross no steeper slope."""
 
     @property
     def footprint_radius(self) -> float:

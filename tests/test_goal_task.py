@@ -91,6 +91,40 @@ def test_driving_away_from_the_route_strays(pairs):
         env.close()
 
 
+def test_a_stray_is_replanned_from_the_sensed_pose_as_often_as_allowed(pairs):
+    env = GoalEnv({WORLD: pairs})
+    calls = []
+
+    def behind(xy, heading):  # a 0.1 m route behind the rover: driving on strays again
+        t = env.plant.truth()
+        calls.append((math.dist(xy, t.position[:2]), heading))
+        return np.array([xy, (xy[0] - 0.1 * math.cos(heading), xy[1] - 0.1 * math.sin(heading))])
+
+    try:
+        far = np.array([pairs[1].start, (pairs[1].start[0] + 0.1, pairs[1].start[1])])
+        opts = {"world": WORLD, "pair": 1, "route": far, "replan": behind, "max_replans": 2}
+        env.reset(seed=2, options=opts)
+        done, info, steps_at_replan = False, {}, []  # steps of each replan
+        while not done:
+            _, _, term, trunc, info = env.step(0)
+            if info["replans"] > len(steps_at_replan):
+                steps_at_replan.append(info["steps"])
+                assert info["route_length_m"] == pytest.approx(0.1) and not term
+            done = term or trunc
+        assert info["outcome"] == "strayed" and info["replans"] == 2 and len(calls) == 2
+        assert steps_at_replan[0] < steps_at_replan[1] < info["steps"]
+        assert all(d < 1.0 for d, _ in calls)  # from the GPS fix, near the true position
+        refused = []
+        env.reset(seed=2, options={**opts, "replan": lambda xy, h: refused.append(xy)})
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(0)
+            done = term or trunc
+        assert info["outcome"] == "strayed" and info["replans"] == 0 and len(refused) == 1
+    finally:
+        env.close()
+
+
 def test_train_export_and_validate_a_goal_conditioned_policy(tmp_path, pairs):
     cfg = GoalTrainConfig(
         agent={"total_steps": 600, "learning_starts": 200, "hidden": 32, "d_attn": 16, "heads": 2,

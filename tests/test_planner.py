@@ -67,10 +67,11 @@ def test_goes_round_a_hill_that_costs_more_to_climb_than_to_skirt():
     # a 0.5 m hill, 25 % at its steepest: drivable straight over the top
     dear_climb = BatteryModel(**{**vars(MODEL), "k_climb": 8.0})
     terrain = grid_map(hill(0.5))
-    route = BatteryPlanner(terrain, dear_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    route = BatteryPlanner(terrain, dear_climb, 0.35, 0.35).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
     assert highest(route, terrain) < 0.15  # skirts the summit
     free_climb = BatteryModel(**{**vars(MODEL), "k_climb": 0.0, "k_descent": 0.0})
-    over = BatteryPlanner(terrain, free_climb).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
+    steep = {"max_grade": 0.35, "max_cross_grade": 0.35}  # the summit's flanks are 25 % steep
+    over = BatteryPlanner(terrain, free_climb, **steep).plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0)
     assert highest(over, terrain) > 0.45  # free climbing: straight over the top
     assert route.planar_length > over.planar_length
 
@@ -92,6 +93,39 @@ def test_never_crosses_undrivable_ground_nor_a_too_steep_step():
     assert np.hypot(*np.diff(route.points[:, :2], axis=0).T).max() <= 0.05 + 1e-9  # dense samples
     with pytest.raises(NoRouteError, match="no drivable route"):
         planner.plan((0.5, 0.5), (3.5, 0.5))
+
+
+def tilted(grade):
+    """A 4 x 4 m plane rising ``grade`` to the north."""
+    y = np.arange(41) * 0.1
+    return grid_map(np.repeat((grade * y)[:, None], 41, axis=1))
+
+
+def test_a_route_along_a_slope_the_rover_holds_runs_straight_but_not_across_a_steeper_one():
+    route = BatteryPlanner(tilted(0.1), MODEL).plan((0.5, 2.0), (3.5, 2.0), start_yaw=0.0)
+    assert turns(route) == 0 and route.points[:, 1] == pytest.approx(2.0)
+    # 25 %: every lattice heading climbs more than 20 % or crosses more than 15 %
+    with pytest.raises(NoRouteError, match="no drivable route"):
+        BatteryPlanner(tilted(0.25), MODEL).plan((0.5, 2.0), (3.5, 2.0), start_yaw=0.0)
+    allowed = BatteryPlanner(tilted(0.25), MODEL, max_cross_grade=0.3).plan((0.5, 2.0), (3.5, 2.0), 0.0)
+    assert turns(allowed) == 0
+
+
+def steepest_across(route, terrain):
+    """The largest grade across the route's heading at its points' nearest grid points."""
+    gy, gx = np.gradient(terrain.heights, 0.1)
+    p = route.points
+    heading = np.arctan2(np.diff(p[:, 1]), np.diff(p[:, 0]))
+    j, i = np.rint(p[:-1, 1] / 0.1).astype(int), np.rint(p[:-1, 0] / 0.1).astype(int)
+    return float(np.abs(gy[j, i] * np.cos(heading) - gx[j, i] * np.sin(heading)).max())
+
+
+def test_no_point_of_a_route_crosses_ground_steeper_than_the_cross_limit():
+    terrain = grid_map(hill(0.5))  # flanks up to 25 % steep
+    skirting = BatteryPlanner(terrain, MODEL, max_grade=0.35, max_cross_grade=0.35)
+    assert steepest_across(skirting.plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0), terrain) > 0.15
+    held = BatteryPlanner(terrain, MODEL, max_grade=0.35, max_cross_grade=0.1)
+    assert steepest_across(held.plan((0.5, 4.0), (7.5, 4.0), start_yaw=0.0), terrain) <= 0.1 + 1e-9
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,9 @@ Each episode is one start/goal pair of one world of the pool (:mod:`econav.train
 with the route the battery planner made for it. The world changes every ``episodes_per_world``
 episodes (the PyBullet terrain is rebuilt). Actions, timing, sensors and the outcomes of
 :class:`econav.training.env.EconavEnv` are the same, plus "strayed": the rover more than
-STRAY_M from its route (the controller replans there).
+STRAY_M from its route. Given a replanner at reset (``options["replan"]``), the env does what
+the onboard navigator does there instead: a new route from the rover's sensed pose to the goal,
+at most ``max_replans`` times an episode, each with its own step limit.
 
 ## Observation space
 ``Box(0, 1, (17,), float32)``: the Eq 11 state, then the goal and the route points ahead in the
@@ -26,13 +28,14 @@ The battery is what is minimised; the progress term pays for the distance covere
 w_p / w_b = 50 J/m above the ~20 J/m a drive at cruise speed costs, reaching the goal pays.
 
 ## Episode end
-Terminated: goal, collision, tipped, out_of_bounds, strayed. Truncated: the step limit of the
-route (:func:`econav.training.tracker.route_step_limit`).
+Terminated: goal, collision, tipped, out_of_bounds, strayed (with no replanner, or none left,
+or no route from there). Truncated: the step limit of the route
+(:func:`econav.training.tracker.route_step_limit`), counted from the step of the last replan.
 
 ## Info
 As EconavEnv's (``energy``, ``energy_total``, ``battery_j``, ``battery_total_j``, ``path_length``,
 ``goal_dist``, ``outcome``, ``position``), plus ``world`` (kind, seed), ``pair`` (index in the
-world's bank), ``route_energy_j`` (the planner's prediction), ``route_length_m``, and
+world's bank), ``route_energy_j`` (the planner's prediction), ``route_length_m``, ``replans``, and
 ``expert_action``: what the pure-pursuit tracker (:class:`econav.training.tracker.RouteTracker`,
 true pose) would do next on the route, for guided exploration (never part of the observation).
 """
@@ -40,9 +43,9 @@ true pose) would do next on the route, for guided exploration (never part of the
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
 
 import gymnasium as gym
 import numpy as np
@@ -60,6 +63,12 @@ from econav.tomlfile import check_range
 from econav.training.env import DECISIONS_PER_GPS_FIX, FAILURES, SETTLE_STEPS, EnvConfig, episode_outcome
 from econav.training.goal_pairs import GoalPair
 from econav.training.tracker import RouteTracker, route_step_limit
+
+Replanner = Callable[[tuple[float, float], float], "NDArray[np.float64] | None"]
+"""A new route ((N, 2) points [m]) from a position [m] and heading [rad] to the episode's goal,
+or None when there is none."""
+MAX_REPLANS: Final = 3
+"""Replans an episode may make when given a replanner."""
 
 
 @dataclass(frozen=True)
@@ -120,7 +129,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """A new episode; ``options`` may name ``world`` (kind, seed), ``pair`` (an index) and
         ``route`` ((N, 2) points [m] from the pair's start to its goal, followed instead of the
-        planned one: evaluation drives other routes between the same ends)."""
+        planned one: evaluation drives other routes between the same ends), ``replan`` (a
+        :data:`Replanner` called where the rover strays) and ``max_replans`` (MAX_REPLANS)."""
         super().reset(seed=seed)
         rng, opts = self.np_random, options or {}
         wanted = opts.get("world")
@@ -141,19 +151,17 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self.pair, self.pair_index = bank[i], i
         self.goal = self.pair.goal
         route = np.asarray(opts["route"], np.float64) if "route" in opts else self.pair.route
-        self.progress = RouteProgress(route)
-        """Where the rover is along the route by its sensors (the observation, straying)."""
-        self.truth_progress = RouteProgress(route)
-        """Where it truly is along the route, every step (the reward's progress term)."""
-        self.t_max = route_step_limit(route)
-        self._expert = RouteTracker(route)
+        self._replanner: Replanner | None = opts.get("replan")
+        self._replans_left = int(opts.get("max_replans", MAX_REPLANS)) if self._replanner else 0
+        self.replans = 0
+        self._steps = 0
+        self._follow(route)
         plant = self.plant
         plant.reset(*self.pair.start, self.pair.start_yaw)
         plant.step(SETTLE_STEPS)
         self._battery_at_start = plant.meter.energy_j
         self._sensors = SensorSuite(plant, self.noise, rng)
         self._slope.reset()
-        self._steps = 0
         self._energy_total = 0.0
         self._path_length = 0.0
         self._position = plant.truth().position
@@ -186,7 +194,10 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             self.config, self._world, truth, goal_dist, self._sensors.bumper(), self._steps >= self.t_max
         )
         if outcome in ("running", "timeout") and self.progress.offset_m > STRAY_M:
-            outcome = "strayed"
+            if self._replan():
+                outcome, obs = "running", self._observe(truth)
+            else:
+                outcome = "strayed"
         rc = self.reward_config
         reward = rc.progress_per_m * gained - rc.battery_per_j * battery
         if outcome == "goal":
@@ -201,7 +212,35 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             self._plant.close()
             self._plant = None
 
+    @property
+    def tracker(self) -> RouteTracker:
+        """The pure-pursuit tracker on the current route (``expert_action``)."""
+        return self._expert
+
     # ---- internals -------------------------------------------------------------------------
+    def _follow(self, route: NDArray[np.float64]) -> None:
+        self.progress = RouteProgress(route)
+        """Where the rover is along the route by its sensors (the observation, straying)."""
+        self.truth_progress = RouteProgress(route)
+        """Where it truly is along the route, every step (the reward's progress term)."""
+        self.t_max = self._steps + route_step_limit(route)
+        self._expert = RouteTracker(route)
+
+    def _replan(self) -> bool:
+        """A new route from the sensed pose, as the navigator makes; False if none."""
+        if self._replanner is None or self._replans_left <= 0:
+            return False
+        assert self._sensors is not None
+        self._replans_left -= 1
+        route = self._replanner((self._fix.x, self._fix.y), self._sensors.compass())
+        if route is None:
+            return False
+        self.replans += 1
+        self._follow(np.asarray(route, np.float64))
+        self.truth_progress.update(*self._position[:2])
+        self.progress.update(self._fix.x, self._fix.y)
+        return True
+
     def _use_world(self, key: tuple[str, int]) -> None:
         if key == self._world_key and self._plant is not None:
             return
@@ -248,4 +287,5 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             "pair": self.pair_index,
             "route_energy_j": self.pair.energy_j,
             "route_length_m": self.progress.length_m,
+            "replans": self.replans,
         }

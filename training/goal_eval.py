@@ -10,7 +10,13 @@ limit, outcomes):
 * ``shortest_route``: the tracker on the shortest drivable route (the ECEM oracle's length
   search, :func:`econav.training.oracle.plan`).
 
-Each drive reports its outcome, metered battery energy, ECEM, 3-D length and steps. The summary
+Where a drive strays more than STRAY_M from its route it is given a new one from the rover's
+sensed pose, as the onboard navigator does (``replan``; at most MAX_REPLANS a drive): the policy
+and the battery-route tracker from the navigator's own solver on the world's map file
+(:class:`econav.controller.navigator.InlinePlanner`), the shortest-route tracker from the
+length search again. Without ``replan`` a stray ends the drive ("strayed").
+
+Each drive reports its outcome, metered battery energy, ECEM, 3-D length, steps and replans. The summary
 per kind gives success, collision and time-out rates per driver and the paired battery figures:
 means over the pairs every driver completed, and the mean of the per-pair ratios.
 """
@@ -26,12 +32,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.controller.battery_model import load as load_model
+from econav.controller.map_file import PLANNING_CLEARANCE_M
+from econav.controller.navigator import InlinePlanner, PlanRequest
 from econav.errors import NoRouteError
+from econav.firmware_sim.maps import survey
+from econav.firmware_sim.world import World
 from econav.firmware_sim.worldgen import make_world
-from econav.training.goal_env import GoalEnv
+from econav.protocol.vehicle import VEHICLE
+from econav.training.goal_env import GoalEnv, Replanner
 from econav.training.goal_pairs import bank
 from econav.training.oracle import build_graph, plan
-from econav.training.tracker import RouteTracker
 
 DRIVERS = ("policy", "battery_route", "shortest_route")
 Policy = Callable[[NDArray[np.float32]], int]
@@ -44,11 +55,13 @@ class DriveResult:
     energy_u: float
     length_m: float
     steps: int
+    replans: int
     path: NDArray[np.float64]
     """(steps + 1, 3) true positions [m]."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("outcome", "battery_j", "energy_u", "length_m", "steps")}
+        keys = ("outcome", "battery_j", "energy_u", "length_m", "steps", "replans")
+        return {k: getattr(self, k) for k in keys}
 
 
 def _drive(
@@ -62,18 +75,40 @@ def _drive(
         done = term or trunc
     return DriveResult(
         info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"],
-        np.array(path),
+        info["replans"], np.array(path),
     )  # fmt: skip
 
 
-def _tracked(route: NDArray[np.float64]) -> Callable[[GoalEnv, NDArray[np.float32]], int]:
-    tracker = RouteTracker(route)
+def _tracked(env: GoalEnv, _obs: NDArray[np.float32]) -> int:
+    """The pure-pursuit tracker on the env's current route, from the true pose."""
+    t = env.plant.truth()
+    return env.tracker.act(float(t.position[0]), float(t.position[1]), t.yaw)
 
-    def act(env: GoalEnv, _obs: NDArray[np.float32]) -> int:
-        t = env.plant.truth()
-        return tracker.act(float(t.position[0]), float(t.position[1]), t.yaw)
 
-    return act
+def battery_replanner(world: World, goal: tuple[float, float]) -> Replanner:
+    """The onboard navigator's solver on ``world``'s map file, towards ``goal``."""
+    radius = VEHICLE.footprint_radius + PLANNING_CLEARANCE_M
+    solver = InlinePlanner(survey(world), load_model(), radius, VEHICLE.max_grade)
+
+    def replan(xy: tuple[float, float], heading: float) -> NDArray[np.float64] | None:
+        solver.submit(PlanRequest(0, xy, heading, goal, ()))
+        answer = solver.poll()
+        assert answer is not None
+        return answer.points
+
+    return replan
+
+
+def shortest_replanner(world: World, graph: Any, goal: tuple[float, float]) -> Replanner:
+    """The length search again, from where the rover is, towards ``goal``."""
+
+    def replan(xy: tuple[float, float], _heading: float) -> NDArray[np.float64] | None:
+        try:
+            return plan(world, xy, goal, graph=graph).shortest.points[:, :2]
+        except NoRouteError:
+            return None
+
+    return replan
 
 
 def evaluate_goal(
@@ -83,6 +118,7 @@ def evaluate_goal(
     cache: str,
     progress: Callable[[str], None] | None = None,
     figures: Path | None = None,
+    replan: bool = True,
 ) -> list[dict[str, Any]]:
     """One row per (world, pair): the pair, its routes and the three drives (module docstring);
     with ``figures``, a PNG per world there of its first pair's routes and drives."""
@@ -96,10 +132,12 @@ def evaluate_goal(
             for i, pair in enumerate(banks[world]):
                 row: dict[str, Any] = {"kind": world[0], "seed": world[1], "pair": i, "start": pair.start,
                                        "goal": pair.goal, "route_energy_j": pair.energy_j}  # fmt: skip
-                opts = {"world": world, "pair": i}
+                opts: dict[str, Any] = {"world": world, "pair": i}
+                if replan:
+                    opts["replan"] = battery_replanner(w, pair.goal)
                 drives = {
                     "policy": _drive(env, opts, lambda _e, obs: policy(obs)),
-                    "battery_route": _drive(env, opts, _tracked(pair.route)),
+                    "battery_route": _drive(env, opts, _tracked),
                 }
                 shortest = None
                 try:
@@ -107,7 +145,10 @@ def evaluate_goal(
                 except NoRouteError:
                     row["shortest_route"] = None
                 else:
-                    drives["shortest_route"] = _drive(env, {**opts, "route": shortest}, _tracked(shortest))
+                    opts = {**opts, "route": shortest}
+                    if replan:
+                        opts["replan"] = shortest_replanner(w, graph, pair.goal)
+                    drives["shortest_route"] = _drive(env, opts, _tracked)
                 row.update({d: r.to_dict() for d, r in drives.items()})
                 if figures is not None and i == 0:
                     _draw(figures / f"{world[0]}-{world[1]}.png", w, pair, shortest, drives)
@@ -125,7 +166,8 @@ def evaluate_goal(
 def _brief(d: dict[str, Any] | None) -> str:
     if d is None:
         return "no route"
-    return f"{d['outcome']} {d['battery_j']:.0f} J" if d["outcome"] == "goal" else d["outcome"]
+    again = f" ({d['replans']} replans)" if d.get("replans") else ""
+    return (f"{d['outcome']} {d['battery_j']:.0f} J" if d["outcome"] == "goal" else d["outcome"]) + again
 
 
 def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -143,6 +185,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 "collisions": sum(x["outcome"] == "collision" for x in drives) / n,
                 "timeouts": sum(x["outcome"] == "timeout" for x in drives) / n,
                 "strayed": sum(x["outcome"] == "strayed" for x in drives) / n,
+                "replans": sum(x.get("replans", 0) for x in drives) / n,
             }
         both = [r for r in sel if all(r[d] is not None and r[d]["outcome"] == "goal" for d in DRIVERS)]
         entry["paired"] = len(both)

@@ -36,6 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--pairs", type=int, default=5, help="goal-conditioned policy: start/goal pairs per world")
     p.add_argument(
+        "--no-replan",
+        action="store_true",
+        help="goal-conditioned policy: a drive that strays 2 m off its route fails, instead of being "
+        "given a new route from where the rover is (as the onboard navigator does)",
+    )
+    p.add_argument(
         "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
     )
     p.add_argument(
@@ -165,7 +171,8 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
     from pathlib import Path
 
     figures = None if args.png_dir is None else Path(args.png_dir)
-    rows = evaluate_goal(policy, worlds, args.pairs, "runs/goal-pairs", progress=show, figures=figures)
+    cache, replan = "runs/goal-pairs", not args.no_replan
+    rows = evaluate_goal(policy, worlds, args.pairs, cache, progress=show, figures=figures, replan=replan)
     summary = summarise(rows)
     if args.rows:
         with open(args.rows, "w") as f:
@@ -179,6 +186,7 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
             f"{d}: success {e[d]['success']:.0%} collisions {e[d]['collisions']:.0%}" for d in DRIVERS
         )
         print(f"  {kind}: {rates}")
+        print("    replans a drive: " + "  ".join(f"{d} {e[d]['replans']:.2f}" for d in DRIVERS))
         b = {d: e[d]["battery_mean_j"] for d in DRIVERS}
         print(
             f"    paired over {e['paired']} pairs all three completed: battery policy {b['policy']:.0f} J, "

@@ -32,6 +32,7 @@ import can
 import numpy as np
 
 from econav.controller.loop import CycleOutput, OnboardController
+from econav.controller.realtime import RealtimeGrant, RealtimeRequest, enter, leave
 from econav.protocol.codec import DriveMode, FrameId
 from econav.protocol.timing import CONTROL_DT, CONTROL_HZ
 
@@ -94,6 +95,7 @@ class ControllerRunner:
         rate_hz: float = CONTROL_HZ,
         clock: Callable[[], float] = time.perf_counter,
         on_cycle: Callable[[CycleOutput], None] | None = None,
+        realtime: RealtimeRequest | None = None,
     ) -> None:
         if mode not in ("sync", "timer"):
             raise ValueError(f"mode must be 'sync' or 'timer', got {mode!r}")
@@ -106,6 +108,9 @@ class ControllerRunner:
         self.period = 1.0 / rate_hz
         self.clock = clock
         self.on_cycle = on_cycle
+        self.realtime = realtime or RealtimeRequest()
+        self.granted: RealtimeGrant | None = None
+        """What :meth:`run` got of ``realtime`` (None before it runs)."""
         self.stats = LoopStats(period=self.period)
         self.sync_k: int | None = None
         self._held = 0
@@ -186,7 +191,13 @@ class ControllerRunner:
                 )
 
     def run(self, max_cycles: int | None = None, max_seconds: float | None = None) -> LoopStats:
-        """Run until the goal or a collision (plus STOP_HOLD_CYCLES), max_cycles or max_seconds."""
+        """Run until the goal or a collision (plus STOP_HOLD_CYCLES), max_cycles or max_seconds,
+        the calling thread under ``realtime`` (:mod:`econav.controller.realtime`) meanwhile.
+
+        Raises:
+            RealtimeError: the OS refuses the real-time priority or the CPU asked for.
+        """
+        self.granted = enter(self.realtime)
         gc.collect()
         gc.freeze()  # what exists now is never scanned again
         gc.disable()  # no collector pauses inside the loop: the cycle makes no reference cycles
@@ -200,6 +211,7 @@ class ControllerRunner:
         finally:
             gc.enable()
             gc.unfreeze()
+            leave(self.granted)
         return self.stats
 
     def _run_sync(self, max_cycles: int | None, deadline: float) -> None:

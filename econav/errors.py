@@ -77,3 +77,8 @@ class MapError(EconavError, ValueError):
 
 class CommandError(EconavError):
     """A CLI command refuses its arguments (:mod:`econav.cli`)."""
+
+
+class RealtimeError(EconavError):
+    """Real-time scheduling or CPU affinity asked for the loop thread is invalid or refused by
+    the OS (:mod:`econav.controller.realtime`); the message names the setting and what grants it."""

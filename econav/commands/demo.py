@@ -11,6 +11,7 @@ HELP = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from econav.commands.realtime import add_realtime_arguments
     from econav.commands.terrain import add_world_choice
 
     add_world_choice(p, default="desert")
@@ -33,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/demo-<world>-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim at 50 Hz instead of lockstep")
     p.add_argument("--max-seconds", type=float, default=120.0, help="wall-time limit of the drive")
+    add_realtime_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
     from econav.tomlfile import check_range, check_seed
 
     check_range(args.max_seconds, "--max-seconds", 0, lo_open=True, error=CommandError)
+    from econav.commands.realtime import realtime_request
+
+    rt = realtime_request(args, probe=True)
     if args.policy is not None and not args.policy.strip():
         raise CommandError("--policy: must be an ONNX policy file, got ''")
     check_seed(args.world_seed, "--world-seed", error=CommandError)
@@ -64,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         scn = Scenario(
             name=f"demo-{args.world}", world=args.world, world_seed=args.world_seed, policy=args.policy,
-            realtime=args.realtime, max_seconds=args.max_seconds,
+            realtime=args.realtime, max_seconds=args.max_seconds, rt_priority=rt.priority, cpu=rt.cpu,
             goal=None if args.goal is None else (args.goal[0], args.goal[1]),
             start=None if args.start is None else (args.start[0], args.start[1]),
         )  # fmt: skip

@@ -6,6 +6,7 @@ import argparse
 from typing import TYPE_CHECKING, Any
 
 from econav.commands.canbus import add_can_arguments, open_bus
+from econav.commands.realtime import add_realtime_arguments, realtime_request
 
 if TYPE_CHECKING:
     from econav.controller.loop import LoopConfig
@@ -48,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--trusted-key", metavar="PUB.pem", help="drive only a policy signed by this Ed25519 public key (PEM)"
     )
+    add_realtime_arguments(p)
     add_can_arguments(p)
 
 
@@ -87,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     meta = policy.metadata
+    realtime = realtime_request(args, probe=True)  # refused now, with the reason, not once on the bus
     period = 1.0 / args.rate if args.mode == "timer" else CONTROL_DT
     navigator = None
     if meta.world is None:  # goal-conditioned
@@ -153,7 +156,9 @@ def run(args: argparse.Namespace) -> int:
         if telemetry is not None and navigator is not None:
             telemetry.on_goal(controller.request_goal)
         bus = open_bus(args)
-        runner = ControllerRunner(controller, bus, telemetry, mode=args.mode, rate_hz=args.rate)
+        runner = ControllerRunner(
+            controller, bus, telemetry, mode=args.mode, rate_hz=args.rate, realtime=realtime
+        )
         log.info("ready: %s, goal %s, %s mode", label, goal, args.mode)
         runner.run(args.max_cycles, args.max_seconds)
     except KeyboardInterrupt:
@@ -187,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
             "alarm": "bus under attack" if controller.attacked else None,
             "estimator": vars(controller.estimator.counts),
             "loop": runner.stats.summary() if runner is not None else None,
+            "realtime": None if runner is None or runner.granted is None else runner.granted.summary(),
             "telemetry_dropped": telemetry.dropped if telemetry else None,
         }
         text = json_dumps(summary, indent=2)

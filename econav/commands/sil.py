@@ -13,6 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml")
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/sil-<name>-<time>)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    from econav.commands.realtime import add_realtime_arguments
+
+    add_realtime_arguments(p)
 
 
 def print_summary(s: dict[str, Any], out: Path) -> None:
@@ -38,6 +41,10 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
           f"max ground speed {s['max_ground_speed_m_s']:.2f} m/s")  # fmt: skip
     print(f"  loop: {loop.get('cycles', 0)} cycles, {loop.get('overruns', 0)} overruns, compute p50 "
           f"{fmt(compute.get('p50_ms'))} ms p99 {fmt(compute.get('p99_ms'))} ms")  # fmt: skip
+    rt = s.get("realtime")
+    if rt:
+        got = "granted" if rt["granted"] else f"NOT granted ({rt['refused'] or 'see controller.out'})"
+        print(f"  real time: asked {rt['asked']}, {got}; memory locked: {rt['memory_locked']}")
     driver = s.get("driver") or {}
     rejected = {k: v for k, v in (driver.get("commands") or {}).items() if k != "accepted" and v}
     print(f"  rejected frames: controller {s.get('controller_rejected_frames') or {}}, driver {rejected}")
@@ -60,6 +67,15 @@ def run(args: argparse.Namespace) -> int:
     from econav.sil import load_scenario, run_scenario
 
     scn = load_scenario(args.scenario)
+    from dataclasses import replace
+
+    from econav.commands.realtime import realtime_request
+
+    rt = realtime_request(args, probe=True)  # given here, a refusal is an error, not a note
+    if rt.priority is not None:
+        scn = replace(scn, rt_priority=rt.priority)
+    if rt.cpu is not None:
+        scn = replace(scn, cpu=rt.cpu)
     if not scn.policy_path.is_file():
         raise CommandError(f"{args.scenario} policy: no policy file {scn.policy_path}")
     out = Path(args.out or f"runs/sil-{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")

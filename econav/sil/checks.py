@@ -16,9 +16,11 @@ from econav.sil.scenario import Expect
 
 def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
     """scn.expect against the summary: a list of {name, ok, detail, timing}. ``timing`` marks the
-    checks of wall-clock performance (loop overruns, SYNC-to-command latency): ``econav sil``
-    enforces them like any other, the pytest suite reports them without failing on a noisy
-    machine (performance targets are for benchmarks, not unit tests)."""
+    checks of wall-clock performance (loop overruns, SYNC-to-command latency) of a drive whose
+    loop ran at normal priority: ``econav sil`` enforces them like any other, the pytest suite
+    reports them without failing on a noisy machine (performance targets are for benchmarks,
+    not unit tests). A drive whose loop thread was granted real-time priority has them enforced
+    everywhere: that is what the priority is for."""
     frames = read_frames(out_dir / "can.log")
     out = []
 
@@ -92,19 +94,20 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
         seen = (s.get("controller_stops") or {}).get(reason, 0)
         add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")
     loop = s.get("loop") or {}
+    timing = not (s.get("realtime") or {}).get("granted", False)
     if expect.max_overruns is not None:
         n = loop.get("overruns")
         add(
             "overruns",
             n is not None and n <= expect.max_overruns,
             f"{n} loop overruns (limit {expect.max_overruns})",
-            timing=True,
+            timing=timing,
         )
     if expect.max_command_latency_p99_ms is not None:
         p99 = (loop.get("sync_to_command") or {}).get("p99_ms")
         add("command_latency", p99 is not None and p99 <= expect.max_command_latency_p99_ms,
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
-            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=True)  # fmt: skip
+            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=timing)  # fmt: skip
     if expect.watchdog_within_s is not None:
         cycles = _watchdog_trip_cycles(frames)
         t = None if cycles is None else cycles * CONTROL_DT

@@ -45,6 +45,7 @@ def run_scenario(
     attack_report = AttackReport()
     interrupted = False
     k_kill: int | None = None  # the SYNC cycle at which the controller was killed
+    rt_refused: str | None = None
     try:
         if f.zenoh:
             recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
@@ -64,6 +65,8 @@ def run_scenario(
         ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
         ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
         ctl_args += goal_run
+        rt_args, rt_refused = _realtime_args(scn)
+        ctl_args += rt_args
         ctl = procs.start("controller", ctl_args)
         wait_line(out / "controller.out", "ready:", ctl)
         sim_args = [
@@ -145,7 +148,9 @@ def run_scenario(
         procs.stop_all()
         if recorder is not None:
             recorder.close()
-    summary = summarise(scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report)
+    summary = summarise(
+        scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
@@ -161,6 +166,25 @@ def _progress_line(latest: dict[str, Any]) -> str:
         f"energy {energy.get('estimated', 0.0):6.2f} u  compute {1e3 * (loop.get('compute_s') or 0):.2f} ms  "
         f"overruns {loop.get('overruns', 0)}"
     )
+
+
+def _realtime_args(scn: Scenario) -> tuple[list[str], str | None]:
+    """The controller's --rt-priority/--cpu arguments, and why the OS refuses them (None: it
+    grants them, or none were asked). Asked of this process first, so that a refusal runs the
+    drive at normal priority with the reason in the summary instead of a controller that will
+    not start."""
+    from econav.controller.realtime import RealtimeRequest, enter, leave
+    from econav.errors import RealtimeError
+
+    req = RealtimeRequest(scn.rt_priority, scn.cpu)
+    if not req.wanted:
+        return [], None
+    try:
+        leave(enter(req))
+    except RealtimeError as e:
+        return [], str(e)
+    args = [] if scn.rt_priority is None else ["--rt-priority", str(scn.rt_priority)]
+    return args + ([] if scn.cpu is None else ["--cpu", str(scn.cpu)]), None
 
 
 def _goal_run(scn: Scenario, goal_conditioned: bool, out: Path) -> list[str]:

@@ -197,6 +197,12 @@ class Scenario:
     """False: lockstep (as fast as the processes go, deterministic); True: the sim paces 50 Hz."""
     max_seconds: float = 120.0
     """Wall-time limit of the drive [s]."""
+    rt_priority: int | None = None
+    """The controller's loop thread SCHED_FIFO at this priority (``econav run --rt-priority``).
+    Where the OS refuses it the drive runs at normal priority and the summary says why; the
+    timing expectations are then reported, not enforced."""
+    cpu: int | None = None
+    """The CPU the controller's loop thread is pinned to (``econav run --cpu``)."""
     noise_seed: int = 0
     """Seed of the sensor noise and the hub's fault draws."""
     lockstep_timeout_s: float = 0.5
@@ -222,6 +228,10 @@ class Scenario:
         if self.policy is not None and not self.policy.strip():
             raise ValueError("policy: must be an ONNX policy file, got ''")
         check_range(self.max_seconds, "max_seconds", 0, lo_open=True)
+        if self.rt_priority is not None:
+            check_range(self.rt_priority, "rt_priority", 1, 99)
+        if self.cpu is not None:
+            check_range(self.cpu, "cpu", 0)
         check_range(self.lockstep_timeout_s, "lockstep_timeout_s", 0, lo_open=True)
         for i, g in enumerate(self.goals):
             if len(g) != 3:

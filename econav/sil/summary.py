@@ -40,8 +40,10 @@ def summarise(
     rogue: dict[str, int],
     recorder: Recorder | None,
     attack: AttackReport | None = None,
+    rt_refused: str | None = None,
 ) -> dict[str, Any]:
-    """The run's summary from what the processes recorded; checks scn.expect."""
+    """The run's summary from what the processes recorded; checks scn.expect. ``rt_refused``:
+    why the OS refused the scenario's real-time settings (the drive ran without them)."""
     from econav.controller.energy import path_energy
     from econav.errors import NoRouteError
     from econav.firmware_sim.plot import Overlay, draw_world
@@ -90,6 +92,7 @@ def summarise(
         "max_wheel_speed_rad_s": float(wheels.max()) if len(wheels) else 0.0,
         "max_ground_speed_m_s": _max_ground_speed(truth),
         "loop": ctl.get("loop"),
+        "realtime": _realtime(scn, ctl.get("realtime"), rt_refused),
         "controller_rejected_frames": ctl.get("rejected_frames"),
         "controller_stops": ctl.get("stops"),
         "driver": driver or None,
@@ -124,6 +127,19 @@ def summarise(
     summary["checks"] = check(scn.expect, summary, truth, out)
     summary["passed"] = all(c["ok"] for c in summary["checks"])
     return summary
+
+
+def _realtime(scn: Scenario, granted: dict[str, Any] | None, refused: str | None) -> dict[str, Any] | None:
+    """What the scenario asked of the loop thread's scheduling and what the controller got."""
+    if scn.rt_priority is None and scn.cpu is None:
+        return None
+    got = granted or {}
+    return {
+        "asked": {"rt_priority": scn.rt_priority, "cpu": scn.cpu},
+        "granted": scn.rt_priority is not None and got.get("rt_priority") == scn.rt_priority,
+        "memory_locked": got.get("memory_locked"),
+        "refused": refused,
+    }
 
 
 def final_goal(scn: Scenario, default: tuple[float, float]) -> tuple[float, float]:

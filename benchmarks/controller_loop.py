@@ -15,6 +15,17 @@ at 50 Hz.
 instead reads a recorded real-time SIL run's CAN log and prints the end-to-end latency from each
 SYNC to the wheel command answering it, as the hub timestamped both (target p99 <= 2 ms).
 
+    python benchmarks/controller_loop.py --load [--seconds 60] [--rt-priority 50]
+
+runs the loop in timer mode and SYNC-triggered while ordinary processes keep both cores busy
+(a busy loop per core and a PyBullet env stepping random actions), first at normal priority,
+then with its thread SCHED_FIFO at ``--rt-priority`` (:mod:`econav.controller.realtime`), nothing
+pinned; for each it prints overruns, period error, compute and SYNC -> command latency, and the
+machine's steal time over the run (``/proc/stat``: time the host ran something else on our
+vCPUs). Each priority's first row ("bare") is a 50 Hz Python timer loop that does nothing,
+under the same load and scheduling: the floor the machine sets. Targets with real-time priority
+under that load: 0 overruns at 50 Hz, period error p99 <= 0.2 ms, SYNC -> command p99 <= 1 ms.
+
 With ``--goal-policy policies/goal.onnx`` it also runs the goal-conditioned controller at 50 Hz
 on the default desert world's map, asking for a new goal every REPLAN_EVERY_S so that the
 planner process (on core 1 with the hub) plans while the loop runs: the navigation issue's
@@ -53,7 +64,38 @@ def spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
         x += 1
 
 
-def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: ignore[valid-type]
+def pybullet_load(stop: mp.Event) -> None:  # type: ignore[valid-type]
+    """A PyBullet env stepping random actions, as a training job would."""
+    import numpy as np
+
+    from econav.training.env import EconavEnv
+
+    env = EconavEnv()
+    rng = np.random.default_rng(0)
+    try:
+        env.reset(seed=0)
+        while not stop.is_set():  # type: ignore[attr-defined]
+            _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+            if term or trunc:
+                env.reset()
+    finally:
+        env.close()
+
+
+def busy(stop: mp.Event) -> None:  # type: ignore[valid-type]
+    x = 0
+    while not stop.is_set():  # type: ignore[attr-defined]
+        x += 1
+
+
+def steal_s() -> float:
+    """Steal time of all CPUs so far [s] (/proc/stat, USER_HZ ticks)."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+
+
+def feeder(port: int, stop: mp.Event, sync: bool = False, pin: bool = True) -> None:  # type: ignore[valid-type]
     import can
 
     from econav.protocol.bus import hub_client
@@ -61,7 +103,8 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
     from econav.protocol.secoc import DEVELOPMENT_KEY
     from econav.protocol.sync import encode_sync
 
-    other_core()
+    if pin:
+        other_core()
     bus = hub_client(port)
     enc = FrameEncoder()
     k, x = 0, -7.0
@@ -104,20 +147,30 @@ def feeder(port: int, stop: mp.Event, sync: bool = False) -> None:  # type: igno
             delay = t0 + k * 0.02 - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+            elif delay < -0.02:  # late by a period or more: skip it, as a sensor node's timer does
+                k = math.floor((time.perf_counter() - t0) / 0.02) + 1
     finally:
         bus.shutdown()
 
 
 def loop_timing(
-    policy_path: str, rate: float, seconds: float, log: Path | None = None, goal: bool = False
+    policy_path: str,
+    rate: float,
+    seconds: float,
+    log: Path | None = None,
+    goal: bool = False,
+    rt_priority: int | None = None,
+    pin: bool = True,
 ) -> dict[str, object]:
     """Timer mode at ``rate``; with ``log``, sync mode (the feeder sends SYNC) and the hub logs;
     with ``goal``, a goal-conditioned policy planning on the desert map with a new goal every
-    REPLAN_EVERY_S."""
+    REPLAN_EVERY_S; with ``rt_priority``, the loop thread SCHED_FIFO; ``pin``: the hub and the
+    feeder on the last core (else anywhere)."""
     import threading
 
     from econav.controller.loop import LoopConfig, OnboardController
     from econav.controller.policy import OnnxPolicy
+    from econav.controller.realtime import RealtimeRequest
     from econav.controller.runner import ControllerRunner
     from econav.firmware_sim.canhub import RAW_MODE_DELAY_S
     from econav.protocol.bus import hub_client
@@ -148,10 +201,10 @@ def loop_timing(
         [sys.executable, "-m", "econav", "bus", "--port", str(port), "--status-every", "0",
          "--max-seconds", str(seconds + 30), *(["--log", str(log)] if log else [])],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        preexec_fn=other_core,
+        preexec_fn=other_core if pin else None,
     )  # fmt: skip
     stop = mp.Event()
-    feed = mp.Process(target=feeder, args=(port, stop, sync), daemon=True)
+    feed = mp.Process(target=feeder, args=(port, stop, sync, pin), daemon=True)
     try:
         wait_port(port)
         bus = hub_client(port)
@@ -161,8 +214,13 @@ def loop_timing(
         if navigator is not None:
             asker.start()
         try:
-            runner = ControllerRunner(controller, bus, mode="sync" if sync else "timer", rate_hz=rate)
+            runner = ControllerRunner(
+                controller, bus, mode="sync" if sync else "timer", rate_hz=rate,
+                realtime=RealtimeRequest(rt_priority),
+            )  # fmt: skip
+            steal0 = steal_s()
             stats = runner.run(max_seconds=seconds)
+            steal = steal_s() - steal0
         finally:
             done.set()
             bus.shutdown()
@@ -175,7 +233,8 @@ def loop_timing(
         hub.terminate()
         hub.wait(10)
     plans = {} if navigator is None else {"plans": navigator.plans, "goals": navigator.requested}
-    return stats.summary() | {"decisions": controller.counters.decisions} | plans
+    extra = {"decisions": controller.counters.decisions, "steal_s": steal}
+    return stats.summary() | extra | plans | {"rejected": dict(controller.counters.rejected)}
 
 
 def goal_navigator(spec: object, period: float) -> tuple[object, object]:
@@ -219,6 +278,69 @@ def sync_latency(log: Path) -> None:
     print(f"  p50 {np.median(a):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms")
 
 
+def bare_timer_loop(seconds: float, priority: int | None) -> dict[str, object]:
+    """The floor under the loop's figures: a 50 Hz Python timer loop doing nothing (sleep, then
+    spin the last SPIN_S), with the same scheduling, in this process."""
+    from econav.controller.realtime import RealtimeRequest, enter, leave
+    from econav.controller.runner import SPIN_S, LoopStats
+
+    stats = LoopStats(period=0.02)
+    grant = enter(RealtimeRequest(priority))
+    try:
+        steal0, t0 = steal_s(), time.perf_counter()
+        for n in range(1, round(seconds / 0.02) + 1):
+            due = t0 + n * 0.02
+            while (now := time.perf_counter()) < due - SPIN_S:
+                time.sleep(due - now - SPIN_S)
+            while time.perf_counter() < due:
+                pass
+            stats.starts.append(time.perf_counter())
+            stats.cycles += 1
+        steal = steal_s() - steal0
+    finally:
+        leave(grant)
+    return stats.summary() | {"steal_s": steal, "rejected": {}}
+
+
+def under_load(policy: str, seconds: float, priority: int) -> None:
+    """The --load comparison (module docstring)."""
+    stop = mp.Event()
+    procs = [mp.Process(target=busy, args=(stop,), daemon=True) for _ in CORES or [0]]
+    procs.append(mp.Process(target=pybullet_load, args=(stop,), daemon=True))
+    for q in procs:
+        q.start()
+    rows = []
+    try:
+        time.sleep(3.0)  # the env built, the load running
+        for label, prio in (("normal", None), (f"SCHED_FIFO {priority}", priority)):
+            print_load_row(label, "bare", bare_timer_loop(seconds, prio))
+            for mode in ("timer", "sync"):
+                with tempfile.TemporaryDirectory() as d:
+                    log = Path(d) / "sync.log" if mode == "sync" else None
+                    s = loop_timing(policy, 50.0, seconds, log, rt_priority=prio, pin=False)
+                rows.append((label, mode, s))
+                print_load_row(label, mode, s)
+    finally:
+        stop.set()
+        for q in procs:
+            q.join(10)
+    with open("/proc/loadavg") as f:
+        print(f"load average at the end: {f.read().split()[0]}; {len(CORES)} cores, {seconds:g} s per run")
+
+
+def print_load_row(label: str, mode: str, s: dict[str, object]) -> None:
+    def ms(d: object) -> str:
+        if not isinstance(d, dict):
+            return "-"
+        return f"{d['p50_ms']:.3f} / {d['p99_ms']:.3f} / {d['max_ms']:.3f}"
+
+    rejected = sum(v for v in s["rejected"].values()) if isinstance(s["rejected"], dict) else "-"
+    print(f"{label:<14} {mode:<5} cycles {s['cycles']}, overruns {s['overruns']}, "
+          f"rejected frames {rejected}, steal {s['steal_s']:.2f} s | period error p50/p99/max "
+          f"{ms(s['period_error'])} ms | compute {ms(s['compute'])} ms | "
+          f"SYNC->command {ms(s['sync_to_command'])} ms", flush=True)  # fmt: skip
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
@@ -226,9 +348,14 @@ def main() -> None:
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 200.0])
     p.add_argument("--sync-log", type=Path, help="report SYNC -> command latency of a recorded CAN log")
     p.add_argument("--goal-policy", help="also time a goal-conditioned policy planning as it drives")
+    p.add_argument("--load", action="store_true", help="both cores busy; normal priority, then real time")
+    p.add_argument("--rt-priority", type=int, default=50, help="with --load: the loop thread's priority")
     args = p.parse_args()
     if args.sync_log:
         sync_latency(args.sync_log)
+        return
+    if args.load:
+        under_load(args.policy, args.seconds, args.rt_priority)
         return
     if len(CORES) > 1:
         os.sched_setaffinity(0, {CORES[0]})

@@ -41,6 +41,8 @@ SPIN_S = 0.002
 wait wakes up to a few ms late on a loaded machine (p99 start error 3.8 ms at 50 Hz)."""
 GC_EVERY = 250
 """The collector is off inside the loop; every GC_EVERY cycles the youngest generation is swept."""
+DRAIN_MAX_FRAMES = 10_000
+"""Most frames :meth:`ControllerRunner.run` discards from the bus before its first cycle."""
 STOP_HOLD_CYCLES = 25
 """After the goal, a collision or a latched stop under attack the loop keeps commanding stop this
 many cycles, then ends."""
@@ -62,6 +64,8 @@ class LoopStats:
     latency: list[float] = field(default_factory=list)
     overruns: int = 0
     cycles: int = 0
+    drained: int = 0
+    """Frames waiting on the bus when the loop started, discarded unread."""
 
     def summary(self) -> dict[str, Any]:
         def stats(v: list[float]) -> dict[str, float] | None:
@@ -78,6 +82,7 @@ class LoopStats:
         return {
             "cycles": self.cycles,
             "overruns": self.overruns,
+            "drained_at_start": self.drained,
             "period_error": stats(intervals),
             "start_error": stats(self.start_error),
             "compute": stats(self.compute),
@@ -202,6 +207,7 @@ class ControllerRunner:
         gc.freeze()  # what exists now is never scanned again
         gc.disable()  # no collector pauses inside the loop: the cycle makes no reference cycles
         try:
+            self._drain()
             start = self.clock()
             deadline = math.inf if max_seconds is None else start + max_seconds
             if self.mode == "sync":
@@ -213,6 +219,13 @@ class ControllerRunner:
             gc.unfreeze()
             leave(self.granted)
         return self.stats
+
+    def _drain(self) -> None:
+        """Discard what queued on the bus before the loop ran (the senders' frames while the
+        controller loaded its policy): stale, and read in one cycle they would look like a
+        second sender walking the alive counters (MAX_FRAMES_PER_CYCLE)."""
+        while self.stats.drained < DRAIN_MAX_FRAMES and self.bus.recv(0.0) is not None:
+            self.stats.drained += 1
 
     def _run_sync(self, max_cycles: int | None, deadline: float) -> None:
         while (max_cycles is None or self.stats.cycles < max_cycles) and self.clock() < deadline:

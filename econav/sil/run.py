@@ -5,6 +5,7 @@ stops everything, and writes summary.json."""
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -46,6 +47,7 @@ def run_scenario(
     interrupted = False
     k_kill: int | None = None  # the SYNC cycle at which the controller was killed
     rt_refused: str | None = None
+    patrol_legs: list[tuple[float, float]] = []
     try:
         if f.zenoh:
             recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
@@ -109,6 +111,10 @@ def run_scenario(
                 name="attack",
                 daemon=True,
             ).start()
+        if scn.patrol and recorder is not None:
+            threading.Thread(
+                target=_patrol, args=(scn, recorder, lambda: ctl.poll() is None, patrol_legs), daemon=True
+            ).start()
         if scn.goals and recorder is not None:
             threading.Thread(
                 target=_send_goals, args=(scn, can_port, recorder, lambda: ctl.poll() is None), daemon=True
@@ -151,6 +157,8 @@ def run_scenario(
     summary = summarise(
         scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused
     )
+    if scn.patrol:
+        summary["patrol_legs"] = len(patrol_legs)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
@@ -206,6 +214,34 @@ def _goal_run(scn: Scenario, goal_conditioned: bool, out: Path) -> list[str]:
     if scn.goal is not None:
         args += ["--goal", *(str(v) for v in scn.goal)]
     return args
+
+
+PATROL_SWITCH_M = 1.5
+"""A patrolling drive sends its next goal once the rover is this close to the current one [m]."""
+
+
+def _patrol(
+    scn: Scenario, recorder: Recorder, alive: Callable[[], bool], legs: list[tuple[float, float]]
+) -> None:
+    """Keep a patrol going (Scenario.patrol): the other end each time the current goal is near."""
+    import json
+
+    from econav.controller.telemetry import DEFAULT_ROBOT, GOAL_TOPIC, key
+    from econav.firmware_sim.worldgen import make_world
+
+    assert scn.goal is not None
+    ends = [scn.goal, scn.start or make_world(scn.world, scn.world_seed).start]
+    target = 0
+    while alive():
+        time.sleep(0.05)
+        st = recorder.latest.get("status") or {}
+        goal, d = st.get("goal"), st.get("goal_distance")
+        if goal is None or d is None or math.dist(goal, ends[target]) > 1e-6 or d > PATROL_SWITCH_M:
+            continue
+        target = 1 - target
+        x, y = ends[target]
+        recorder.put(key(DEFAULT_ROBOT, GOAL_TOPIC), json.dumps({"x": x, "y": y}))
+        legs.append((x, y))
 
 
 def _send_goals(scn: Scenario, can_port: int, recorder: Recorder, alive: Callable[[], bool]) -> None:

@@ -216,6 +216,10 @@ class Scenario:
     goals: list[list[float]] = field(default_factory=list)
     """[[t, x, y], ...]: later goals [m], each sent on Zenoh (econav/<robot>/goal) once the sim
     reaches t [s of sim time]."""
+    patrol: bool = False
+    """A goal-conditioned drive that does not end: each time the rover comes within
+    PATROL_SWITCH_M of its goal the next goal is the other end (start, goal, start, ...), sent
+    on Zenoh, until max_seconds (soaks)."""
     faults: ScenarioFaults = field(default_factory=ScenarioFaults)
     expect: Expect = field(default_factory=Expect)
 
@@ -239,6 +243,8 @@ class Scenario:
             check_range(g[0], f"goals[{i}] t", 0)
         if self.goals and not self.faults.zenoh:
             raise ValueError("goals: later goals go on Zenoh; they need faults.zenoh = true")
+        if self.patrol and (self.goal is None or self.goals or not self.faults.zenoh):
+            raise ValueError("patrol: needs a goal, no goals list, and faults.zenoh = true")
 
     @property
     def policy_path(self) -> Path:

@@ -30,6 +30,7 @@ from typing import Final
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
+from scipy import linalg
 
 from econav.controller.angles import wrap
 from econav.protocol.vehicle import VEHICLE
@@ -38,6 +39,11 @@ GATE_P: Final[float] = 0.999
 """Measurement gate: accept d^2 below the chi-square quantile of this probability."""
 CHI2_999: Final[dict[int, float]] = {1: 10.828, 2: 13.816}
 """chi-square quantiles at 0.999 for 1 and 2 degrees of freedom."""
+_H_GPS: Final = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0]])
+_H_COMPASS: Final = np.array([[0, 0, 1.0, 0, 0]])
+_H_ODOMETRY: Final = np.array([[0, 0, 0, 1.0, 0], [0, 0, 0, 0, 1.0]])
+"""Measurement matrices: each picks state entries."""
+_EYE: Final = np.eye(5)
 
 
 @dataclass(frozen=True)
@@ -102,9 +108,17 @@ class PoseEstimator:
         if not self.params.gps_reset_spread > 0:
             raise ValueError(f"gps_reset_spread must be > 0 m, got {self.params.gps_reset_spread}")
         self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
+        """The filter's state (x, P; y, S, K of the last update); its update is :meth:`_update`."""
         self.initialised = False
         self._refused: deque[tuple[float, float]] = deque(maxlen=self.params.gps_reset_after + 1)
         """Innovations [m] of the GPS fixes refused in a row (the current one included)."""
+        p = self.params
+        self._r_gps = np.eye(2) * p.gps_sigma**2
+        self._r_compass = np.array([[p.compass_sigma**2]])
+        self._r_odometry = np.diag([p.odometry_sigma**2, p.yaw_odometry_sigma**2])
+        self._f = np.eye(5)
+        self._q_dt = math.nan
+        self._q = np.zeros((5, 5))
 
     def reset(
         self, x: float, y: float, psi: float, position_sigma: float = 1.0, heading_sigma: float = 0.5
@@ -126,43 +140,55 @@ class PoseEstimator:
 
     def predict(self, dt: float) -> None:
         """Advance dt [s]."""
-        p = self.params
-        x = self.ekf.x
-        c, s = math.cos(x[2]), math.sin(x[2])
-        f = np.eye(5)
-        f[0, 2], f[0, 3] = -x[3] * s * dt, c * dt
-        f[1, 2], f[1, 3] = x[3] * c * dt, s * dt
+        x0, x1, psi, v, omega = self.ekf.x.tolist()
+        c, s = math.cos(psi), math.sin(psi)
+        f = self._f  # the identity but for the entries set here, which every call sets
+        f[0, 2], f[0, 3] = -v * s * dt, c * dt
+        f[1, 2], f[1, 3] = v * c * dt, s * dt
         f[2, 4] = dt
-        self.ekf.x = np.array(
-            [x[0] + x[3] * c * dt, x[1] + x[3] * s * dt, wrap(x[2] + x[4] * dt), x[3], x[4]]
-        )
-        q_yaw = p.yaw_accel_sigma * dt
-        q = np.diag(
-            [(p.slip_sigma * dt) ** 2] * 2 + [(0.5 * q_yaw * dt) ** 2, (p.accel_sigma * dt) ** 2, q_yaw**2]
-        )
-        self.ekf.P = f @ self.ekf.P @ f.T + q
+        self.ekf.x = np.array([x0 + v * c * dt, x1 + v * s * dt, wrap(psi + omega * dt), v, omega])
+        self.ekf.P = f @ self.ekf.P @ f.T + self._process_noise(dt)
+
+    def _process_noise(self, dt: float) -> NDArray[np.float64]:
+        """Q for a step of dt [s] (kept for the last dt: nearly every step is one period)."""
+        if dt != self._q_dt:
+            p = self.params
+            q_yaw = p.yaw_accel_sigma * dt
+            self._q = np.diag(
+                [(p.slip_sigma * dt) ** 2] * 2
+                + [(0.5 * q_yaw * dt) ** 2, (p.accel_sigma * dt) ** 2, q_yaw**2]
+            )
+            self._q_dt = dt
+        return self._q
 
     def _update(
         self, z: NDArray[np.float64], h: NDArray[np.float64], r: NDArray[np.float64], angle: int | None
     ) -> bool:
-        """Gated linear update with measurement matrix h; ``angle`` = index of a wrapped component."""
+        """Gated linear update with measurement matrix h; ``angle`` = index of a wrapped component.
+
+        The update is filterpy's ExtendedKalmanFilter.update, operation for operation (so the
+        same numbers), without its per-call overhead; the gate reuses its innovation y and S:
+
+            y = z - H x   (wrapped)         S = H (P H') + R        d^2 = y' S^-1 y
+            K = (P H') S^-1                 x = x + K y
+            P = (I - K H) P (I - K H)' + K R K'
+        """
         ekf = self.ekf
-        y = z - h @ ekf.x
+        x, p = ekf.x, ekf.P
+        y = z - h @ x
         if angle is not None:
             y[angle] = wrap(float(y[angle]))
-        s = h @ ekf.P @ h.T + r
+        pht = np.dot(p, h.T)
+        s = np.dot(h, pht) + r  # = H P H' + R: H picks entries of P
         d2 = float(y @ np.linalg.solve(s, y))
         if d2 > CHI2_999[len(z)]:
             return False
-
-        def residual(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-            d = a - b
-            if angle is not None:
-                d[angle] = wrap(float(d[angle]))
-            return d
-
-        ekf.update(z, lambda _x: h, lambda xx: h @ xx, R=r, residual=residual)
-        ekf.x[2] = wrap(float(ekf.x[2]))
+        k = pht.dot(linalg.inv(s))
+        x = x + np.dot(k, y)
+        i_kh = _EYE - np.dot(k, h)
+        ekf.P = np.dot(i_kh, p).dot(i_kh.T) + np.dot(k, r).dot(k.T)
+        x[2] = wrap(float(x[2]))
+        ekf.x, ekf.y, ekf.S, ekf.K = x, y, s, k
         return True
 
     def update_gps(self, x: float, y: float) -> bool:
@@ -174,8 +200,7 @@ class PoseEstimator:
         size and this fix is fused, so the filter follows GPS again. A wrong reset (a steady
         multipath offset lasting over 1 s, which looks the same as a drift) is undone the same
         way once the good fixes are back, after another gps_reset_after of them."""
-        h = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0]])
-        r = np.eye(2) * self.params.gps_sigma**2
+        h, r = _H_GPS, self._r_gps
         if self._update(np.array([x, y]), h, r, None):
             self.counts.gps_accepted += 1
             self._refused.clear()
@@ -198,8 +223,7 @@ class PoseEstimator:
 
     def update_compass(self, psi: float) -> bool:
         """Fuse a compass heading [rad]; False if gated out."""
-        h = np.array([[0, 0, 1.0, 0, 0]])
-        ok = self._update(np.array([psi]), h, np.array([[self.params.compass_sigma**2]]), 0)
+        ok = self._update(np.array([psi]), _H_COMPASS, self._r_compass, 0)
         if ok:
             self.counts.compass_accepted += 1
         else:
@@ -210,11 +234,10 @@ class PoseEstimator:
         """Fuse the speed r * mean(wheel speeds) [m/s] and the encoder yaw rate [rad/s] (FL, FR, RL, RR)."""
         p = self.params
         w = np.asarray(wheel_speeds, dtype=np.float64)
-        v = p.wheel_radius * float(np.mean(w))
-        omega = p.wheel_radius * ((w[1] + w[3]) - (w[0] + w[2])) / 2 / p.track / p.skid_factor
-        h = np.array([[0, 0, 0, 1.0, 0], [0, 0, 0, 0, 1.0]])
-        r = np.diag([p.odometry_sigma**2, p.yaw_odometry_sigma**2])
-        ok = self._update(np.array([v, omega]), h, r, None)
+        v = p.wheel_radius * (float(np.add.reduce(w)) / len(w))  # np.mean's sum, then its division
+        ws = w.tolist()
+        omega = p.wheel_radius * ((ws[1] + ws[3]) - (ws[0] + ws[2])) / 2 / p.track / p.skid_factor
+        ok = self._update(np.array([v, omega]), _H_ODOMETRY, self._r_odometry, None)
         if not ok:
             self.counts.odometry_rejected += 1
         return ok

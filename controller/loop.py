@@ -130,6 +130,13 @@ FAULT_CLEARING = frozenset({DriverState.ENABLED, DriverState.STOPPED, DriverStat
 through boot instead)."""
 
 
+SIDE_SPEEDS: tuple[tuple[float, float], ...] = tuple(
+    (float((w[0] + w[2]) / 2), float((w[1] + w[3]) / 2)) for w in ACTION_TABLE
+)
+"""Per action, the commanded (left, right) side speed [rad/s]: the mean of the action's front and
+rear wheel speeds (FL, RL and FR, RR of :data:`econav.controller.actions.ACTION_TABLE`)."""
+
+
 OWN_FRAMES = frozenset({FrameId.WHEEL_COMMAND, FrameId.NMT_COMMAND, heartbeat_id(NodeId.CONTROLLER)})
 """Frames only the controller sends: one received came from another node impersonating it, and
 is counted ("impersonation")."""
@@ -446,7 +453,9 @@ class OnboardController:
         RESYNC_LIMIT of the id's last RESYNC_FRAMES frames (a forger re-syncing at every genuine
         frame). One sender sends an id once a cycle, and loss alone re-syncs only after
         max_delta frames lost in a row."""
-        history = self._resyncs.setdefault(frame_id, deque(maxlen=RESYNC_FRAMES))
+        history = self._resyncs.get(frame_id)
+        if history is None:
+            history = self._resyncs[frame_id] = deque(maxlen=RESYNC_FRAMES)
         resync = status is E2EStatus.WRONG_SEQUENCE
         history.append(resync)
         same_cycle = self._resync_k.get(frame_id) == k
@@ -634,8 +643,8 @@ class OnboardController:
         if self.action is None or k % self._decision_every == 0:
             self._decide_action()
         assert self.action is not None
-        wheels = ACTION_TABLE[self.action]
-        return DriveMode.ENABLE, float((wheels[0] + wheels[2]) / 2), float((wheels[1] + wheels[3]) / 2)
+        left, right = SIDE_SPEEDS[self.action]
+        return DriveMode.ENABLE, left, right
 
     def _under_attack(self, k: int) -> bool:
         """Latch a stop once the driver has raised ``attack_faults`` authentication faults within
@@ -644,10 +653,12 @@ class OnboardController:
         if self.attacked:
             return True
         cfg = self.config
-        window = round(cfg.attack_window_s / cfg.period_s)
-        self._auth_faults = [c for c in self._auth_faults if k - c <= window]
-        window = round(cfg.forgery_window_s / cfg.period_s)
-        self._forgeries = [c for c in self._forgeries if k - c <= window]
+        if self._auth_faults:
+            window = round(cfg.attack_window_s / cfg.period_s)
+            self._auth_faults = [c for c in self._auth_faults if k - c <= window]
+        if self._forgeries:
+            window = round(cfg.forgery_window_s / cfg.period_s)
+            self._forgeries = [c for c in self._forgeries if k - c <= window]
         if len(self._auth_faults) >= cfg.attack_faults or len(self._forgeries) >= cfg.forgery_limit:
             self.attacked = True
             self.action = None

@@ -116,21 +116,25 @@ def build_observation(
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"observation inputs must be finite, got {values}")
     d_goal = math.hypot(goal_xy[0] - x, goal_xy[1] - y)
-    prox = proximity(ranges, spec)
-    obs = np.array(
-        [
-            d_goal / spec.dist_scale,
-            prox[0],
-            prox[1],
-            (x - spec.x_min) / spec.size_x,
-            (y - spec.y_min) / spec.size_y,
-            (math.cos(heading) + 1.0) / 2.0,
-            (math.sin(heading) + 1.0) / 2.0,
-            (slope / spec.slope_scale + 1.0) / 2.0,
-        ]
+    span = spec.range_max - spec.range_min
+    raw = (
+        d_goal / spec.dist_scale,
+        (spec.range_max - ranges[0]) / span,  # proximity(), clipped with the rest
+        (spec.range_max - ranges[1]) / span,
+        (x - spec.x_min) / spec.size_x,
+        (y - spec.y_min) / spec.size_y,
+        (math.cos(heading) + 1.0) / 2.0,
+        (math.sin(heading) + 1.0) / 2.0,
+        (slope / spec.slope_scale + 1.0) / 2.0,
     )
-    out: NDArray[np.float32] = np.clip(obs, 0.0, 1.0).astype(np.float32)
+    out: NDArray[np.float32] = np.array([_unit(v) for v in raw], dtype=np.float32)
     return out
+
+
+def _unit(v: float) -> float:
+    """``v`` clipped to [0, 1] as np.clip does it (max with 0, then min with 1; no NaN comes here)."""
+    v = v if v > 0.0 else 0.0
+    return v if v < 1.0 else 1.0
 
 
 class SlopeEstimator:

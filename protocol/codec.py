@@ -5,6 +5,12 @@
   (SecOC freshness and MAC).
 * :func:`decode` turns bytes back into signal values, raising :class:`DecodeError` (never
   anything else) for an unknown id or a malformed payload.
+* Both read and write the bits through a :class:`FrameLayout` per frame (bit positions, sign,
+  scale and offset, ranges, enums), derived from cantools' Database at first use, so the DBC
+  stays the one declaration: cantools per frame costs several microseconds in the 50 Hz
+  cycle, a layout about one. The layouts give exactly cantools' values and bytes
+  (tests/test_codec_layout.py); whatever a layout cannot express, or a value it does not
+  take (a choice name, out of range, not a number), goes to cantools, errors included.
 * :class:`FrameChecker` runs the E2E check per received frame id; :class:`WheelCommandReceiver`
   is the motor driver's gate: E2E, then SecOC, counting every kind of rejection.
 """
@@ -12,7 +18,8 @@
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
 from importlib import resources
@@ -151,7 +158,10 @@ ENUM_SIGNALS: Final[dict[tuple[int, str], type[enum.IntEnum]]] = _enum_signals()
 @cache
 def _limits(frame_id: int) -> tuple[tuple[str, float, float], ...]:
     """(signal, lowest, highest) physical value the DBC allows, widened by half a scale step."""
-    msg = database().get_message_by_frame_id(frame_id)
+    return _message_limits(database().get_message_by_frame_id(frame_id))
+
+
+def _message_limits(msg: Any) -> tuple[tuple[str, float, float], ...]:
     out = []
     for sig in msg.signals:
         if sig.minimum is None or sig.maximum is None:
@@ -161,19 +171,186 @@ def _limits(frame_id: int) -> tuple[tuple[str, float, float], ...]:
     return tuple(out)
 
 
+# ---- layouts: the DBC's bit positions and conversions, read from cantools once -------------------
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where one signal sits in its frame and how its raw integer maps to the physical value,
+    copied from cantools' Signal (so the DBC stays the one declaration)."""
+
+    name: str
+    intel: bool
+    """Little-endian (Intel) bit order; else big-endian (Motorola)."""
+    shift: int
+    """Position of the signal's least significant bit in the payload read as one integer
+    (``int.from_bytes(data, "little")`` for Intel, ``"big"`` for Motorola)."""
+    length: int
+    """Bits."""
+    signed: bool
+    scale: int | float
+    offset: int | float
+    to_raw: Callable[[float], int | float]
+    """cantools' own physical -> raw conversion of the signal (numeric_scaled_to_raw)."""
+    limits: tuple[float, float] | None
+    """Decode: the DBC range widened by half a scale step (None: the DBC gives none)."""
+    encode_limits: tuple[float, float]
+    """Encode: the DBC range as cantools' strict encoder checks it (-inf, inf when none)."""
+    choices: frozenset[int]
+    """Raw values with a name in the DBC: the encoder skips their range check, as cantools does."""
+
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """Lowest and highest raw value the bits hold."""
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, (1 << self.length) - 1
+
+
+_Number = int | float
+_DecodeStep = tuple[str, bool, int, int, int, float, float, _Number, _Number]
+_EncodeStep = tuple[str, bool, int, int, int, int, Callable[[float], _Number], float, float, frozenset[int]]
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """A frame's signals in DBC order, with what :func:`decode` and the encoders check."""
+
+    frame_id: int
+    length: int
+    signals: tuple[SignalLayout, ...]
+    enums: tuple[tuple[str, type[enum.IntEnum]], ...]
+    """(signal, enum) pairs of :data:`ENUM_SIGNALS` for this frame."""
+    defaults: tuple[str, ...]
+    """Signals the encoders fill with 0 when not given (E2E, freshness and MAC fields)."""
+    names: frozenset[str] = field(init=False)
+    intel: bool = field(init=False)
+    motorola: bool = field(init=False)
+    """Whether any signal is in each bit order."""
+    decode_steps: tuple[_DecodeStep, ...] = field(init=False, repr=False)
+    """Per signal, what decode needs as one flat tuple: name, intel, shift, mask, the raw value
+    above which the value is negative (the mask when unsigned), decode limits, scale, offset."""
+    encode_steps: tuple[_EncodeStep, ...] = field(init=False, repr=False)
+    """Per signal: name, intel, shift, mask, raw range, to_raw, encode limits, choices."""
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__  # frozen: the derived fields are set once, here
+        put(self, "names", frozenset(s.name for s in self.signals))
+        put(self, "intel", any(s.intel for s in self.signals))
+        put(self, "motorola", any(not s.intel for s in self.signals))
+        decode_steps, encode_steps = [], []
+        for s in self.signals:
+            mask = (1 << s.length) - 1
+            low, high = s.limits if s.limits is not None else (-math.inf, math.inf)
+            top = mask >> 1 if s.signed else mask
+            decode_steps.append((s.name, s.intel, s.shift, mask, top, low, high, s.scale, s.offset))
+            encode_steps.append((s.name, s.intel, s.shift, mask, *s.raw_range, s.to_raw, *s.encode_limits,
+                                 s.choices))  # fmt: skip
+        put(self, "decode_steps", tuple(decode_steps))
+        put(self, "encode_steps", tuple(encode_steps))
+
+
+def _signal_layout(sig: Any, length: int, limits: dict[str, tuple[float, float]]) -> SignalLayout | None:
+    conv = sig.conversion
+    if conv.is_float or sig.is_multiplexer or sig.multiplexer_ids:
+        return None
+    if sig.byte_order == "little_endian":
+        intel, shift = True, sig.start
+    else:  # start is the MSB in sawtooth numbering; count its network bit from byte 0's MSB
+        msb = 8 * (sig.start // 8) + (7 - sig.start % 8)
+        intel, shift = False, 8 * length - msb - sig.length
+    if shift < 0 or shift + sig.length > 8 * length:
+        return None
+    slack = abs(conv.scale) * 1e-6  # cantools' tolerance in its strict range check
+    return SignalLayout(
+        name=sig.name,
+        intel=intel,
+        shift=shift,
+        length=sig.length,
+        signed=bool(sig.is_signed),
+        scale=conv.scale,
+        offset=conv.offset,
+        to_raw=conv.numeric_scaled_to_raw,
+        limits=limits.get(sig.name),
+        encode_limits=(
+            -math.inf if sig.minimum is None else sig.minimum - slack,
+            math.inf if sig.maximum is None else sig.maximum + slack,
+        ),
+        choices=frozenset(int(c) for c in (conv.choices or {})),
+    )
+
+
+def frame_layout(msg: Any) -> FrameLayout | None:
+    """The layout of a cantools Message; None for what it cannot express (containers,
+    multiplexed frames, float signals), which :func:`decode` and the encoders leave to cantools."""
+    if msg.is_container or msg.is_multiplexed():
+        return None
+    fid = int(msg.frame_id)
+    limits = {name: (low, high) for name, low, high in _message_limits(msg)}
+    signals = []
+    for sig in msg.signals:
+        layout = _signal_layout(sig, int(msg.length), limits)
+        if layout is None:
+            return None
+        signals.append(layout)
+    names = {s.name for s in signals}
+    defaults = ("E2E_CRC", "E2E_Counter") if fid in PROTECTED else ()
+    return FrameLayout(
+        frame_id=fid,
+        length=int(msg.length),
+        signals=tuple(signals),
+        enums=tuple((name, kind) for (f, name), kind in ENUM_SIGNALS.items() if f == fid),
+        defaults=defaults + tuple(n for n in ("FreshnessLsb", "Mac") if n in names),
+    )
+
+
 @cache
-def _enums(frame_id: int) -> tuple[tuple[str, type[enum.IntEnum]], ...]:
-    return tuple((name, kind) for (fid, name), kind in ENUM_SIGNALS.items() if fid == frame_id)
+def frame_layouts() -> dict[int, FrameLayout]:
+    """Frame id (11 bit) -> layout, for every frame of the DBC that a layout can express."""
+    out = {}
+    for msg in database().messages:
+        layout = None if msg.is_extended_frame else frame_layout(msg)
+        if layout is not None:
+            out[layout.frame_id] = layout
+    return out
 
 
 def decode(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
     """Physical signal values of a frame (E2E and MAC fields included as raw integers), each
     checked against its DBC range and, for a state or command, its enum (:data:`ENUM_SIGNALS`).
 
+    The bits are read through the frame's :class:`FrameLayout`, giving what cantools'
+    ``decode_message(decode_choices=False)`` gives (tests/test_codec_layout.py holds them
+    equal); a frame without a layout goes through cantools.
+
     Raises:
         DecodeError: unknown id, a length other than the DBC's, undecodable bytes, a value
         outside its range or enum; ``reason`` names which.
     """
+    layout = frame_layouts().get(frame_id)
+    if layout is None:
+        return _decode_cantools(frame_id, data)
+    if len(data) != layout.length:
+        raise DecodeError(f"frame 0x{frame_id:03X} must be {layout.length} bytes, got {len(data)}", "length")
+    try:
+        intel = int.from_bytes(data, "little") if layout.intel else 0
+        motorola = int.from_bytes(data, "big") if layout.motorola else 0
+    except (TypeError, ValueError):  # not bytes: cantools says what
+        return _decode_cantools(frame_id, data)
+    out: dict[str, float] = {}
+    for name, is_intel, shift, mask, top, low, high, scale, offset in layout.decode_steps:
+        raw = ((intel if is_intel else motorola) >> shift) & mask
+        if raw > top:  # a signed signal's negative half
+            raw -= mask + 1
+        value = out[name] = float(raw * scale + offset)
+        if not low <= value <= high:
+            raise DecodeError(f"frame 0x{frame_id:03X} {name} {value:g} outside [{low:g}, {high:g}]", "range")
+    for name, kind in layout.enums:
+        if int(out[name]) not in kind._value2member_map_:
+            raise DecodeError(f"frame 0x{frame_id:03X} {name} {out[name]:g} is no {kind.__name__}", "enum")
+    return out
+
+
+def _decode_cantools(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+    """:func:`decode` through cantools, for a frame without a layout."""
     length = frame_length(frame_id)
     if len(data) != length:
         raise DecodeError(f"frame 0x{frame_id:03X} must be {length} bytes, got {len(data)}", "length")
@@ -196,6 +373,41 @@ def decode(frame_id: int, data: bytes | bytearray) -> dict[str, float]:
 
 
 def _encode_raw(frame_id: int, signals: Mapping[str, Any]) -> bytearray:
+    """The payload of physical ``signals`` (E2E, freshness and MAC fields 0 unless given), as
+    cantools' strict ``Message.encode`` makes it. Through the frame's layout when every value is
+    a number in range; anything else (a missing or unknown signal, a choice name, a value out of
+    range or not a number) goes to cantools, which then encodes it or raises its own error."""
+    layout = frame_layouts().get(frame_id)
+    if layout is None:
+        return _encode_cantools(frame_id, signals)
+    values = dict(signals)
+    for name in layout.defaults:
+        values.setdefault(name, 0)
+    if values.keys() != layout.names:
+        return _encode_cantools(frame_id, values)
+    intel = motorola = 0
+    try:
+        for name, is_intel, shift, mask, raw_low, raw_high, to_raw, low, high, choices in layout.encode_steps:
+            value = values[name]
+            if not isinstance(value, (int, float)):
+                return _encode_cantools(frame_id, values)
+            raw = to_raw(value)
+            in_range = low <= value <= high or raw in choices
+            if not (in_range and type(raw) is int and raw_low <= raw <= raw_high):
+                return _encode_cantools(frame_id, values)
+            if is_intel:
+                intel |= (raw & mask) << shift
+            else:
+                motorola |= (raw & mask) << shift
+    except (ValueError, OverflowError, TypeError):  # NaN or infinity: cantools says what
+        return _encode_cantools(frame_id, values)
+    if not motorola:
+        return bytearray(intel.to_bytes(layout.length, "little"))
+    payload = int.from_bytes(intel.to_bytes(layout.length, "little"), "big") | motorola
+    return bytearray(payload.to_bytes(layout.length, "big"))
+
+
+def _encode_cantools(frame_id: int, signals: Mapping[str, Any]) -> bytearray:
     msg = database().get_message_by_frame_id(frame_id)
     values = dict(signals)
     if frame_id in PROTECTED:

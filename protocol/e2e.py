@@ -42,8 +42,13 @@ def crc8_sae_j1850(data: bytes | bytearray, init: int = 0xFF) -> int:
 
 
 def e2e_crc(data_id: int, payload: bytes | bytearray) -> int:
-    """The profile-1 style CRC of a frame: over the data id (LE) and payload bytes 1..end."""
-    return crc8_sae_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(payload[1:]))
+    """The profile-1 style CRC of a frame: over the data id (LE) and payload bytes 1..end
+    (:func:`crc8_sae_j1850` of those bytes, without joining them first)."""
+    table = _TABLE
+    crc = table[table[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
+    for b in payload[1:]:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
 
 
 def protect(data_id: int, payload: bytearray, counter: int) -> bytearray:

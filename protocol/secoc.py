@@ -21,6 +21,7 @@ import hashlib
 import hmac
 import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 MAC_BYTES = 3
 FRESHNESS_LSB_BITS = 4
@@ -52,14 +53,22 @@ def key_from_env(environ: dict[str, str] | None = None) -> bytes:
     return key
 
 
+@lru_cache(maxsize=16)
+def _keyed(key: bytes) -> hmac.HMAC:
+    """HMAC-SHA256 with ``key`` and no message yet: the key schedule (the inner and outer padded
+    key hashed), done once per key; each MAC starts from a copy of it."""
+    return hmac.new(key, digestmod=hashlib.sha256)
+
+
 def compute_mac(key: bytes, frame_id: int, authentic: bytes | bytearray, freshness: int) -> bytes:
     """The truncated 24-bit MAC over the frame id, the authentic bytes and the freshness value."""
-    msg = (
+    mac = _keyed(bytes(key)).copy()
+    mac.update(
         bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF))
         + bytes(authentic)
         + (freshness % FRESHNESS_MODULO).to_bytes(4, "little")
     )
-    return hmac.new(key, msg, hashlib.sha256).digest()[:MAC_BYTES]
+    return mac.digest()[:MAC_BYTES]
 
 
 class AuthStatus(enum.Enum):

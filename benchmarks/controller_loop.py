@@ -294,7 +294,7 @@ def bare_timer_loop(seconds: float, priority: int | None) -> dict[str, object]:
                 time.sleep(due - now - SPIN_S)
             while time.perf_counter() < due:
                 pass
-            stats.starts.append(time.perf_counter())
+            stats.started(time.perf_counter())
             stats.cycles += 1
         steal = steal_s() - steal0
     finally:

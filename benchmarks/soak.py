@@ -6,7 +6,12 @@ A SIL drive (``econav sil`` machinery: hub, simulated rover, controller, Zenoh r
 time on held-out desert world 5001 with the goal-conditioned policy, patrolling between START
 and GOAL, a pair of the held-out bank (``Scenario.patrol``: the next goal is sent on Zenoh each
 time the rover nears the current one, so the controller plans again and again) for
-``--minutes``, the controller's loop thread SCHED_FIFO at ``--rt-priority`` (0: normal).
+``--minutes``, the controller's loop thread SCHED_FIFO at ``--rt-priority`` (0: normal). The
+hub and the sim stand in for the bus and its hardware nodes (the motor driver, the sensors, the
+SYNC master), which on a rover are microcontrollers that no onboard process can starve: with
+``--hardware-priority N`` (default 40, below the controller's; 0: normal) every thread of theirs
+runs SCHED_FIFO at N once they start. At normal priority a busy machine stalls the sim, which then
+catches up with the wall clock in a burst of cycles whose commands its driver refuses as stale.
 
 Every ``--sample-s`` (60) from the first minute on it records each process's resident memory
 (VmRSS) and open file descriptors (``/proc``): the hub, the sim, the controller, its planner
@@ -75,6 +80,22 @@ def sample(pid: int) -> tuple[float, int] | None:
         return None
 
 
+def hardware_realtime(priority: int, done: threading.Event) -> list[str]:
+    """Give every thread of the hub and the sim SCHED_FIFO ``priority`` once both run; returns
+    what it set ("bus pid 123: 2 threads", ...)."""
+    out: list[str] = []
+    deadline = time.monotonic() + 60.0
+    while not done.is_set() and time.monotonic() < deadline and len(out) < 2:
+        for pid, name in descendants(os.getpid()).items():
+            if name in ("bus", "sim") and not any(o.startswith(f"{name} ") for o in out):
+                tasks = os.listdir(f"/proc/{pid}/task")
+                for tid in tasks:
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                out.append(f"{name} pid {pid}: {len(tasks)} threads")
+        time.sleep(0.2)
+    return out
+
+
 def main() -> None:
     from econav.sil import run_scenario
     from econav.sil.scenario import Expect, Scenario, ScenarioFaults
@@ -82,6 +103,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--rt-priority", type=int, default=50, help="0: normal priority")
+    ap.add_argument("--hardware-priority", type=int, default=40, help="the hub and the sim; 0: normal")
     ap.add_argument("--sample-s", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=Path(f"runs/soak-{time.strftime('%Y%m%d-%H%M%S')}"))
     args = ap.parse_args()
@@ -95,6 +117,11 @@ def main() -> None:
     driver = threading.Thread(target=lambda: result.update(run_scenario(scn, args.out, progress=None)))
     t0 = time.monotonic()
     driver.start()
+    if args.hardware_priority:
+        done = threading.Event()
+        hw: list[str] = []
+        setter = threading.Thread(target=lambda: hw.extend(hardware_realtime(args.hardware_priority, done)))
+        setter.start()
     rows: list[tuple[float, dict[str, tuple[float, int]], dict[str, int]]] = []
     next_t = t0 + args.sample_s  # the first sample after a minute: the planner's lattice built, the logs open
     while driver.is_alive():
@@ -111,6 +138,10 @@ def main() -> None:
         each = "  ".join(f"{n} {m:.1f} MB {fd} fds" for n, (m, fd) in sorted(procs.items()))
         print(f"{rows[-1][0]:6.0f} s  {each}  logs {sum(logs.values()) / 1e6:.1f} MB", flush=True)
         next_t += args.sample_s
+    if args.hardware_priority:
+        done.set()
+        setter.join()
+        print(f"hardware stand-ins at SCHED_FIFO {args.hardware_priority}: {'; '.join(hw) or 'none found'}")
     report(rows, result)
 
 

@@ -9,8 +9,8 @@
   next deadline is an overrun: it is counted and the loop skips to the next future period
   (no burst of catch-up cycles).
 
-Every cycle records its start time (the summary's period error is each interval between
-starts minus the period), its start error against the ideal start [s] (in sync mode: the SYNC
+Every cycle records its start (the summary's period error is each interval between starts
+minus the period), its start error against the ideal start [s] (in sync mode: the SYNC
 interval's error against the period), its compute time [s] and, in sync mode, the latency from
 receiving SYNC to the wheel command handed to the bus; in sync mode an answer later than one
 period after its SYNC counts as an overrun. The clock
@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import can
 import numpy as np
+from numpy.typing import NDArray
 
 from econav.controller.loop import CycleOutput, OnboardController
 from econav.controller.realtime import RealtimeGrant, RealtimeRequest, enter, leave
@@ -52,41 +53,75 @@ class TelemetrySink(Protocol):
     def publish(self, telemetry: dict[str, Any]) -> None: ...
 
 
+WINDOW_CYCLES = 30_000
+"""Cycles the timing percentiles are taken over: the latest 10 minutes at 50 Hz. Each series
+is a preallocated ring of this many samples, so a run of days holds the same memory as one of
+minutes (the maxima are over the whole run)."""
+
+
+class Series:
+    """One timing series [s]: the latest WINDOW_CYCLES samples in a ring, and the largest
+    magnitude of all. :meth:`add` allocates nothing."""
+
+    def __init__(self, capacity: int = WINDOW_CYCLES) -> None:
+        self._ring = np.zeros(capacity)
+        self.count = 0
+        self.max_abs = 0.0
+
+    def add(self, value: float) -> None:
+        self._ring[self.count % len(self._ring)] = value
+        self.count += 1
+        if abs(value) > self.max_abs:
+            self.max_abs = abs(value)
+
+    def values(self) -> NDArray[np.float64]:
+        """The samples in the window (in no particular order)."""
+        return self._ring[: min(self.count, len(self._ring))]
+
+    def __len__(self) -> int:
+        return self.count
+
+    def summary(self) -> dict[str, float] | None:
+        """p50, p99 of the magnitudes in the window and the maximum over the run [ms]."""
+        if not self.count:
+            return None
+        a = np.abs(self.values()) * 1e3
+        p50, p99 = (float(v) for v in np.percentile(a, (50, 99)))
+        return {"p50_ms": p50, "p99_ms": p99, "max_ms": self.max_abs * 1e3}
+
+
 @dataclass
 class LoopStats:
-    """Timing of every cycle the runner ran [s]."""
+    """Timing of the cycles the runner ran [s] (percentiles over the latest WINDOW_CYCLES)."""
 
-    start_error: list[float] = field(default_factory=list)
-    starts: list[float] = field(default_factory=list)
-    """Clock time each cycle started [s]."""
     period: float = CONTROL_DT
-    compute: list[float] = field(default_factory=list)
-    latency: list[float] = field(default_factory=list)
+    start_error: Series = field(default_factory=Series)
+    period_error: Series = field(default_factory=Series)
+    """Each interval between consecutive cycle starts minus the period."""
+    compute: Series = field(default_factory=Series)
+    latency: Series = field(default_factory=Series)
     overruns: int = 0
     cycles: int = 0
     drained: int = 0
     """Frames waiting on the bus when the loop started, discarded unread."""
+    last_start: float | None = None
+    """Clock time the latest cycle started [s]."""
+
+    def started(self, t: float) -> None:
+        """A cycle started at clock time ``t`` [s]."""
+        if self.last_start is not None:
+            self.period_error.add(t - self.last_start - self.period)
+        self.last_start = t
 
     def summary(self) -> dict[str, Any]:
-        def stats(v: list[float]) -> dict[str, float] | None:
-            if not v:
-                return None
-            a = np.abs(np.asarray(v)) * 1e3
-            return {
-                "p50_ms": float(np.median(a)),
-                "p99_ms": float(np.percentile(a, 99)),
-                "max_ms": float(a.max()),
-            }
-
-        intervals = (np.diff(self.starts) - self.period).tolist() if len(self.starts) > 1 else []
         return {
             "cycles": self.cycles,
             "overruns": self.overruns,
             "drained_at_start": self.drained,
-            "period_error": stats(intervals),
-            "start_error": stats(self.start_error),
-            "compute": stats(self.compute),
-            "sync_to_command": stats(self.latency),
+            "period_error": self.period_error.summary(),
+            "start_error": self.start_error.summary(),
+            "compute": self.compute.summary(),
+            "sync_to_command": self.latency.summary(),
         }
 
 
@@ -151,14 +186,14 @@ class ControllerRunner:
     def _run_cycle(self, k: int, t_trigger: float, freshness: int | None) -> bool:
         """One cycle; False when the run is over (goal or collision held long enough)."""
         t0 = self.clock()
-        self.stats.starts.append(t0)
+        self.stats.started(t0)
         out = self.controller.cycle(k, freshness)
         for frame_id, data in out.frames:
             self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
         t1 = self.clock()
-        self.stats.compute.append(t1 - t0)
+        self.stats.compute.add(t1 - t0)
         if self.mode == "sync":
-            self.stats.latency.append(t1 - t_trigger)
+            self.stats.latency.add(t1 - t_trigger)
             if t1 - t_trigger > self.period:  # the answer came after the next SYNC was due
                 self.stats.overruns += 1
         self.stats.cycles += 1
@@ -236,7 +271,7 @@ class ControllerRunner:
             if self._handle(msg):
                 assert self.sync_k is not None
                 if self._last_sync_t is not None:
-                    self.stats.start_error.append(t - self._last_sync_t - self.period)
+                    self.stats.start_error.add(t - self._last_sync_t - self.period)
                 self._last_sync_t = t
                 if not self._run_cycle(self.sync_k, t, self.sync_k):
                     return
@@ -251,7 +286,7 @@ class ControllerRunner:
                 if msg is not None:
                     self._handle(msg)
             t = self.clock()
-            self.stats.start_error.append(t - due)
+            self.stats.start_error.add(t - due)
             if not self._run_cycle(self._own_k, t, self.sync_k):
                 return
             self._own_k += 1

@@ -1,10 +1,11 @@
 """The runner on a bus: what queued before its loop started is discarded, not judged."""
 
 import can
+import pytest
 from test_controller_loop import GOAL, FixedPolicy
 
 from econav.controller.loop import LoopConfig, OnboardController
-from econav.controller.runner import DRAIN_MAX_FRAMES, ControllerRunner
+from econav.controller.runner import DRAIN_MAX_FRAMES, ControllerRunner, LoopStats, Series
 from econav.protocol.codec import FrameEncoder, FrameId
 from econav.protocol.secoc import DEVELOPMENT_KEY
 
@@ -34,3 +35,23 @@ def test_a_flood_is_drained_only_up_to_its_bound():
     runner = ControllerRunner(controller, Flood(), mode="timer")
     runner._drain()
     assert runner.stats.drained == DRAIN_MAX_FRAMES
+
+
+def test_timing_series_hold_a_bounded_window_and_the_maximum_of_the_whole_run():
+    s = Series(capacity=100)
+    s.add(-0.5)  # 500 ms, once, long ago: still the maximum
+    for i in range(1000):
+        s.add(0.001 * (i % 10))
+    assert len(s) == 1001 and len(s.values()) == 100
+    summary = s.summary()
+    assert summary["max_ms"] == 500.0
+    assert summary["p50_ms"] == pytest.approx(4.5, abs=0.5) and summary["p99_ms"] == pytest.approx(9.0)
+    assert Series().summary() is None
+
+
+def test_period_error_is_each_interval_between_starts_minus_the_period():
+    stats = LoopStats(period=0.02)
+    for t in (0.0, 0.02, 0.045, 0.06):
+        stats.started(t)
+    assert sorted(stats.period_error.values()) == pytest.approx([-0.005, 0.0, 0.005])
+    assert stats.summary()["period_error"]["max_ms"] == pytest.approx(5.0)

@@ -20,7 +20,9 @@ SYNC to the wheel command answering it, as the hub timestamped both (target p99 
 runs the loop in timer mode and SYNC-triggered while ordinary processes keep both cores busy
 (a busy loop per core and a PyBullet env stepping random actions), first at normal priority,
 then with its thread SCHED_FIFO at ``--rt-priority`` (:mod:`econav.controller.realtime`), nothing
-pinned; for each it prints overruns, period error, compute and SYNC -> command latency, and the
+pinned (in the real-time runs the hub and the feeder, standing in for the bus and the rover's
+nodes, run SCHED_FIFO 10 below the loop: hardware no onboard process starves); for each it
+prints overruns, period error, compute and SYNC -> command latency, and the
 machine's steal time over the run (``/proc/stat``: time the host ran something else on our
 vCPUs). Each priority's first row ("bare") is a 50 Hz Python timer loop that does nothing,
 under the same load and scheduling: the floor the machine sets. Targets with real-time priority
@@ -46,6 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+BARE_MAX_S = 60.0
+"""Longest run of the --load benchmark's bare timer loop [s]."""
 REPLAN_EVERY_S = 2.0
 """Seconds between the goals the goal-conditioned run asks for."""
 CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -88,6 +92,17 @@ def busy(stop: mp.Event) -> None:  # type: ignore[valid-type]
         x += 1
 
 
+HARDWARE_BELOW = 10
+"""With real-time priority, the hub and the feeder (the bus and the rover's nodes, which on a
+rover are microcontrollers) run SCHED_FIFO this far below the loop thread."""
+
+
+def hardware_fifo(pid: int, priority: int) -> None:
+    """Every thread of process ``pid`` SCHED_FIFO at ``priority``."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+
+
 def steal_s() -> float:
     """Steal time of all CPUs so far [s] (/proc/stat, USER_HZ ticks)."""
     with open("/proc/stat") as f:
@@ -107,7 +122,7 @@ def feeder(port: int, stop: mp.Event, sync: bool = False, pin: bool = True) -> N
         other_core()
     bus = hub_client(port)
     enc = FrameEncoder()
-    k, x = 0, -7.0
+    k, x, syncs = 0, -7.0, 0
     t0 = time.perf_counter()
     try:
         while not stop.is_set():  # type: ignore[attr-defined]
@@ -140,7 +155,8 @@ def feeder(port: int, stop: mp.Event, sync: bool = False, pin: bool = True) -> N
                 ]
             payloads = [(fid, enc.encode(fid, sig)) for fid, sig in frames]
             if sync:  # the clock closes the cycle, as econav sim does
-                payloads.append((FrameId.SYNC, encode_sync(DEVELOPMENT_KEY, k)))
+                payloads.append((FrameId.SYNC, encode_sync(DEVELOPMENT_KEY, syncs)))
+                syncs += 1  # one more per SYNC sent: a skipped period skips no count
             for fid, data in payloads:
                 bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
             k += 1
@@ -210,6 +226,10 @@ def loop_timing(
         bus = hub_client(port)
         time.sleep(2 * RAW_MODE_DELAY_S)
         feed.start()
+        if rt_priority is not None:  # the bus and the rover's nodes: hardware nothing onboard starves
+            for pid in (hub.pid, feed.pid):
+                assert pid is not None
+                hardware_fifo(pid, max(1, rt_priority - HARDWARE_BELOW))
         asker = threading.Thread(target=ask_goals, daemon=True)
         if navigator is not None:
             asker.start()
@@ -302,8 +322,8 @@ def bare_timer_loop(seconds: float, priority: int | None) -> dict[str, object]:
     return stats.summary() | {"steal_s": steal, "rejected": {}}
 
 
-def under_load(policy: str, seconds: float, priority: int) -> None:
-    """The --load comparison (module docstring)."""
+def under_load(policy: str, seconds: float, priority: int, rt_only: bool = False) -> None:
+    """The --load comparison (module docstring); the bare loop runs at most BARE_MAX_S."""
     stop = mp.Event()
     procs = [mp.Process(target=busy, args=(stop,), daemon=True) for _ in CORES or [0]]
     procs.append(mp.Process(target=pybullet_load, args=(stop,), daemon=True))
@@ -312,8 +332,9 @@ def under_load(policy: str, seconds: float, priority: int) -> None:
     rows = []
     try:
         time.sleep(3.0)  # the env built, the load running
-        for label, prio in (("normal", None), (f"SCHED_FIFO {priority}", priority)):
-            print_load_row(label, "bare", bare_timer_loop(seconds, prio))
+        runs = [("normal", None), (f"SCHED_FIFO {priority}", priority)][1 if rt_only else 0 :]
+        for label, prio in runs:
+            print_load_row(label, "bare", bare_timer_loop(min(seconds, BARE_MAX_S), prio))
             for mode in ("timer", "sync"):
                 with tempfile.TemporaryDirectory() as d:
                     log = Path(d) / "sync.log" if mode == "sync" else None
@@ -334,7 +355,8 @@ def print_load_row(label: str, mode: str, s: dict[str, object]) -> None:
             return "-"
         return f"{d['p50_ms']:.3f} / {d['p99_ms']:.3f} / {d['max_ms']:.3f}"
 
-    rejected = sum(v for v in s["rejected"].values()) if isinstance(s["rejected"], dict) else "-"
+    rej = s["rejected"] if isinstance(s["rejected"], dict) else {}
+    rejected = f"{sum(rej.values())} {rej}" if rej else "0"
     print(f"{label:<14} {mode:<5} cycles {s['cycles']}, overruns {s['overruns']}, "
           f"rejected frames {rejected}, steal {s['steal_s']:.2f} s | period error p50/p99/max "
           f"{ms(s['period_error'])} ms | compute {ms(s['compute'])} ms | "
@@ -350,12 +372,13 @@ def main() -> None:
     p.add_argument("--goal-policy", help="also time a goal-conditioned policy planning as it drives")
     p.add_argument("--load", action="store_true", help="both cores busy; normal priority, then real time")
     p.add_argument("--rt-priority", type=int, default=50, help="with --load: the loop thread's priority")
+    p.add_argument("--rt-only", action="store_true", help="with --load: the real-time runs only (long soaks)")
     args = p.parse_args()
     if args.sync_log:
         sync_latency(args.sync_log)
         return
     if args.load:
-        under_load(args.policy, args.seconds, args.rt_priority)
+        under_load(args.policy, args.seconds, args.rt_priority, args.rt_only)
         return
     if len(CORES) > 1:
         os.sched_setaffinity(0, {CORES[0]})

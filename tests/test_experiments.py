@@ -1,12 +1,14 @@
-"""The experiment runner on the smoke grid: cells, skipping, tables and figures; PPO trains."""
+"""The experiment runner on the smoke grid: cells, skipping, tables and figures; PPO trains; a cell
+that fails is reported while the others go on; cells' files as they travel from a Ray worker."""
 
 import json
+import shutil
 
 import pytest
 
 from econav.cli import main
 from econav.errors import ExperimentError
-from econav.training.experiments import load_experiment, run_experiment
+from econav.training.experiments import cell_files, load_experiment, run_experiment, store_cell_files
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +70,42 @@ def test_cells_can_be_selected(smoke, capsys):
     assert main(["experiments", "configs/experiments/smoke.toml", "--results", str(smoke.root),
                  "--algos", "dqn"]) == 0  # fmt: skip
     assert "1 cells, 1 done, 0 to run" in capsys.readouterr().out
+
+
+def test_a_cell_that_raises_is_reported_and_the_others_go_on(smoke, tmp_path, capsys):
+    exp = load_experiment("configs/experiments/smoke.toml", root=tmp_path)
+    shutil.copytree(smoke.cell_dir("desert", "ppo", 0), exp.cell_dir("desert", "ppo", 0))
+    exp.cell_dir("desert", "dqn", 0).mkdir(parents=True)
+    (exp.cell_dir("desert", "dqn", 0) / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    assert main(["experiments", "configs/experiments/smoke.toml", "--results", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "smoke: 3 cells, 1 done, 2 to run" in out
+    assert "desert  dqn           seed 0: FAILED: CheckpointError: " in out
+    assert "smoke: 1 of 2 cells failed:" in out
+    assert (exp.cell_dir("desert", "ad-dueling", 0) / "eval.json").exists()  # the others went on
+    assert not (exp.cell_dir("desert", "dqn", 0) / "eval.json").exists()
+    tables = json.loads((exp.out / "tables.json").read_text())
+    assert set(tables["desert"]["rows"]) == {"ad-dueling", "ppo"}
+
+
+def test_cell_files_travel_whole_and_stay_inside_their_folder(smoke, tmp_path):
+    files = cell_files(smoke.cell_dir("desert", "dqn", 0))
+    assert {"checkpoint.pt", "eval.json", "metrics.csv", "summary.json"} <= set(files)
+    store_cell_files(tmp_path / "copy", {**files, "sub/extra.txt": b"x"})
+    assert cell_files(tmp_path / "copy") == {**files, "sub/extra.txt": b"x"}
+    for bad in ("../escape", "/abs", "a/../../b", "", "a\\b"):
+        with pytest.raises(ExperimentError, match="not a plain path"):
+            store_cell_files(tmp_path / "refused", {bad: b"x"})
+    assert not (tmp_path / "escape").exists() and not (tmp_path / "refused").exists()
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--cpus-per-cell", "0", "--cpus-per-cell: must be an integer in [1, 256], got 0"),
+        ("--retries", "-1", "--retries: must be an integer in [0, 20], got -1"),
+    ],
+)
+def test_bad_cluster_flags_are_refused(flag, value, message, capsys):
+    assert main(["experiments", "configs/experiments/smoke.toml", flag, value]) == 2
+    assert message in capsys.readouterr().err

@@ -16,7 +16,12 @@ An experiment file (TOML):
 Each cell trains in results/<name>/cells/<world>/<algo>/s<seed>/ (resumable: an interrupted
 cell continues), then writes eval.json there; a cell with an eval.json is done and skipped.
 Cells run in local processes (``jobs`` at a time); with a Ray address they go to the cluster
-(extra ``[cluster]``). :func:`report` then writes, from whatever cells are done:
+(extra ``[cluster]``, docs/cluster.md): each cell trains in a scratch folder of the node that
+runs it, starting from the files the driver holds for it, and returns every file of its folder
+to the driver, which writes them into its own results/<name>/ (eval.json last), so a grid run
+on a cluster resumes, reports and plots as a local one. Either way a cell that raises is
+reported with its error while the others go on; on Ray a cell whose worker dies is retried.
+:func:`report` then writes, from whatever cells are done:
 
 * tables.md / tables.json: per world (paper Tables 3-5) average energy, path length and success
   rate per algorithm (mean over seeds), AD-Dueling's energy improvement over each in %, and the
@@ -30,13 +35,19 @@ Cells run in local processes (``jobs`` at a time); with a Ray address they go to
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
+import os
+import re
+import shutil
+import tempfile
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -201,11 +212,15 @@ def load_experiment(path: str | Path, root: str | Path = "results", base: str | 
     return exp
 
 
-def run_cell(exp: Experiment, world: str, algo: str, seed: int) -> dict[str, Any]:
-    """Train and evaluate one cell (resuming a started one); returns its eval.json content."""
+def run_cell(exp: Experiment, world: str, algo: str, seed: int, threads: int = 1) -> dict[str, Any]:
+    """Train and evaluate one cell (resuming a started one) with torch on ``threads`` threads;
+    returns its eval.json content."""
+    import torch
+
     from econav.training.env import EnvConfig
     from econav.training.evaluate import evaluate
 
+    torch.set_num_threads(threads)
     d = exp.cell_dir(world, algo, seed)
     done = d / "eval.json"
     if done.exists():
@@ -268,9 +283,111 @@ def _greedy_path(policy: Callable[[Any], int], world: str, env_cfg: Any) -> list
     return points
 
 
-def _cell_job(args: tuple[Experiment, str, str, int]) -> tuple[str, str, int, dict[str, Any]]:
-    exp, w, a, s = args
-    return w, a, s, run_cell(exp, w, a, s)
+Cell = tuple[str, str, int]
+"""(world, algo, seed)."""
+
+SCRATCH_PREFIX = "econav-cell-"
+"""A Ray cell's scratch folder, in its node's temp folder (TMPDIR): econav-cell-<random>/."""
+
+CANCEL_GRACE_S = 30.0
+"""After Ctrl-C, how long the cancelled Ray cells get to unwind (their scratch folders removed)
+before their workers are killed."""
+
+
+@dataclass(frozen=True)
+class CellFailure:
+    """A cell that did not finish: it raised, or its worker died more often than retried."""
+
+    cell: Cell
+    """(world, algo, seed)."""
+    error: str
+    """The error, as ``Type: message``."""
+
+    def line(self) -> str:
+        w, a, s = self.cell
+        return f"  {w:<7} {a:<13} seed {s}: FAILED: {self.error}"
+
+
+def cell_files(d: Path) -> dict[str, bytes]:
+    """Every file under a cell folder, by its path relative to the folder (``/``-separated)."""
+    if not d.is_dir():
+        return {}
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def store_cell_files(d: Path, files: dict[str, bytes]) -> None:
+    """Write a cell's files (as :func:`cell_files` gives them) into ``d``, each atomically and
+    eval.json, the mark of a done cell, last; ExperimentError for a name that would leave ``d``."""
+    for name in files:
+        parts = PurePosixPath(name).parts
+        if not parts or PurePosixPath(name).is_absolute() or ".." in parts or "\\" in name:
+            raise ExperimentError(f"cell file {name!r}: not a plain path inside the cell folder")
+    for name in sorted(files, key=lambda n: n == "eval.json"):
+        path = d.joinpath(*PurePosixPath(name).parts)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(path.name + ".part")
+        part.write_bytes(files[name])
+        os.replace(part, path)
+
+
+def _cell_job(args: tuple[Experiment, str, str, int, int]) -> tuple[str, str, int, dict[str, Any]]:
+    exp, w, a, s, threads = args
+    return w, a, s, run_cell(exp, w, a, s, threads)
+
+
+def _ray_cell(
+    exp: Experiment, cell: Cell, shipped: dict[str, bytes], threads: int
+) -> tuple[dict[str, bytes], str]:
+    """One cell on a Ray worker: in a scratch folder of its node, from the files the driver
+    shipped (a started cell resumes); returns every file of the cell folder and the node's id.
+    The scratch folder goes when the cell ends, however it ends (a killed worker's stays in the
+    node's temp folder)."""
+    import ray
+
+    scratch = Path(tempfile.mkdtemp(prefix=SCRATCH_PREFIX))
+    try:
+        here = dataclasses.replace(exp, root=scratch)
+        d = here.cell_dir(*cell)
+        store_cell_files(d, shipped)
+        run_cell(here, *cell, threads=threads)
+        return cell_files(d), str(ray.get_runtime_context().get_node_id())
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+class _Progress:
+    """A bar over the cells to run (on a terminal) and one log line per finished cell."""
+
+    def __init__(self, total: int, log: Callable[[str], None], bar: bool) -> None:
+        from tqdm import tqdm  # type: ignore[import-untyped]  # tqdm ships no annotations
+
+        self._tqdm = tqdm
+        self.log = log
+        self.failures: list[CellFailure] = []
+        self.finished = 0
+        self.bar = tqdm(total=total, unit="cell", disable=None if bar else True, dynamic_ncols=True)
+
+    def _line(self, text: str) -> None:
+        with self._tqdm.external_write_mode():
+            self.log(text)
+        self.bar.update(1)
+
+    def done(self, cell: Cell, result: dict[str, Any], where: str = "") -> None:
+        self.finished += 1
+        self._line(_cell_line(*cell, result) + (f" [{where}]" if where else ""))
+
+    def failed(self, cell: Cell, error: str) -> None:
+        self.failures.append(CellFailure(cell, error))
+        self._line(self.failures[-1].line())
+        self.bar.set_postfix(failed=len(self.failures))
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _error(e: BaseException) -> str:
+    first = (str(e).strip().splitlines() or [""])[0]
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
 
 
 def run_experiment(
@@ -279,29 +396,126 @@ def run_experiment(
     ray_address: str | None = None,
     log: Callable[[str], None] = print,
     cells: list[tuple[str, str, int]] | None = None,
-) -> None:
+    *,
+    cpus_per_cell: int = 1,
+    retries: int = 2,
+    progress: bool = False,
+) -> list[CellFailure]:
     """Run every cell (of ``cells``, default all) not done yet, ``jobs`` at a time (or on a Ray
-    cluster), then the report of all done cells."""
+    cluster, ``cpus_per_cell`` CPUs each, a cell whose worker dies retried up to ``retries``
+    times), then the report of all done cells. A cell that raises is logged with its error and
+    the others go on; returns the cells that failed. ``progress``: a bar over the cells on a
+    terminal. Ctrl-C (KeyboardInterrupt) stops the run, cancelling the cells in flight; the
+    finished ones are kept."""
     chosen = exp.cells() if cells is None else cells
     todo = [c for c in chosen if not (exp.cell_dir(*c) / "eval.json").exists()]
     log(f"{exp.name}: {len(chosen)} cells, {len(chosen) - len(todo)} done, {len(todo)} to run")
-    if ray_address:
-        import ray  # extra [cluster]
-
-        ray.init(address=ray_address)
-        remote = ray.remote(num_cpus=1)(_cell_job)
-        futures = [remote.remote((exp, *c)) for c in todo]
-        for w, a, s, r in ray.get(futures):
-            log(_cell_line(w, a, s, r))
-    elif jobs <= 1:
-        for c in todo:
-            log(_cell_line(*_cell_job((exp, *c))))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_cell_job, (exp, *c)) for c in todo]
-            for fut in as_completed(futures):
-                log(_cell_line(*fut.result()))
+    bar = _Progress(len(todo), log, progress)
+    try:
+        if ray_address:
+            _run_on_ray(exp, todo, ray_address, bar, cpus_per_cell, retries)
+        elif jobs <= 1:
+            for c in todo:
+                try:
+                    r = run_cell(exp, *c, threads=cpus_per_cell)
+                except Exception as e:  # reported with the cell; the others go on
+                    bar.failed(c, _error(e))
+                else:
+                    bar.done(c, r)
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futures = {pool.submit(_cell_job, (exp, *c, cpus_per_cell)): c for c in todo}
+                for fut in as_completed(futures):
+                    try:
+                        w, a, s, r = fut.result()
+                    except Exception as e:
+                        bar.failed(futures[fut], _error(e))
+                    else:
+                        bar.done((w, a, s), r)
+    except KeyboardInterrupt:
+        bar.close()
+        log(f"{exp.name}: interrupted: {bar.finished} cells finished and kept, "
+            f"{len(todo) - bar.finished - len(bar.failures)} not finished (run again to go on)")  # fmt: skip
+        raise
+    bar.close()
     report(exp)
+    if bar.failures:
+        log(f"{exp.name}: {len(bar.failures)} of {len(todo)} cells failed:")
+        for f in bar.failures:
+            log(f.line())
+    return bar.failures
+
+
+@contextmanager
+def _ray_connection(address: str) -> Iterator[None]:
+    """ray.init (unless this process is connected already) and its ray.shutdown. Workers' output
+    stays in each node's Ray logs: the driver prints one line per cell."""
+    import ray  # extra [cluster]
+
+    ours = not ray.is_initialized()
+    if ours:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        yield
+    finally:
+        if ours:
+            ray.shutdown()
+
+
+def _node_addresses() -> dict[str, str]:
+    """The cluster's nodes: id -> address."""
+    import ray
+
+    nodes = ray.nodes()  # type: ignore[no-untyped-call]  # ray leaves it unannotated
+    return {str(n["NodeID"]): str(n["NodeManagerAddress"]) for n in nodes}
+
+
+def _run_on_ray(
+    exp: Experiment, todo: list[Cell], address: str, bar: _Progress, cpus_per_cell: int, retries: int
+) -> None:
+    """Hand the cells to Ray and take each one's files home as it finishes."""
+    import ray
+    from ray.exceptions import RayError, RayTaskError
+
+    with _ray_connection(address):
+        remote = ray.remote(_ray_cell)
+        nodes = _node_addresses()  # for the log lines
+        pending: dict[Any, Cell] = {}
+        for c in todo:
+            task = remote.options(
+                name="econav-cell " + "/".join((c[0], c[1], f"s{c[2]}")),  # the worker's process title
+                num_cpus=cpus_per_cell,
+                max_retries=retries,  # a worker or node that dies: run the cell again
+                retry_exceptions=False,  # a cell that raises would raise again: report it
+            )
+            pending[task.remote(exp, c, cell_files(exp.cell_dir(*c)), cpus_per_cell)] = c
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    c = pending.pop(ref)
+                    try:
+                        files, node = ray.get(ref)
+                        store_cell_files(exp.cell_dir(*c), files)
+                        if node not in nodes:  # a node that joined after the start
+                            nodes = _node_addresses()
+                    except RayTaskError as e:  # the cell raised: the error it raised, on the driver's paths
+                        cause = getattr(e, "cause", None)
+                        error = _error(cause) if isinstance(cause, BaseException) else _error(e)
+                        bar.failed(c, re.sub(rf"\S*{SCRATCH_PREFIX}\w+/", f"{exp.root}/", error))
+                    except (RayError, ExperimentError) as e:  # its worker died, and every retry's
+                        bar.failed(c, _error(e) + (f" (after {retries} retries)" if retries else ""))
+                    else:
+                        bar.done(c, json.loads(files["eval.json"]), nodes.get(node, node))
+        except KeyboardInterrupt:
+            refs = list(pending)
+            for ref in refs:
+                ray.cancel(ref)  # KeyboardInterrupt in a running cell; a queued one never starts
+            if refs:
+                _, stuck = ray.wait(refs, num_returns=len(refs), timeout=CANCEL_GRACE_S)
+                for ref in stuck:
+                    ray.cancel(ref, force=True)
+            raise
 
 
 def _cell_line(w: str, a: str, s: int, r: dict[str, Any]) -> str:

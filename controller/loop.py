@@ -117,7 +117,11 @@ def implausible_driver_state(sig: dict[str, float]) -> str | None:
 MAX_FRAMES_PER_CYCLE = 4
 """Most frames of one protected id the controller takes in one cycle. Each sender sends an id at
 most once a cycle; a bus stalled for 50 ms (the delay50 scenario) delivers up to 3 in one cycle
-behind it. More is a second sender walking the alive counter round ("too_many_frames")."""
+behind it. More is a second sender walking the alive counter round ("too_many_frames"), unless
+the loop itself was late (:meth:`OnboardController.expect_backlog`)."""
+MAX_BACKLOG_CYCLES = 25
+"""Most periods of the loop's own lateness that widen the next cycle's frame budget (0.5 s at
+50 Hz); a longer stall gets no more (the driver's watchdog has braked the wheels by then)."""
 GOAL_QUEUE = 8
 """Goals that may wait for the next cycle; more are dropped and counted (a flood)."""
 RESYNC_FRAMES = 10
@@ -288,6 +292,8 @@ class OnboardController:
         """Planar distance the estimate has travelled: |speed| integrated over the cycles [m]."""
         self._last_k: int | None = None
         self._frames_this_cycle: dict[int, tuple[int, int]] = {}
+        self._backlog: tuple[int, int] = (-1, 0)
+        """(cycle, periods): the loop was that many periods late before that cycle's frames."""
         self._resyncs: dict[int, deque[bool]] = {}
         """Per protected id: whether each of its last frames re-synced the alive counter."""
         self._resync_k: dict[int, int] = {}
@@ -341,6 +347,13 @@ class OnboardController:
             self._reject(f"sync_{status.value}")
         return cycle
 
+    def expect_backlog(self, k: int, periods: int) -> None:
+        """The loop ran ``periods`` periods late (a timer overrun: the thread was starved or the
+        host stole its vCPU) and cycle ``k``'s frames are read behind it: each sender's frames of
+        those periods arrive together, genuine and in sequence, so the cycle may take
+        MAX_FRAMES_PER_CYCLE plus that many (at most MAX_BACKLOG_CYCLES) of one id."""
+        self._backlog = (k, max(0, min(int(periods), MAX_BACKLOG_CYCLES)))
+
     def receive(self, frame_id: int, data: bytes, k: int) -> None:
         """One received frame, in cycle k; bad frames are counted by reason, never raised."""
         self.counters.frames += 1
@@ -371,7 +384,7 @@ class OnboardController:
             cycle, taken = self._frames_this_cycle.get(frame_id, (k, 0))
             taken = taken + 1 if cycle == k else 1
             self._frames_this_cycle[frame_id] = (k, taken)
-            if taken > MAX_FRAMES_PER_CYCLE:
+            if taken > MAX_FRAMES_PER_CYCLE + (self._backlog[1] if self._backlog[0] == k else 0):
                 self._reject("too_many_frames", frame_id)
                 self._forged(k, frame_id)
                 return

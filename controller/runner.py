@@ -294,6 +294,9 @@ class ControllerRunner:
             next_due = start + (n + 1) * self.period
             if end > next_due:  # overran: skip the periods already missed
                 self.stats.overruns += 1
-                n = math.floor((end - start) / self.period) + 1
+                skip_to = math.floor((end - start) / self.period) + 1
+                # the frames of the periods missed are waiting: genuine, not a flood
+                self.controller.expect_backlog(self._own_k, skip_to - n)
+                n = skip_to
             else:
                 n += 1

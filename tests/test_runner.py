@@ -55,3 +55,51 @@ def test_period_error_is_each_interval_between_starts_minus_the_period():
         stats.started(t)
     assert sorted(stats.period_error.values()) == pytest.approx([-0.005, 0.0, 0.005])
     assert stats.summary()["period_error"]["max_ms"] == pytest.approx(5.0)
+
+
+def compass_burst(controller, k, n):
+    enc = FrameEncoder()
+    for _ in range(n):
+        controller.receive(FrameId.COMPASS, enc.encode(FrameId.COMPASS, {"Heading": 0.5}), k)
+
+
+def test_a_late_loop_takes_its_backlog_and_only_then():
+    plain = OnboardController(FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=GOAL))
+    compass_burst(plain, 5, 8)  # 8 in one cycle from one id: a second sender walking the counter
+    assert plain.counters.rejected.get("too_many_frames") == 4
+
+    late = OnboardController(FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=GOAL))
+    late.expect_backlog(5, 6)  # the loop was 6 periods late: 6 more frames of each id are its own
+    compass_burst(late, 5, 8)
+    assert not late.counters.rejected
+    enc = FrameEncoder()
+    enc.counters[FrameId.COMPASS] = 7  # the same sender, in sequence, one cycle on: no allowance left
+    for _ in range(6):
+        late.receive(FrameId.COMPASS, enc.encode(FrameId.COMPASS, {"Heading": 0.5}), 6)
+    assert late.counters.rejected.get("too_many_frames") == 2
+
+
+def test_an_overrun_in_timer_mode_tells_the_controller_what_it_missed():
+    controller = OnboardController(FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=GOAL))
+    seen = []
+    controller.expect_backlog = lambda k, periods: seen.append((k, periods))  # type: ignore[method-assign]
+    t = [0.0]
+
+    def clock():
+        return t[0]
+
+    class Idle:
+        def recv(self, timeout=None):
+            t[0] += max(timeout or 0.0, 0.0005)
+            return None
+
+        def send(self, msg):
+            if len(seen) == 0 and t[0] > 0.05:
+                t[0] += 0.1  # the host takes the vCPU for 100 ms mid-cycle
+
+    runner = ControllerRunner(controller, Idle(), mode="timer", clock=clock)
+    runner.run(max_cycles=6)
+    assert runner.stats.overruns == 1 and len(seen) == 1
+    k, periods = seen[0]
+    assert 1 <= k <= 6  # the cycle after the late one
+    assert periods in (5, 6)  # 100 ms at 50 Hz: the periods skipped, and the one it ran late in

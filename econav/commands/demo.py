@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 HELP = (
     "drive the simulated rover from start to goal with the shipped policy over CAN (with --goal: the "
@@ -10,7 +11,15 @@ HELP = (
 )
 
 
+DRIVE_BUS_TITLE = (
+    "CAN bus (default: the drive's own loopback hub; naming a bus, e.g. --can-interface socketcan "
+    "--can-channel vcan0, starts no hub and logs that bus to can.log)"
+)
+"""The help title of the CAN options of a command that starts a drive (demo, sil)."""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from econav.commands.canbus import add_can_arguments
     from econav.commands.realtime import add_realtime_arguments
     from econav.commands.terrain import add_world_choice
 
@@ -34,7 +43,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/demo-<world>-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim at 50 Hz instead of lockstep")
     p.add_argument("--max-seconds", type=float, default=120.0, help="wall-time limit of the drive")
+    p.add_argument(
+        "--start-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="how long each process may take to join the bus [s] (raise it on a slow or emulated machine)",
+    )
     add_realtime_arguments(p)
+    add_can_arguments(p, DRIVE_BUS_TITLE)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
     from econav.tomlfile import check_range, check_seed
 
     check_range(args.max_seconds, "--max-seconds", 0, lo_open=True, error=CommandError)
+    check_range(args.start_timeout, "--start-timeout", 0, lo_open=True, error=CommandError)
+    bus = drive_bus(args)
     from econav.commands.realtime import realtime_request
 
     rt = realtime_request(args, probe=True)
@@ -70,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         scn = Scenario(
             name=f"demo-{args.world}", world=args.world, world_seed=args.world_seed, policy=args.policy,
             realtime=args.realtime, max_seconds=args.max_seconds, rt_priority=rt.priority, cpu=rt.cpu,
+            start_timeout_s=args.start_timeout,
             goal=None if args.goal is None else (args.goal[0], args.goal[1]),
             start=None if args.start is None else (args.start[0], args.start[1]),
         )  # fmt: skip
@@ -82,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     from econav.errors import PolicyError, ScenarioError
 
     try:
-        summary = run_scenario(scn, out)
+        summary = run_scenario(scn, out, bus=bus)
     except ScenarioError as e:
         raise CommandError(str(e)) from e
     except RuntimeError as e:  # a process of the run exited at once (its own message says why)
@@ -91,3 +111,15 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"refusing to drive: {e}") from e
     print_summary(summary, out)
     return 0 if summary["outcome"] == "goal" and summary["passed"] else 1
+
+
+def drive_bus(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The bus a drive's CAN flags name (None: none given, the drive starts its own hub); the
+    CommandError of a malformed flag."""
+    from econav.commands.canbus import explicit_bus_config
+    from econav.errors import CommandError
+
+    try:
+        return explicit_bus_config(args)
+    except ValueError as e:
+        raise CommandError(str(e)) from e

@@ -13,9 +13,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml")
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/sil-<name>-<time>)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument(
+        "--start-timeout",
+        type=float,
+        metavar="S",
+        help="how long each process may take to join the bus [s] (default: the scenario's start_timeout_s)",
+    )
+    from econav.commands.canbus import add_can_arguments
+    from econav.commands.demo import DRIVE_BUS_TITLE
     from econav.commands.realtime import add_realtime_arguments
 
     add_realtime_arguments(p)
+    add_can_arguments(p, DRIVE_BUS_TITLE)
 
 
 def print_summary(s: dict[str, Any], out: Path) -> None:
@@ -25,6 +34,12 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
     loop = s.get("loop") or {}
     compute = loop.get("compute") or {}
     print(f"\n{s['scenario']}: {s['outcome']} ({s['reason']}) after {s['sim_time_s']:.1f} s of sim time")
+    bus = s.get("bus") or {}
+    if not bus.get("hub", True):
+        from econav.commands.canbus import describe
+
+        joined = describe({k: v for k, v in bus.items() if k != "hub"})
+        print(f"  bus: {joined} (no hub; can.log written by the SIL's own reader)")
     print(f"  energy: {fmt(s['energy_true_u'])} u true, {fmt(s['energy_estimated_u'])} u estimated; "
           f"oracle minimum {fmt(s['oracle_min_energy_u'])} u (x{fmt(s['energy_ratio'])})")  # fmt: skip
     bat = s.get("battery") or {}
@@ -69,8 +84,14 @@ def run(args: argparse.Namespace) -> int:
     scn = load_scenario(args.scenario)
     from dataclasses import replace
 
+    from econav.commands.demo import drive_bus
     from econav.commands.realtime import realtime_request
+    from econav.tomlfile import check_range
 
+    bus = drive_bus(args)
+    if args.start_timeout is not None:
+        check_range(args.start_timeout, "--start-timeout", 0, lo_open=True, error=CommandError)
+        scn = replace(scn, start_timeout_s=args.start_timeout)
     rt = realtime_request(args, probe=True)  # given here, a refusal is an error, not a note
     if rt.priority is not None:
         scn = replace(scn, rt_priority=rt.priority)
@@ -80,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.scenario} policy: no policy file {scn.policy_path}")
     out = Path(args.out or f"runs/sil-{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
-        summary = run_scenario(scn, out, progress=None if args.json else print)
+        summary = run_scenario(scn, out, progress=None if args.json else print, bus=bus)
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
     if args.json:

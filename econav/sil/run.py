@@ -1,6 +1,12 @@
 """One SIL run: :func:`run_scenario` starts the recorder, the hub, the controller and the sim
 (and the rogue node or the controller's kill when the scenario asks), waits for the drive to end,
-stops everything, and writes summary.json."""
+stops everything, and writes summary.json.
+
+Given a bus (``bus``: python-can's keyword arguments, e.g. SocketCAN on vcan0) it starts no
+hub: the controller and the sim join that bus, and the run's own tap
+(:class:`econav.sil.bustap.BusTap`) logs it to can.log. The hub's faults (drop, delay,
+corrupt) and the hub's attacker clients (rogue, attack) then have no place, and a scenario
+that asks for them is refused."""
 
 from __future__ import annotations
 
@@ -16,6 +22,7 @@ from econav.errors import ScenarioError
 from econav.protocol.bus import CHANNEL, HUB_HOST, HUB_INTERFACE
 from econav.protocol.timing import CONTROL_DT
 from econav.sil.attacks import AttackReport, attack
+from econav.sil.bustap import BusTap
 from econav.sil.processes import Processes, free_port, wait_line, wait_port
 from econav.sil.recorder import Recorder
 from econav.sil.rogue import rogue
@@ -27,12 +34,36 @@ KILL_SETTLE_S = 1.2
 """Sim time the run goes on after the controller is killed [s]."""
 
 
+HUB_ONLY_FAULTS = ("drop", "delay_ms", "delay_bursts", "corrupt", "rogue", "attack")
+"""Scenario faults that the hub injects or whose nodes are clients of the hub's port."""
+
+AwaitCycle = Callable[[int, float, Callable[[], bool]], "int | None"]
+"""(cycle, timeout_s, alive) -> the SYNC cycle once the sim reaches ``cycle``, else None."""
+
+
 def run_scenario(
-    scn: Scenario, out: Path, progress: Callable[[str], None] | None = print, progress_every_s: float = 1.0
+    scn: Scenario,
+    out: Path,
+    progress: Callable[[str], None] | None = print,
+    progress_every_s: float = 1.0,
+    bus: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json)."""
+    """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json).
+    ``bus``: join this bus (python-can's keyword arguments) instead of starting the hub.
+
+    Raises:
+        ScenarioError: the scenario asks for a hub fault on a bus other than the hub.
+    """
+    from econav.commands.canbus import bus_arguments, describe
     from econav.controller.policy import OnnxPolicy
 
+    if bus is not None:
+        hub_faults = [name for name in HUB_ONLY_FAULTS if getattr(scn.faults, name) not in (0.0, None, False)]
+        if hub_faults:
+            raise ScenarioError(
+                f"{scn.name}: faults {', '.join(hub_faults)} need the SIL's own hub (they are injected by "
+                f"it or sent by its clients); not on {describe(bus)}"
+            )
     out.mkdir(parents=True, exist_ok=True)
     meta = OnnxPolicy(scn.policy_path).metadata  # refuse a bad policy before starting anything (PolicyError)
     goal_run = _goal_run(scn, meta.goal_conditioned, out)
@@ -41,6 +72,7 @@ def run_scenario(
     f = scn.faults
     procs = Processes(out)
     recorder: Recorder | None = None
+    tap: BusTap | None = None
     attackers_stop = threading.Event()
     rogue_result: dict[str, int] = {}
     attack_report = AttackReport()
@@ -60,17 +92,28 @@ def run_scenario(
             hub_args += ["--delay-bursts", str(f.delay_bursts[0]), str(f.delay_bursts[1])]
         if f.drop or f.corrupt:
             hub_args += ["--seed", str(scn.noise_seed)]
-        wait_port(can_port, procs.start("bus", hub_args))
-        can_args = ["--can-interface", HUB_INTERFACE, "--can-host", HUB_HOST, "--can-port", str(can_port)]
-        can_args += ["--can-channel", CHANNEL]
+        await_cycle: AwaitCycle
+        if bus is None:
+            wait_port(can_port, procs.start("bus", hub_args), scn.start_timeout_s)
+            can_args = ["--can-interface", HUB_INTERFACE, "--can-host", HUB_HOST, "--can-port", str(can_port)]
+            can_args += ["--can-channel", CHANNEL]
+
+            def await_cycle(cycle: int, timeout_s: float, alive: Callable[[], bool]) -> int | None:
+                return await_sim_cycle(can_port, cycle, timeout_s, alive)
+        else:
+            tap = BusTap(bus, out / "can.log")
+            can_args = bus_arguments(bus)
+            await_cycle = tap.await_cycle
         ctl_args = ["run", "--policy", str(scn.policy_path), "--summary", str(out / "controller.json")]
         ctl_args += ["--max-seconds", str(scn.max_seconds), *can_args]
+        if scn.max_cycles is not None:
+            ctl_args += ["--max-cycles", str(scn.max_cycles)]
         ctl_args += ["--telemetry-connect", endpoint] if f.zenoh else ["--no-telemetry"]
         ctl_args += goal_run
         rt_args, rt_refused = _realtime_args(scn)
         ctl_args += rt_args
         ctl = procs.start("controller", ctl_args)
-        wait_line(out / "controller.out", "ready:", ctl)
+        wait_line(out / "controller.out", "ready:", ctl, scn.start_timeout_s)
         sim_args = [
             "sim",
             "--world",
@@ -117,14 +160,12 @@ def run_scenario(
             ).start()
         if scn.goals and recorder is not None:
             threading.Thread(
-                target=_send_goals, args=(scn, can_port, recorder, lambda: ctl.poll() is None), daemon=True
+                target=_send_goals, args=(scn, await_cycle, recorder, lambda: ctl.poll() is None), daemon=True
             ).start()
         next_progress = time.monotonic() + progress_every_s
         if f.kill_controller_at is not None:  # at a point of sim time, whatever the machine's load
             at = round(f.kill_controller_at / CONTROL_DT)
-            k_kill = await_sim_cycle(
-                can_port, at, scn.max_seconds * 10, lambda: ctl.poll() is None and sim.poll() is None
-            )
+            k_kill = await_cycle(at, scn.max_seconds * 10, lambda: ctl.poll() is None and sim.poll() is None)
             if k_kill is not None:
                 ctl.kill()
         while ctl.poll() is None and k_kill is None:
@@ -141,7 +182,7 @@ def run_scenario(
             # the cycles are counted on the bus, not the wall clock (a fixed 3 s sleep gave
             # 0.62 s of sim time under load, too little for the watchdog check)
             settle = k_kill + round(KILL_SETTLE_S / CONTROL_DT)
-            await_sim_cycle(can_port, settle, 60.0, lambda: sim.poll() is None)
+            await_cycle(settle, 60.0, lambda: sim.poll() is None)
         if ctl.poll() is None and k_kill is None:
             ctl.wait(timeout=scn.max_seconds + 30)
     except KeyboardInterrupt:
@@ -152,10 +193,12 @@ def run_scenario(
         procs.stop("sim")
         procs.stop("bus")
         procs.stop_all()
+        if tap is not None:
+            tap.close()
         if recorder is not None:
             recorder.close()
     summary = summarise(
-        scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused
+        scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused, bus
     )
     if scn.patrol:
         summary["patrol_legs"] = len(patrol_legs)
@@ -244,13 +287,15 @@ def _patrol(
         legs.append((x, y))
 
 
-def _send_goals(scn: Scenario, can_port: int, recorder: Recorder, alive: Callable[[], bool]) -> None:
+def _send_goals(
+    scn: Scenario, await_cycle: AwaitCycle, recorder: Recorder, alive: Callable[[], bool]
+) -> None:
     """Send each of scn.goals on Zenoh once the sim's SYNC reaches its time."""
     import json
 
     from econav.controller.telemetry import DEFAULT_ROBOT, GOAL_TOPIC, key
 
     for t, x, y in sorted(scn.goals):
-        if await_sim_cycle(can_port, round(t / CONTROL_DT), scn.max_seconds * 10, alive) is None:
+        if await_cycle(round(t / CONTROL_DT), scn.max_seconds * 10, alive) is None:
             return
         recorder.put(key(DEFAULT_ROBOT, GOAL_TOPIC), json.dumps({"x": x, "y": y}))

@@ -197,6 +197,9 @@ class Scenario:
     """False: lockstep (as fast as the processes go, deterministic); True: the sim paces 50 Hz."""
     max_seconds: float = 120.0
     """Wall-time limit of the drive [s]."""
+    max_cycles: int | None = None
+    """The controller stops after this many cycles (a drive cut short at a point of sim time:
+    outcome "driving" unless it ended first); None: no limit."""
     rt_priority: int | None = None
     """The controller's loop thread SCHED_FIFO at this priority (``econav run --rt-priority``).
     Where the OS refuses it the drive runs at normal priority and the summary says why; the
@@ -208,6 +211,9 @@ class Scenario:
     lockstep_timeout_s: float = 0.5
     """Lockstep: the sim freewheels a cycle after this long without a command [s] (generous, so a
     busy machine never changes the traffic)."""
+    start_timeout_s: float = 30.0
+    """How long each process may take to join the bus and say it is ready [s] (the controller
+    imports onnxruntime, zenoh and python-can first: ~4 s here, minutes under software emulation)."""
     start: tuple[float, float] | None = None
     """Start [m] instead of the world's default (the rover faces its first goal)."""
     goal: tuple[float, float] | None = None
@@ -232,11 +238,14 @@ class Scenario:
         if self.policy is not None and not self.policy.strip():
             raise ValueError("policy: must be an ONNX policy file, got ''")
         check_range(self.max_seconds, "max_seconds", 0, lo_open=True)
+        if self.max_cycles is not None:
+            check_range(self.max_cycles, "max_cycles", 1)
         if self.rt_priority is not None:
             check_range(self.rt_priority, "rt_priority", 1, 99)
         if self.cpu is not None:
             check_range(self.cpu, "cpu", 0)
         check_range(self.lockstep_timeout_s, "lockstep_timeout_s", 0, lo_open=True)
+        check_range(self.start_timeout_s, "start_timeout_s", 0, lo_open=True)
         for i, g in enumerate(self.goals):
             if len(g) != 3:
                 raise ValueError(f"goals[{i}]: must be [t, x, y] [s, m, m], got {g!r}")

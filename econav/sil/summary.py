@@ -41,9 +41,11 @@ def summarise(
     recorder: Recorder | None,
     attack: AttackReport | None = None,
     rt_refused: str | None = None,
+    bus: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect. ``rt_refused``:
-    why the OS refused the scenario's real-time settings (the drive ran without them)."""
+    why the OS refused the scenario's real-time settings (the drive ran without them). ``bus``:
+    the bus the run joined (python-can's keyword arguments); None: the SIL's own hub."""
     from econav.controller.energy import path_energy
     from econav.errors import NoRouteError
     from econav.firmware_sim.plot import Overlay, draw_world
@@ -73,6 +75,7 @@ def summarise(
         "world": scn.world,
         "policy": str(scn.policy_path),
         "mode": "realtime" if scn.realtime else "lockstep",
+        "bus": {"hub": True, "interface": "socketcand"} if bus is None else {"hub": False, **bus},
         "faults": injected_faults(scn.faults),
         "interrupted": interrupted,
         "controller_killed": controller_killed,

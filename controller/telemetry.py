@@ -32,10 +32,17 @@ One key goes the other way, to the controller:
 |                              | (navigation); a payload that is not such an object is counted       |
 |                              | (``Telemetry.bad_goals``) and logged, never raised                  |
 
+Every field's JSON type, unit and meaning is declared once, in :data:`SCHEMA` below (the table
+above is its summary); the viewer and the recorder generate each channel's JSON Schema from it
+(:mod:`econav.viewer.schemas`).
+
 Connection (DESIGN.md): peer mode, multicast and gossip scouting off, explicit endpoints. The
 controller *listens* on ``tcp/127.0.0.1:7447`` by default and viewers (``econav telemetry``)
 *connect* to it; a recorder that must miss nothing (``econav demo``) listens first and the
 controller connects to it (``econav run --telemetry-connect``). Nothing else is ever reached.
+Viewers open their session in Zenoh *client* mode: the peer they connect to (the controller or
+the recorder) routes every sample to its clients, where a peer routes nothing between two other
+peers connected to it (:mod:`econav.viewer.endpoint`).
 
 Zenoh must never delay the loop: :meth:`Telemetry.publish` puts the cycle's dict on a bounded
 queue and returns; a background thread serialises and publishes; a full queue drops the
@@ -53,6 +60,7 @@ import queue
 import re
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Final
 
 from econav.jsonout import dumps as json_dumps
@@ -70,6 +78,111 @@ MAX_GOAL_BYTES: Final[int] = 256
 """Longest goal payload read [bytes]."""
 QUEUE_CYCLES: Final[int] = 100
 """Cycles of telemetry the queue holds (2 s at 50 Hz) before it drops the oldest."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a topic's payload: its name, JSON type, unit and meaning."""
+
+    name: str
+    type: str
+    """``number``, ``integer``, ``string``, ``boolean``; ``number[N]`` (N numbers), ``number[N][M]``
+    (N rows of M), ``number[]`` (any count), ``xy[]`` (a list of [x, y] points [m]); ``counts`` (an
+    object of name -> count)."""
+    unit: str = "-"
+    doc: str = ""
+    nullable: bool = False
+    """The value may be null (not yet known, or not measured this cycle)."""
+    values: tuple[str, ...] = ()
+    """The strings a ``string`` field takes (empty: any)."""
+
+
+CYCLE: Final = Field("cycle", "integer", "-", "the controller's cycle index k (t = k * 20 ms)")
+STATUSES: Final = ("starting", "driving", "stopped", "goal", "collision")
+"""controller.loop.Status values."""
+NAV_STATES: Final = ("no goal", "planning", "following", "refused")
+"""controller.navigator.NavState values."""
+MODES: Final = ("disable", "enable", "stop", "fault_reset")
+"""protocol.codec.DriveMode names, lower case."""
+
+SCHEMA: Final[dict[str, tuple[Field, ...]]] = {
+    "status": (
+        CYCLE,
+        Field("t", "number", "s", "sim time of the cycle, cycle * period"),
+        Field("status", "string", "-", "the controller's status", values=STATUSES),
+        Field("reason", "string", "-", "why (a stop's cause, what it waits for)"),
+        Field("goal", "number[2]", "m", "the goal (x, y)", nullable=True),
+        Field("goal_distance", "number", "m", "estimated planar distance to the goal", nullable=True),
+    ),
+    "pose": (
+        CYCLE,
+        Field("x", "number", "m", "estimated east position"),
+        Field("y", "number", "m", "estimated north position"),
+        Field("heading", "number", "rad", "estimated heading, counter-clockwise from east"),
+        Field("speed", "number", "m/s", "estimated forward speed"),
+        Field("yaw_rate", "number", "rad/s", "estimated yaw rate"),
+        Field("covariance", "number[3][3]", "m, rad", "the estimate's covariance of (x, y, heading)"),
+    ),
+    "sensors": (
+        CYCLE,
+        Field("gps", "number[2]", "m", "the latest GPS fix (x, y)", nullable=True),
+        Field("altitude", "number", "m", "the latest GPS altitude", nullable=True),
+        Field("heading", "number", "rad", "the latest compass heading", nullable=True),
+        Field("ranges", "number[2]", "m", "the latest left and right range readings", nullable=True),
+        Field("bumper", "boolean", "-", "bumper contact"),
+        Field("wheels", "number[4]", "rad/s", "encoder wheel speeds (FL, FR, RL, RR)", nullable=True),
+        Field("proximity", "number[2]", "-", "proximity of the ranges, 0 far to 1 near", nullable=True),
+    ),
+    "state": (
+        CYCLE,
+        Field("value", "number[]", "-", "the policy's state vector, each in [0, 1]", nullable=True),
+    ),
+    "policy": (
+        CYCLE,
+        Field("action", "integer", "-", "the action index (Eq 12)", nullable=True),
+        Field("action_name", "string", "-", "the action's name", nullable=True),
+        Field("q_values", "number[6]", "-", "the Q-value of each action", nullable=True),
+    ),
+    "command": (
+        CYCLE,
+        Field("mode", "string", "-", "the wheel command's mode", values=MODES),
+        Field("left", "number", "rad/s", "left wheel speed command"),
+        Field("right", "number", "rad/s", "right wheel speed command"),
+    ),
+    "energy": (
+        CYCLE,
+        Field("estimated", "number", "u", "ECEM energy over the estimated path (1 u = 1 J)"),
+        Field("path_length", "number", "m", "length of the estimated path"),
+        Field("battery_j", "number", "J", "the battery ledger: bus volts x amps integrated"),
+        Field("battery_w", "number", "W", "the held battery power reading", nullable=True),
+        Field("battery_gaps", "integer", "-", "driver silences the ledger did not integrate"),
+    ),
+    "loop": (
+        CYCLE,
+        Field("compute_s", "number", "s", "the cycle's compute time"),
+        Field("overruns", "integer", "-", "cycles so far that overran their period"),
+    ),
+    "navigation": (
+        CYCLE,
+        Field("state", "string", "-", "the navigator's state", values=NAV_STATES),
+        Field("reason", "string", "-", "why it has no route", nullable=True),
+        Field("requested", "number[2]", "m", "the goal last requested (x, y)", nullable=True),
+        Field("plans", "integer", "-", "routes planned"),
+        Field("replans", "counts", "-", "replans by cause"),
+        Field("marked_obstacles", "xy[]", "m", "obstacles seen that the map lacks"),
+        Field("route_length_m", "number", "m", "length of the route", nullable=True),
+        Field("progress_m", "number", "m", "distance along the route so far", nullable=True),
+        Field("remaining_m", "number", "m", "distance along the route still to go", nullable=True),
+        Field("off_route_m", "number", "m", "the rover's distance from the route", nullable=True),
+        Field("predicted_j", "number", "J", "the planner's battery energy of the route", nullable=True),
+        Field("route", "xy[]", "m", "the route every 0.5 m, each second and when it changes", nullable=True),
+    ),
+}
+"""Each topic's payload fields. A payload that is not an object (``state``, and ``pose`` before
+the first estimate or ``navigation`` without a navigator, which are null) is sent as
+``{"cycle": k, "value": v}``."""
+OPTIONAL_TOPICS: Final[frozenset[str]] = frozenset({"pose", "navigation"})
+"""Topics whose payload may be ``{"cycle": k, "value": null}`` instead of their fields."""
 
 
 ROBOT_ID: Final = re.compile(r"[A-Za-z0-9_-]{1,64}")

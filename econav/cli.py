@@ -36,6 +36,7 @@ COMMANDS: dict[str, str] = {
     "experiments": "econav.commands.experiments",
     "telemetry": "econav.commands.telemetry",
     "goal": "econav.commands.goal",
+    "view": "econav.commands.view",
 }
 """Subcommand name -> module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""
 
@@ -51,6 +52,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "stable_baselines3": "train",
     "mcap": "sim",
     "ray": "cluster",
+    "foxglove": "sim",
 }
 """Third-party module -> the econav extra that installs it."""
 

@@ -10,7 +10,10 @@ HELP = "show a running controller's telemetry (pose, state, policy, energy, loop
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="rover1", help="robot id in the keys econav/<robot>/...")
     p.add_argument(
-        "--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT", help="the controller's endpoint"
+        "--connect",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="the controller's or the drive's endpoint, as econav demo/sil print it (default: %(default)s)",
     )
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--every", type=float, default=0.5, metavar="S", help="refresh period [s]")
@@ -55,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from econav.controller.telemetry import check_robot, subscribe
+    from econav.controller.telemetry import check_robot
     from econav.errors import CommandError
     from econav.tomlfile import check_range
+    from econav.viewer.endpoint import open_client, subscribe_on
 
     check_range(args.seconds, "--seconds", 0, lo_open=True, error=CommandError)
     check_range(args.every, "--every", 0, 3600, lo_open=True, error=CommandError)
@@ -65,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         check_robot(args.robot)
     except ValueError as e:
         raise CommandError(f"--robot: {e}") from None
+    if not args.connect.startswith(("tcp/127.0.0.1:", "tcp/localhost:", "tcp/[::1]:")):
+        raise CommandError(f"--connect {args.connect!r}: a loopback TCP endpoint, e.g. tcp/127.0.0.1:7447")
 
     latest: dict[str, object] = {}
     lock = threading.Lock()
@@ -73,22 +79,23 @@ def run(args: argparse.Namespace) -> int:
         with lock:
             latest[topic] = payload
 
-    try:
-        session, _sub = subscribe(args.robot, on, connect=args.connect)
-    except Exception as e:  # zenoh raises its own error types
-        raise CommandError(f"cannot connect to {args.connect}: {e}") from e
     end = time.monotonic() + args.seconds if args.seconds else float("inf")
     tty = sys.stdout.isatty()
+    waiting = f"waiting for econav/{args.robot}/* on {args.connect} ..."
+    session = None
     try:
+        session = open_client(
+            args.connect, None, lambda: print(waiting, flush=True), lambda: time.monotonic() >= end
+        )
+        _sub = subscribe_on(session, args.robot, on)
         while time.monotonic() < end:
             time.sleep(args.every)
             with lock:
-                text = (
-                    render(latest) if latest else f"waiting for econav/{args.robot}/* on {args.connect} ..."
-                )
+                text = render(latest) if latest else waiting
             print(("\x1b[H\x1b[J" if tty else "") + text, flush=True)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, TimeoutError):
         pass
     finally:
-        session.close()
+        if session is not None:
+            session.close()
     return 0

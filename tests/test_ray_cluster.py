@@ -151,16 +151,20 @@ def cluster() -> Iterator[Cluster]:
         shutil.rmtree(base, ignore_errors=True)
 
 
-def _titled(title: str) -> list[int]:
-    """Process ids whose command line (a Ray worker's process title) starts with ``title``."""
+def _titled(c: Cluster, title: str) -> list[int]:
+    """Process ids of this cluster's processes (their TMPDIR is one of its nodes') whose command
+    line (a Ray worker's process title) starts with ``title``: another test run's cluster on the
+    same machine has workers of the same title."""
+    ours = {f"TMPDIR={n.tmp}".encode() for n in c.nodes}
     pids = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 cmd = (d / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+                env = set((d / "environ").read_bytes().split(b"\0")) if cmd.startswith(title) else set()
             except OSError:
                 continue
-            if cmd.startswith(title):
+            if env & ours:
                 pids.append(int(d.name))
     return pids
 
@@ -192,8 +196,8 @@ def _scratch(c: Cluster) -> set[Path]:
     return {s for n in c.nodes for s in n.scratch()}
 
 
-def _kill_cell_worker() -> int:
-    pids = _titled(TITLE)
+def _kill_cell_worker(c: Cluster) -> int:
+    pids = _titled(c, TITLE)
     assert len(pids) == 1, f"one worker runs {TITLE}, found {pids}"
     os.kill(pids[0], signal.SIGKILL)
     return pids[0]
@@ -247,7 +251,7 @@ def test_grid_on_two_nodes_with_a_killed_worker_equals_a_local_run(cluster, loca
     try:
         _wait("the ppo cell to train", lambda: _training(cluster.nodes, old) or proc.poll() is not None, 180)
         assert proc.poll() is None, out.read_text()
-        _kill_cell_worker()
+        _kill_cell_worker(cluster)
         assert proc.wait(300) == 0, out.read_text()
     finally:
         if proc.poll() is None:
@@ -288,7 +292,7 @@ def test_a_cell_that_raises_or_dies_is_reported_and_the_others_go_on(cluster, lo
     try:
         _wait("the ppo cell to train", lambda: _training(cluster.nodes, old) or proc.poll() is not None, 180)
         assert proc.poll() is None, out.read_text()
-        _kill_cell_worker()
+        _kill_cell_worker(cluster)
         assert proc.wait(120) == 1, out.read_text()
     finally:
         if proc.poll() is None:
@@ -325,7 +329,7 @@ def test_ctrl_c_cancels_the_cells_in_flight_and_keeps_the_finished(cluster, loca
     log = out.read_text()
     print(log)
     assert "smoke: interrupted: 0 cells finished and kept, 1 not finished" in log
-    _wait("the cancelled cell's worker to end it", lambda: not _titled(TITLE), 30)
+    _wait("the cancelled cell's worker to end it", lambda: not _titled(cluster, TITLE), 30)
     _wait("the cancelled cell's scratch folder to go", lambda: _scratch(cluster) <= old, 30)
     assert not exp.cell_dir("desert", "ppo", 0).exists()
     for a in ("dqn", "ad-dueling"):

@@ -391,6 +391,21 @@ def test_vcan_forged_and_replayed_commands_from_a_third_process_are_rejected(vca
 
 # ---- without CAN in this kernel: the tests above in the VM ----------------------------------
 
+
+def figures_line(run: Path) -> str:
+    """One line of a guest run's figures (its summary.json and can.log)."""
+    s = json.loads((run / "summary.json").read_text())
+    bus = "hub" if s["bus"]["hub"] else f"{s['bus']['interface']} {s['bus'].get('channel')}"
+    rejected = {k: v for k, v in ((s["driver"] or {}).get("commands") or {}).items() if v and k != "accepted"}
+    watchdog = [c["detail"] for c in s["checks"] if c["name"].startswith("watchdog")]
+    return (
+        f"  {run.name}: {bus}, {s['outcome']} after {s['sim_time_s']:.1f} s of sim time, "
+        f"{(s['loop'] or {}).get('cycles', '-')} cycles, {len(read_frames(run / 'can.log'))} frames logged; "
+        f"driver refused {rejected or 'none'}; controller refused {s['controller_rejected_frames'] or 'none'}"
+        + (f"; {'; '.join(watchdog)}" if watchdog else "")
+    )
+
+
 VM_TIMEOUT_S = 2400.0
 """The whole guest session's limit [s] (measured: see docs/socketcan.md)."""
 
@@ -418,6 +433,8 @@ def test_socketcan_suite_in_the_vm(tmp_path):
     assert rc == 0, tail
     closing = [line for line in tail.splitlines() if " passed" in line][-1]
     assert "failed" not in closing and "skipped" not in closing, closing
+    for run in sorted(p for p in artifacts.iterdir() if (p / "summary.json").exists()):
+        print(figures_line(run))
     logs = [artifacts / f"nominal-{name}" / "can.log" for name in ("hub", "vcan0")]
     bench = [sys.executable, str(REPO / "benchmarks" / "vcan_latency.py"), "--logs", *map(str, logs)]
     print(subprocess.run(bench, capture_output=True, text=True, check=True).stdout)  # the VM's figures

@@ -84,7 +84,11 @@ def td_loss(
 
 
 def train(
-    cfg: DQNConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None
+    cfg: DQNConfig,
+    out_dir: str | Path,
+    progress: bool = True,
+    stop_after: int | None = None,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Train (or resume) a run in ``out_dir``; returns the summary also written to summary.json.
 
@@ -93,10 +97,11 @@ def train(
 
     ``stop_after``: stop at the first episode end after this many steps, with a checkpoint, as an
     interruption would (tests use it to check that a resumed run equals an uninterrupted one).
+    ``threads``: torch's intra-op threads (a run is bit-reproducible per seed at a given count).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     online, target = build(cfg)
     optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)  # exploration and replay sampling share it (and its checkpoint)

@@ -233,7 +233,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int, threads: int = 1
 
         pcfg = PPOConfig(world=world, seed=seed, total_steps=exp.steps, env=cfg.get("env", {}),
                          reward=cfg.get("reward", {}), gamma=cfg.get("gamma", 0.99))  # fmt: skip
-        summary = train_ppo(pcfg, d)
+        summary = train_ppo(pcfg, d, threads=threads)
         policy = ppo_policy(d / "ppo.zip")
         summary["evaluated"] = "ppo.zip"
         env_cfg = pcfg.env
@@ -243,7 +243,7 @@ def run_cell(exp: Experiment, world: str, algo: str, seed: int, threads: int = 1
         from econav.training.dqn import train
 
         dcfg = DQNConfig(**{**cfg, "algo": algo, "world": world, "seed": seed, "total_steps": exp.steps})
-        summary = train(dcfg, d, progress=False)
+        summary = train(dcfg, d, progress=False, threads=threads)
         # with in-training evaluations (eval_every) the cell is scored on the best of them, as
         # a shipped policy is; otherwise on the final network
         network = d / "best.pt" if dcfg.eval_every and (d / "best.pt").exists() else d / "checkpoint.pt"

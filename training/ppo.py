@@ -97,13 +97,14 @@ class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
         return obs, r * self.scale, term, trunc, info
 
 
-def train_ppo(cfg: PPOConfig, out_dir: str | Path) -> dict[str, Any]:
-    """Train (or resume) PPO in ``out_dir``; returns the summary also written to summary.json."""
+def train_ppo(cfg: PPOConfig, out_dir: str | Path, threads: int = 1) -> dict[str, Any]:
+    """Train (or resume) PPO in ``out_dir`` with torch on ``threads`` threads; returns the summary
+    also written to summary.json."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model_path = out / MODEL

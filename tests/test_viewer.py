@@ -233,6 +233,11 @@ def test_the_mcap_holds_every_channel_with_its_schema_and_sim_time_stamps(tmp_pa
     energy = decoded["econav/rover1/energy"][-1]
     assert energy["battery_j"] == 0.5 * 149 and energy["estimated"] == pytest.approx(1.49)
     assert decoded["econav/rover1/pose"][-1]["covariance"] == [1, 0, 0, 0, 1, 0, 0, 0, 1]
+    from econav.viewer.snapshot import draw, read_scene
+
+    scene = read_scene(tmp_path / "t.mcap", at_s=1.0)  # a still of the 3D scene, from the file alone
+    assert scene["/tf/estimated"].timestamp.seconds == 1 and "/world/terrain" in scene
+    assert draw(scene, tmp_path / "scene.png").stat().st_size > 10_000
 
 
 def test_the_relay_serves_the_recordings_channels_to_a_foxglove_client():

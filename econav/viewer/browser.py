@@ -104,6 +104,9 @@ class Chromium:
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
+            self.call("Page.navigate", url="about:blank")  # the page closes its sockets itself
+            time.sleep(0.3)
+        with contextlib.suppress(Exception):
             self.ws.close()
         # the browser's own group (start_new_session): its renderer and helper processes go too
         with contextlib.suppress(ProcessLookupError):

@@ -240,6 +240,19 @@ def test_the_mcap_holds_every_channel_with_its_schema_and_sim_time_stamps(tmp_pa
     assert draw(scene, tmp_path / "scene.png").stat().st_size > 10_000
 
 
+def test_a_long_drives_path_is_thinned_not_dropped():
+    from econav.viewer.scene import TRAIL_MAX_POINTS
+
+    scene = Scene("rover1", None)
+    for i in range(5000):
+        scene._extend("truth", 0.1 * i, 0.0)
+    pts = scene.trails["truth"]
+    assert len(pts) <= TRAIL_MAX_POINTS and pts[0] == (0.0, 0.0) and pts[-1][0] == pytest.approx(499.9, abs=1)
+    gaps = np.diff([x for x, _ in pts])
+    assert gaps.max() <= 2.1 * np.median(gaps)  # as evenly spaced at the start as at the end
+    assert len(scene.driven()[2]) < 70_000  # one /route/driven message [bytes]
+
+
 def test_the_relay_serves_the_recordings_channels_to_a_foxglove_client():
     from econav.viewer.page import PageServer
     from econav.viewer.relay import Relay

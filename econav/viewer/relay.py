@@ -41,6 +41,9 @@ KEPT: Final = (
 """Channels whose last message a newly subscribed client is sent."""
 WORLD_RETRY_S: Final = 2.0
 """How often the relay asks for the world while it has none, or one without the oracle's route [s]."""
+ORACLE_WAIT_S: Final = 30.0
+"""How long the relay asks again for a world whose oracle's route is not planned yet [s] (a goal
+with no route never gets one)."""
 ENERGY_EVERY: Final = 5
 """Cycles between the energy samples the page's history keeps (0.1 s)."""
 HISTORY_POINTS: Final = 20_000
@@ -120,6 +123,7 @@ class Relay:
         self._last_cycle = -1
         self._session: Any = None
         self._world_asked = 0.0
+        self._world_since = time.monotonic()
         self._set_world(world)
 
     @property
@@ -159,9 +163,10 @@ class Relay:
 
     def tick(self) -> None:
         """Periodic work (the command's loop calls it): ask again for a world not had yet."""
-        w = self.world
-        wanted = w is None or w is self._fallback_world or not w.oracle
-        if wanted and time.monotonic() - self._world_asked >= WORLD_RETRY_S:
+        w, now = self.world, time.monotonic()
+        no_oracle = w is not None and not w.oracle and now - self._world_since < ORACLE_WAIT_S
+        wanted = w is None or w is self._fallback_world or no_oracle
+        if wanted and now - self._world_asked >= WORLD_RETRY_S:
             self.ask_world()
 
     def on_sample(self, topic: str, payload: dict[str, Any]) -> None:
@@ -204,6 +209,8 @@ class Relay:
 
     def _set_world(self, w: WorldView | None) -> None:
         with self._lock:
+            if w is None or self.world is None or w.run != self.world.run:
+                self._world_since = time.monotonic()
             self.world = w
             self._scene.world = w
             if w is not None:

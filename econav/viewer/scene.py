@@ -75,6 +75,9 @@ TRAIL_SPACING_M: Final = 0.05
 """A driven path keeps a point each time the rover has moved this far [m]."""
 TRAIL_EVERY: Final = 50
 """Cycles between /route/driven messages (1 s of sim time)."""
+TRAIL_MAX_POINTS: Final = 1000
+"""Most points a driven path keeps: beyond, every other one goes (the spacing doubles), so a long
+drive's /route/driven stays under ~60 kB a message (a 10-minute patrol of 300 m: 0.6 m apart)."""
 BODY_HEIGHT_M: Final = 0.25
 """Height of the box drawn for the rover's body [m]."""
 
@@ -187,6 +190,7 @@ class Scene:
         self._route: Any = None
         self._marks: Any = None
         self.trails: dict[str, list[tuple[float, float]]] = {"truth": [], "estimated": []}
+        self._spacing = dict.fromkeys(self.trails, TRAIL_SPACING_M)
         self._last_trail_k = -TRAIL_EVERY
         self._last_k = 0
 
@@ -361,8 +365,11 @@ class Scene:
 
     def _extend(self, name: str, x: float, y: float) -> None:
         pts = self.trails[name]
-        if not pts or math.dist(pts[-1], (x, y)) >= TRAIL_SPACING_M:
+        if not pts or math.dist(pts[-1], (x, y)) >= self._spacing[name]:
             pts.append((x, y))
+            if len(pts) > TRAIL_MAX_POINTS:
+                del pts[1:-1:2]  # the start and the latest point stay
+                self._spacing[name] *= 2  # the points to come as far apart as the thinned ones
 
     def _transform(self, child: str, x: float, y: float, heading: float, ns: int) -> bytes:
         return FrameTransform(

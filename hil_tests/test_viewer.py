@@ -4,6 +4,7 @@ decoding the live channels with the schemas they advertise, and the MCAP read ba
 schemas and a log that spans the drive's sim time, in real time and in lockstep)."""
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -95,7 +96,9 @@ def check_recording(path, summary):
 
 
 def test_a_live_drive_in_the_browser_and_in_a_foxglove_client(tmp_path, monkeypatch):
-    if chromium_path() is None:
+    if chromium_path() is None:  # CI installs it (.ci/run); elsewhere the browser part is skipped
+        if os.environ.get("CI"):
+            pytest.fail("CI must install Debian's chromium (apt-get install chromium) for this test")
         pytest.skip("needs Debian's chromium (apt-get install chromium)")
     scn = Scenario(name="view", world="desert", realtime=True, max_seconds=60)
     made = recording(monkeypatch, scn)

@@ -82,7 +82,13 @@ def run_scenario(
     patrol_legs: list[tuple[float, float]] = []
     try:
         if f.zenoh:
-            recorder = Recorder(out / "telemetry.mcap", "rover1", endpoint)
+            # on tcp/127.0.0.1:7447 when free, so that `econav view` / `econav telemetry` attach
+            recorder = Recorder(out / "telemetry.mcap", "rover1", scenario=scn)
+            endpoint = recorder.endpoint
+            if progress:
+                from econav.viewer.endpoint import watch_line
+
+                progress(watch_line(endpoint))
         hub_args = ["bus", "--port", str(can_port), "--log", str(out / "can.log"), "--status-every", "0"]
         hub_args += ["--max-seconds", str(scn.max_seconds + 60)]
         for flag, value in (("--drop", f.drop), ("--delay", f.delay_ms), ("--corrupt", f.corrupt)):

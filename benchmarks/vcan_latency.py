@@ -5,8 +5,6 @@ the SIL's own reader logs the bus), ``--rounds`` times each, cut short after ``-
 every SYNC in a drive's can.log the time to the next wheel command is the latency the rover
 would see: the SYNC's trip to the controller, its cycle, and the command's trip back, as
 stamped by the bus (the hub's clock on receipt; on vcan0 the kernel's receive timestamps).
-Beside it, the controller's own SYNC-received to command-sent time (its loop figures), so the
-difference is what the bus itself costs.
 
 Needs vcan0 (a Linux host with vcan, or the VM: under software emulation the absolute figures
 say nothing about a board, so the result is the ratio vcan0 / hub):
@@ -61,7 +59,7 @@ def figures(a: np.ndarray) -> dict[str, float]:
     }
 
 
-def drive(bus: dict[str, str] | None, out: Path, cycles: int) -> tuple[np.ndarray, dict[str, object]]:
+def drive(bus: dict[str, str] | None, out: Path, cycles: int) -> np.ndarray:
     from econav.sil import load_scenario, run_scenario
 
     scn = load_scenario(NOMINAL)
@@ -73,24 +71,16 @@ def drive(bus: dict[str, str] | None, out: Path, cycles: int) -> tuple[np.ndarra
     if not summary["passed"]:
         failed = [c for c in summary["checks"] if not c["ok"]]
         raise SystemExit(f"{out}: the drive failed its checks: {failed}")
-    own = (summary.get("loop") or {}).get("sync_to_command") or {}
-    return sync_to_command_ms(out / "can.log"), own
+    return sync_to_command_ms(out / "can.log")
 
 
-def report(
-    results: dict[str, list[np.ndarray]], own: dict[str, list[dict[str, object]]]
-) -> dict[str, object]:
+def report(results: dict[str, list[np.ndarray]]) -> dict[str, object]:
     table: dict[str, object] = {}
     for name, arrays in results.items():
         f = figures(np.concatenate(arrays))
-        c = own.get(name) or []
-        p50s = [o["p50_ms"] for o in c if o.get("p50_ms") is not None]
-        f["controller_p50_ms"] = float(np.median(p50s)) if p50s else None
         table[name] = f
         line = f"  {name:5s} {f['n']:6d} pairs  p50 {f['p50_ms']:7.3f}  p90 {f['p90_ms']:7.3f}  "
         line += f"p99 {f['p99_ms']:7.3f}  max {f['max_ms']:8.3f} ms"
-        if f["controller_p50_ms"] is not None:
-            line += f"  (the controller's own p50 {f['controller_p50_ms']:.3f} ms)"
         print(line)
     if {"hub", "vcan0"} <= table.keys():
         hub, vc = table["hub"], table["vcan0"]
@@ -109,7 +99,6 @@ def main() -> None:
     p.add_argument("--json", type=Path, help="write the figures here")
     args = p.parse_args()
     results: dict[str, list[np.ndarray]] = {"hub": [], "vcan0": []}
-    own: dict[str, list[dict[str, object]]] = {"hub": [], "vcan0": []}
     if args.logs:
         results = {"hub": [sync_to_command_ms(args.logs[0])], "vcan0": [sync_to_command_ms(args.logs[1])]}
         print(f"SYNC -> wheel command, from {args.logs[0]} (hub) and {args.logs[1]} (vcan0):")
@@ -118,12 +107,10 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.rounds):
                 for name, bus in (("hub", None), ("vcan0", VCAN0)):
-                    lat, loop = drive(bus, Path(tmp) / f"{name}-{r}", args.cycles)
-                    results[name].append(lat)
-                    own[name].append(loop)
+                    results[name].append(drive(bus, Path(tmp) / f"{name}-{r}", args.cycles))
         print(f"SYNC -> wheel command, nominal lockstep drive, {args.rounds} x {args.cycles} cycles per bus, "
               f"{time.monotonic() - started:.0f} s:")  # fmt: skip
-    table = report(results, own)
+    table = report(results)
     if args.json:
         args.json.write_text(json.dumps(table, indent=2) + "\n")
 

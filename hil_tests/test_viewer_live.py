@@ -26,14 +26,12 @@ ROVER_RGB = (255, 0, 255)
 """The page draws the rover in pure magenta, a colour nothing else on it has."""
 
 
-def recording(monkeypatch, scn):
-    """The run's recorders as they are made, each given the scenario and the sim's truth.csv
-    (the run passes them; an older run.py without them is given them here)."""
+def recording(monkeypatch):
+    """The run's recorders as run.py makes them (collected, not changed: the drive's own wiring
+    of scenario, endpoint and truth.csv is what is tested)."""
     made = []
 
     def make(*args, **kwargs):
-        kwargs.setdefault("scenario", scn)
-        kwargs.setdefault("truth", Path(args[0]).parent / "truth.csv")
         made.append(Recorder(*args, **kwargs))
         return made[-1]
 
@@ -101,7 +99,7 @@ def test_a_live_drive_in_the_browser_and_in_a_foxglove_client(tmp_path, monkeypa
             pytest.fail("CI must install Debian's chromium (apt-get install chromium) for this test")
         pytest.skip("needs Debian's chromium (apt-get install chromium)")
     scn = Scenario(name="view", world="desert", realtime=True, max_seconds=60)
-    made = recording(monkeypatch, scn)
+    made = recording(monkeypatch)
     result = {}
     drive = threading.Thread(target=lambda: result.update(run_scenario(scn, tmp_path / "run", progress=None)))
     drive.start()
@@ -184,7 +182,7 @@ def test_a_live_drive_in_the_browser_and_in_a_foxglove_client(tmp_path, monkeypa
 def test_a_lockstep_recording_spans_the_drives_sim_time(tmp_path, monkeypatch):
     """In lockstep the sim runs faster than the wall clock; the log still spans the sim time."""
     scn = Scenario(name="view-lockstep", world="desert", max_seconds=90)
-    recording(monkeypatch, scn)
+    recording(monkeypatch)
     summary = run_scenario(scn, tmp_path, progress=None)
     assert summary["outcome"] == "goal"
     span_s, publish_s = check_recording(tmp_path / "telemetry.mcap", summary)

@@ -321,10 +321,11 @@ def test_a_viewer_attaches_as_a_zenoh_client_to_the_recorder_the_controller_conn
         with lock:
             got[topic] = payload
 
-    viewer = open_client(endpoint, timeout_s=10)
-    subscribe_on(viewer, "r5", on)
-    tel = Telemetry("r5", listen=None, connect=endpoint)
-    try:
+    viewer = tel = None
+    try:  # every session closed, whatever fails: an open one keeps the interpreter from exiting
+        viewer = open_client(endpoint, timeout_s=10)
+        subscribe_on(viewer, "r5", on)
+        tel = Telemetry("r5", listen=None, connect=endpoint)
         sample = {"cycle": 3, "t": 0.06, "status": "driving", "reason": "driving",
                   "pose": {"x": 1.0, "y": 2.0, "heading": 0.1, "speed": 0.5, "yaw_rate": 0.0}}  # fmt: skip
         deadline = time.monotonic() + 15
@@ -336,9 +337,9 @@ def test_a_viewer_attaches_as_a_zenoh_client_to_the_recorder_the_controller_conn
         replies = [r.ok.payload.to_bytes() for r in answer if r.ok is not None]
         assert WorldView.from_json(replies[0]).name == "test"
     finally:
-        tel.close()
-        viewer.close()
-        rec.close()
+        for session in (tel, viewer, rec):
+            if session is not None:
+                session.close()
 
 
 def test_the_recorder_listens_on_the_default_endpoint_when_free_else_on_another(tmp_path):
@@ -346,17 +347,20 @@ def test_the_recorder_listens_on_the_default_endpoint_when_free_else_on_another(
 
     port = int(DEFAULT_ENDPOINT.rsplit(":", 1)[1])
     blocker = socket.socket()
+    blocker.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh's listener does
     try:
         blocker.bind(("127.0.0.1", port))
         blocker.listen()
     except OSError:
-        pass  # something else holds 7447 already: the recorder must move aside all the same
+        pass  # something else listens on 7447 already: the recorder must move aside all the same
+    rec = None
     try:
         rec = Recorder(tmp_path / "t.mcap", "r6")
         assert rec.endpoint != DEFAULT_ENDPOINT and rec.endpoint.startswith("tcp/127.0.0.1:")
         assert f"--connect {rec.endpoint}" in watch_line(rec.endpoint)
-        rec.close()
     finally:
+        if rec is not None:
+            rec.close()  # an open Zenoh session would keep the interpreter from exiting
         blocker.close()
     assert watch_line(DEFAULT_ENDPOINT) == (
         "telemetry on tcp/127.0.0.1:7447: watch it with `econav view` (browser) or `econav telemetry`"

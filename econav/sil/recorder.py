@@ -41,7 +41,8 @@ class Recorder:
 
     ``listen``: the endpoint to listen on (default: 7447 when free, else a free port);
     ``scenario``: the drive's world, start and goal (for the terrain, the oracle's route and the
-    world queryable); ``truth``: the sim's truth.csv to follow."""
+    world queryable); ``truth``: the sim's truth.csv to follow (default, given a scenario: the
+    truth.csv beside ``path``, where the SIL's sim writes it)."""
 
     def __init__(
         self,
@@ -92,6 +93,8 @@ class Recorder:
         self._threads = []
         if scenario is not None:
             self._threads.append(threading.Thread(target=self._plan_oracle, args=(scenario,), daemon=True))
+        if truth is None and scenario is not None:
+            truth = path.with_name("truth.csv")
         self._truth_path = truth
         self._truth_reader: _TruthTail | None = None
         if truth is not None:

@@ -10,7 +10,7 @@ time limit), stops the sim and the hub, and writes the run folder:
 | file              | what                                                               |
 |-------------------|--------------------------------------------------------------------|
 | can.log           | every CAN frame the hub forwarded (python-can .log, `cantools decode`) |
-| telemetry.mcap    | the controller's Zenoh telemetry, one JSON channel per key (Foxglove) |
+| telemetry.mcap    | Foxglove schemas and JSON with generated schemas, log time = sim time |
 | truth.csv         | the plant's true pose and metered battery energy every cycle (`econav sim --truth`) |
 | controller.json   | the controller's own summary (`econav run --summary`)               |
 | sim.json          | the sim's and the motor driver's counters (`econav sim --summary`)  |

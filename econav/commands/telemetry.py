@@ -58,19 +58,13 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from econav.controller.telemetry import check_robot
     from econav.errors import CommandError
     from econav.tomlfile import check_range
-    from econav.viewer.endpoint import open_client, subscribe_on
+    from econav.viewer.endpoint import check_viewer_target, open_client, subscribe_on
 
     check_range(args.seconds, "--seconds", 0, lo_open=True, error=CommandError)
     check_range(args.every, "--every", 0, 3600, lo_open=True, error=CommandError)
-    try:
-        check_robot(args.robot)
-    except ValueError as e:
-        raise CommandError(f"--robot: {e}") from None
-    if not args.connect.startswith(("tcp/127.0.0.1:", "tcp/localhost:", "tcp/[::1]:")):
-        raise CommandError(f"--connect {args.connect!r}: a loopback TCP endpoint, e.g. tcp/127.0.0.1:7447")
+    check_viewer_target(args.robot, args.connect)
 
     latest: dict[str, object] = {}
     lock = threading.Lock()

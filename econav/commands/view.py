@@ -36,10 +36,9 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
-    from econav.controller.telemetry import check_robot
     from econav.errors import CommandError
     from econav.tomlfile import check_range
-    from econav.viewer.endpoint import open_client
+    from econav.viewer.endpoint import check_viewer_target, open_client
     from econav.viewer.page import PageServer
     from econav.viewer.relay import Relay
 
@@ -47,12 +46,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, port in (("--port", args.port), ("--http-port", args.http_port)):
         if not 0 <= port <= 65535:
             raise CommandError(f"{flag} must be a TCP port 0-65535, got {port}")
-    try:
-        check_robot(args.robot)
-    except ValueError as e:
-        raise CommandError(f"--robot: {e}") from None
-    if not args.connect.startswith(("tcp/127.0.0.1:", "tcp/localhost:", "tcp/[::1]:")):
-        raise CommandError(f"--connect {args.connect!r}: a loopback TCP endpoint, e.g. tcp/127.0.0.1:7447")
+    check_viewer_target(args.robot, args.connect)
     world = None
     if args.world is not None:
         from econav.firmware_sim.worldgen import make_world

@@ -43,6 +43,20 @@ def listen_candidates() -> list[str]:
     return [DEFAULT_ENDPOINT, endpoint_of(free_port())]
 
 
+def check_viewer_target(robot: str, connect: str) -> None:
+    """A viewer's --robot and --connect (``econav view``, ``econav telemetry``): CommandError
+    naming the flag at fault."""
+    from econav.controller.telemetry import check_robot
+    from econav.errors import CommandError
+
+    try:
+        check_robot(robot)
+    except ValueError as e:
+        raise CommandError(f"--robot: {e}") from None
+    if not connect.startswith(("tcp/127.0.0.1:", "tcp/localhost:", "tcp/[::1]:")):
+        raise CommandError(f"--connect {connect!r}: a loopback TCP endpoint, e.g. tcp/127.0.0.1:7447")
+
+
 def watch_line(endpoint: str, robot: str = "rover1") -> str:
     """The line a drive prints so that a user can watch it."""
     flags = "" if endpoint == DEFAULT_ENDPOINT else f" --connect {endpoint}"

@@ -126,10 +126,10 @@ def summarise(
     summary["files"] = sorted({p.name for p in out.iterdir()} | {"summary.json"})
     if recorder is not None and len(truth):
         summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
-    summary = finite(summary)  # the processes' own figures included: summary.json is strict JSON
-    summary["checks"] = check(scn.expect, summary, truth, out)
-    summary["passed"] = all(c["ok"] for c in summary["checks"])
-    return summary
+    strict: dict[str, Any] = finite(summary)  # the processes' own figures included: strict JSON
+    strict["checks"] = check(scn.expect, strict, truth, out)
+    strict["passed"] = all(c["ok"] for c in strict["checks"])
+    return strict
 
 
 def _realtime(scn: Scenario, granted: dict[str, Any] | None, refused: str | None) -> dict[str, Any] | None:

@@ -10,13 +10,22 @@ consecutive headings are 18.4-26.6 degrees apart). From state (p, h) the rover m
 
 Costs are the fitted battery model's (:class:`~econav.controller.battery_model.BatteryModel`):
 a move of planar length L and height change dz costs ``model.energy(L, dz, 0, L / cruise,
-C_rr)``; a heading change dpsi costs ``k_turn * |dpsi| + p_time * |dpsi| / turn_rate``. A move
+C_rr)``, times a clearance factor near undrivable ground (below); a heading change dpsi costs
+``k_turn * |dpsi| + p_time * |dpsi| / turn_rate``. A move
 needs both ends drivable, its grade |dz| / L within ``max_grade`` (either direction) and the
 terrain's grade across it, at both ends, within ``max_cross_grade``: the defaults are the grades
 the rover climbs and holds (:attr:`econav.protocol.vehicle.VehicleSpec.held_grade`), steeper
 than which it stalls or slides off the route. The route starts in the start heading nearest
 ``start_yaw`` (or any heading) and ends at the goal in any heading, so turning is charged where
 the ECEM oracle makes it free.
+
+**Clearance.** A route the battery alone prices grazes the grown obstacles wherever that is
+shorter, and a rover that tracks it a few tenths of a metre off (corner cutting, slip) touches
+them. As Nav2's inflation layer does, the search charges a move near undrivable ground more: its
+energy times ``1 + clearance_weight * max(0, 1 - (d - h) / clearance_m)`` at each end, where d
+is the grid point's distance to the nearest undrivable one and h the grid spacing (so the factor
+is 1 + clearance_weight beside it and 1 from ``clearance_m`` further on). The factor steers the
+search and the shortcuts only: :attr:`BatteryRoute.energy_j` is the model's energy of the route.
 
 A lattice route can only bend by whole heading steps, so it holds small zigzags a tracker
 would never drive. The route is then shortened by line of sight (:meth:`BatteryPlanner.shortcut`,
@@ -38,6 +47,7 @@ from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -60,6 +70,18 @@ MAX_GRADE: Final = VEHICLE.held_grade
 """Steepest grade a move may have by default [-]."""
 MAX_CROSS_GRADE: Final = VEHICLE.held_cross_grade
 """Steepest grade across a move by default [-]."""
+CLEARANCE_M: Final = 0.5
+"""Width of the band beside undrivable ground where moves cost more by default [m]."""
+CLEARANCE_WEIGHT: Final = 1.0
+"""Extra cost, as a share of a move's energy, of a move beside undrivable ground by default [-]."""
+ROUGH_RADIUS_M: Final = 0.3
+"""Half-width of the square round a grid point whose steepest grade rates its roughness [m]
+(the wheels stand 0.19-0.2 m from the chassis centre)."""
+ROUGH_GRADES: Final = (0.30, 0.45)
+"""Steepest grade within ROUGH_RADIUS_M at which the roughness factor starts to rise, and at
+which it reaches 1 + rough_weight [-]."""
+ROUGH_WEIGHT: Final = 1.0
+"""Extra cost, as a share of a move's energy, of a move on the roughest ground by default [-]."""
 
 
 def _swept(di: int, dj: int) -> tuple[tuple[int, int], ...]:
@@ -94,7 +116,8 @@ class BatteryRoute:
     energy_j: float
     """Predicted battery energy [J] of driving the polyline (its turns included)."""
     lattice_energy_j: float
-    """The lattice route's cost before the shortcuts [J]."""
+    """The lattice route's search cost before the shortcuts (its energy with the clearance
+    factor) [J]."""
 
     @property
     def planar_length(self) -> float:
@@ -111,7 +134,15 @@ class BatteryPlanner:
         model: BatteryModel,
         max_grade: float = MAX_GRADE,
         max_cross_grade: float = MAX_CROSS_GRADE,
+        clearance_m: float = CLEARANCE_M,
+        clearance_weight: float = CLEARANCE_WEIGHT,
+        rough_weight: float = ROUGH_WEIGHT,
     ) -> None:
+        if not (clearance_m > 0 and clearance_weight >= 0 and rough_weight >= 0):
+            raise ValueError(
+                "need clearance_m > 0, clearance_weight >= 0 and rough_weight >= 0, got "
+                f"{clearance_m}, {clearance_weight}, {rough_weight}"
+            )
         self.map = terrain
         self.model = model
         self.max_grade = max_grade
@@ -119,6 +150,16 @@ class BatteryPlanner:
         gy, gx = np.gradient(terrain.heights, terrain.resolution)
         self._gradient = (gx.ravel(), gy.ravel())
         """The terrain's slope d z / d x, d z / d y at each grid point [-], flat."""
+        res = terrain.resolution
+        near = ndimage.distance_transform_edt(terrain.drivable) * res - res
+        clearance = 1.0 + clearance_weight * np.clip(1.0 - near / clearance_m, 0.0, 1.0)
+        steepest = ndimage.maximum_filter(np.hypot(gx, gy), size=2 * round(ROUGH_RADIUS_M / res) + 1)
+        g0, g1 = ROUGH_GRADES
+        rough = 1.0 + rough_weight * np.clip((steepest - g0) / (g1 - g0), 0.0, 1.0)
+        self.cost_factor: NDArray[np.float64] = clearance * rough
+        """(ny, nx) the clearance factor times the roughness factor of each grid point
+        (module docstring) [-]."""
+        self._factor = self.cost_factor.ravel()
         self.graph = self._build()
 
     def _cross(self, nodes: NDArray[np.int64], heading: float) -> NDArray[np.float64]:
@@ -158,6 +199,7 @@ class BatteryPlanner:
                 self._cross(dst, heading) <= self.max_cross_grade
             )
             cost = m.energy(planar, dz, 0.0, planar / m.cruise_speed, t.rolling_resistance)
+            cost = cost * (self._factor + self._factor[dst]) / 2
             target[d] = np.where(ok, dst, -1)
             move[d] = np.where(ok, cost, np.inf)
         # successors of state (node, h): slot k = 0, 1, 2 move along h - 1, h, h + 1; 3, 4 turn in place
@@ -241,65 +283,74 @@ class BatteryPlanner:
         return np.column_stack([x, y, self.map.height_at(x, y)])
 
     # ---- line-of-sight shortening ----------------------------------------------------------
-    def _straight(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-        """Model energy [J] of driving straight from a to b (turns excluded); inf where the line
-        crosses undrivable ground, a step steeper than max_grade or ground steeper than
-        max_cross_grade across it (at the grid point nearest each point of the line)."""
+    def _straight(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[float, float]:
+        """Model energy [J] of driving straight from a to b (turns excluded) and its search cost
+        (with the clearance factor at the grid point nearest each point of the line) [J]; inf,
+        inf where the line crosses undrivable ground, a step steeper than max_grade or ground
+        steeper than max_cross_grade across it."""
         t, m = self.map, self.model
         planar = float(np.hypot(*(b - a)))
         n = max(1, math.ceil(planar / (t.resolution / 2)))
         f = np.linspace(0.0, 1.0, n + 1)
         x, y = a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
         if not t.drivable_at(x, y).all():
-            return math.inf
+            return math.inf, math.inf
         dz = np.diff(t.height_at(x, y))
         step = planar / n
         if np.any(np.abs(dz) > self.max_grade * step + 1e-12):
-            return math.inf
+            return math.inf, math.inf
         ny, nx = t.shape
         i = np.clip(np.rint((x - t.x_min) / t.resolution), 0, nx - 1).astype(np.int64)
         j = np.clip(np.rint((y - t.y_min) / t.resolution), 0, ny - 1).astype(np.int64)
         across = self._cross(j * nx + i, math.atan2(b[1] - a[1], b[0] - a[0]))
         if np.any(across > self.max_cross_grade + 1e-12):
-            return math.inf
-        return float(m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance).sum())
+            return math.inf, math.inf
+        energy = m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance)
+        f = self._factor[j * nx + i]
+        return float(energy.sum()), float((energy * (f[:-1] + f[1:]) / 2).sum())
 
-    def _lattice_move(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-        """Model energy [J] of the lattice move between neighbouring grid points a and b, as
-        :meth:`_build` charges it (from the end heights): what the search paid, finite for every
+    def _lattice_move(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[float, float]:
+        """Model energy and search cost [J] of the lattice move between neighbouring grid points
+        a and b, as :meth:`_build` charges it (from the end heights): what the search paid, finite for every
         move of a route, where the finer line check of :meth:`_straight` can refuse a move the
         lattice allowed (a half-cell step steeper than the move's end-to-end grade)."""
         t, m = self.map, self.model
         planar = float(np.hypot(*(b - a)))
-        z = t.height_at(np.array([a[0], b[0]]), np.array([a[1], b[1]]))
-        return float(m.energy(planar, z[1] - z[0], 0.0, planar / m.cruise_speed, t.rolling_resistance))
+        x, y = np.array([a[0], b[0]]), np.array([a[1], b[1]])
+        z = t.height_at(x, y)
+        energy = float(m.energy(planar, z[1] - z[0], 0.0, planar / m.cruise_speed, t.rolling_resistance))
+        i = np.rint((x - t.x_min) / t.resolution).astype(np.int64)
+        j = np.rint((y - t.y_min) / t.resolution).astype(np.int64)
+        return energy, energy * float(self._factor[j * t.shape[1] + i].mean())
 
     def _turn(self, a: float, b: float) -> float:
         return float(self._turn_cost(wrap(b - a)))
 
     def shortcut(self, xy: NDArray[np.float64], start_heading: float) -> tuple[NDArray[np.float64], float]:
         """Greedy line-of-sight shortening of the polyline ``xy`` (N, 2) [m] that starts in
-        ``start_heading`` [rad]; returns the (M, 3) vertices and their model energy [J]."""
+        ``start_heading`` [rad]: a straight line replaces a run where its search cost is no
+        more; returns the (M, 3) vertices and their model energy [J]."""
         n = len(xy)
         if n < 2:
             z = self.map.height_at(xy[:, 0], xy[:, 1])
             return np.column_stack([xy, z]), 0.0
-        seg = np.array([self._lattice_move(xy[k], xy[k + 1]) for k in range(n - 1)])
+        moves = np.array([self._lattice_move(xy[k], xy[k + 1]) for k in range(n - 1)])
+        seg_energy, seg = moves[:, 0], moves[:, 1]
         head = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
         bend = [self._turn(head[q], head[q + 1]) for q in range(n - 2)]  # each corner's turn, once
         keep, heading_in, total = [0], start_heading, 0.0
         k = 0
         while k < n - 1:
             chosen = k + 1
-            line, h = float(seg[k]), math.atan2(xy[k + 1, 1] - xy[k, 1], xy[k + 1, 0] - xy[k, 0])
+            line, h = float(seg_energy[k]), math.atan2(xy[k + 1, 1] - xy[k, 1], xy[k + 1, 0] - xy[k, 0])
             for far in range(min(n - 1, k + SHORTCUT_MAX_POINTS), k + 1, -1):
                 # the lattice sub-path's cost: its moves and its interior turns, with the turn
                 # into it; the straight line's: one turn in, one move; both with the turn onto
                 # the rest of the route
                 old = seg[k:far].sum() + self._turn(heading_in, head[k]) + sum(bend[k : far - 1])
                 far_h = math.atan2(xy[far, 1] - xy[k, 1], xy[far, 0] - xy[k, 0])
-                far_line = self._straight(xy[k], xy[far])
-                new = far_line + self._turn(heading_in, far_h)
+                far_line, far_cost = self._straight(xy[k], xy[far])
+                new = far_cost + self._turn(heading_in, far_h)
                 if far < n - 1:
                     old += bend[far - 1]
                     new += self._turn(far_h, head[far])

@@ -1,3 +1,4 @@
+import dataclasses
 import itertools
 import math
 
@@ -168,3 +169,49 @@ def test_a_route_over_rough_ground_keeps_a_finite_energy_no_more_than_its_lattic
     route = BatteryPlanner(terrain_map(world), load()).plan(world.start, world.goal, world.start_yaw)
     assert math.isfinite(route.energy_j)
     assert route.energy_j <= route.lattice_energy_j + 1e-6
+
+
+def nearest_undrivable(route, drivable):
+    jj, ii = np.nonzero(~drivable)
+    p = route.points
+    return float(np.min(np.hypot(p[:, :1] - ii * 0.1, p[:, 1:2] - jj * 0.1)))
+
+
+def test_the_search_keeps_clear_of_undrivable_ground_and_reports_the_model_energy():
+    # a block of undrivable ground whose edge the straight line from start to goal passes 0.2 m off
+    drivable = np.ones((41, 61), bool)
+    drivable[0:19, 25:35] = False
+    terrain = grid_map(np.zeros(drivable.shape), drivable)
+    cheap_turns = dataclasses.replace(MODEL, k_turn=0.0, turn_rate=50.0)
+    start, goal = (0.5, 2.0), (5.5, 2.0)
+    graze = BatteryPlanner(terrain, cheap_turns, clearance_weight=0.0).plan(start, goal, 0.0)
+    clear = BatteryPlanner(terrain, cheap_turns).plan(start, goal, 0.0)
+    assert nearest_undrivable(graze, drivable) < 0.25
+    assert nearest_undrivable(clear, drivable) >= 0.45
+    along = clear.planar_length
+    assert along > graze.planar_length
+    # the reported energy is the model's for the route driven, without the clearance factor
+    assert clear.energy_j == pytest.approx(
+        float(MODEL.energy(along, 0.0, 0.0, along / MODEL.cruise_speed, 0.05)), rel=0.02
+    )
+
+
+def test_the_cost_factor_rises_on_rough_ground_and_beside_undrivable_ground():
+    h = np.zeros((41, 61))
+    h[20, 12] = 0.1  # a 10 cm spike: 0.5 grades round it
+    drivable = np.ones(h.shape, bool)
+    drivable[:, 50:] = False
+    f = BatteryPlanner(grid_map(h, drivable), MODEL).cost_factor
+    assert f[20, 12] == pytest.approx(2.0)  # the steepest grade within 0.3 m is 0.45 or more
+    assert f[20, 30] == pytest.approx(1.0)  # flat, and 2 m from anything
+    assert f[20, 49] == pytest.approx(2.0)  # beside undrivable ground
+    assert f[20, 44] == pytest.approx(1.0)  # 0.6 m from it: outside the 0.5 m band
+    assert 1.0 < f[20, 46] < 2.0
+    plain = BatteryPlanner(grid_map(h, drivable), MODEL, clearance_weight=0.0, rough_weight=0.0)
+    assert np.all(plain.cost_factor == 1.0)
+
+
+@pytest.mark.parametrize("kw", [{"clearance_m": 0.0}, {"clearance_weight": -1.0}, {"rough_weight": -0.5}])
+def test_bad_cost_settings_are_refused(kw):
+    with pytest.raises(ValueError, match="clearance_m > 0"):
+        BatteryPlanner(grid_map(np.zeros((5, 5))), MODEL, **kw)

@@ -695,6 +695,9 @@ class OnboardController:
         action, q = self.policy.act(obs)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
+        if self.navigator is not None:  # a stuck rover is driven free instead
+            override = self.navigator.recover(x, y, heading, self.action, s.ranges)
+            action = action if override is None else override
         self.observation, self.action, self.q_values = obs, action, q
         self.counters.decisions += 1
 
@@ -718,6 +721,8 @@ class OnboardController:
             "requested": nav.requested,
             "plans": nav.plans,
             "replans": dict(nav.replans),
+            "recoveries": nav.recovery.manoeuvres,
+            "recovering": nav.recovery.active,
             "marked_obstacles": [list(m) for m in nav.marks],
             "route_length_m": None if r is None else r.length_m,
             "progress_m": None if r is None else r.travelled_m,

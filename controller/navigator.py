@@ -16,7 +16,9 @@ It replans from the rover's pose when
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
-the controller keeps the rover stopped. numpy/scipy only.
+the controller keeps the rover stopped. While it follows one, :meth:`Navigator.recover` drives a
+stuck rover free (:mod:`econav.controller.recovery`), spinning only where the map (and the marks)
+leave room. numpy/scipy only.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from scipy import ndimage
 from econav.controller.battery_model import BatteryModel
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
-from econav.controller.route import STRAY_M, RouteProgress, goal_features
+from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, SPIN_CLEAR_M, Recovery
+from econav.controller.route import STRAY_M, RouteProgress, body_frame, goal_features
 from econav.controller.terrain_map import bilinear
 from econav.errors import NoRouteError
 from econav.protocol.vehicle import RANGE_SENSORS
@@ -263,13 +266,23 @@ class Navigator:
     _request: int = 0
     _want_plan: bool = False
     _seen: int = 0
+    recovery: Recovery = field(default_factory=Recovery)
+    """Drives a stuck rover free (:meth:`recover`); reset with every new route."""
     _drivable: NDArray[np.bool_] = field(init=False, repr=False)
     """Where the rover may stand on the map (the marks included): made here, before the loop
     runs, and updated cell by cell at a mark (the distance transform takes ~20 ms on a 20 m map,
     a cycle's budget)."""
+    _obstacle_m: NDArray[np.float64] = field(init=False, repr=False)
+    """Distance from each grid point to the edge of the nearest obstacle on the map [m] (inf:
+    none), made here; the marks are measured apart."""
 
     def __post_init__(self) -> None:
         self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable.copy()
+        res = self.survey.resolution
+        if self.survey.obstacles.any():
+            self._obstacle_m = ndimage.distance_transform_edt(~self.survey.obstacles) * res - res / 2
+        else:
+            self._obstacle_m = np.full(self.survey.obstacles.shape, np.inf)
 
     @property
     def waiting(self) -> str | None:
@@ -319,6 +332,7 @@ class Navigator:
                 self.route, self.route_energy_j = RouteProgress(answer.points), answer.energy_j
                 self.state = NavState.FOLLOWING
                 self.plans += 1
+                self.recovery.reset()
         if self.state is NavState.FOLLOWING and self.route is not None:
             self.route.update(x, y)
             if self.route.offset_m > STRAY_M:
@@ -334,6 +348,36 @@ class Navigator:
             self._request += 1
             self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
             self._want_plan = False
+
+    def recover(
+        self,
+        x: float,
+        y: float,
+        heading: float,
+        last_action: int | None,
+        ranges: tuple[float, float] | None,
+    ) -> int | None:
+        """Once a decision while following, after :meth:`update`: the recovery's action in place
+        of the policy's where the rover is stuck (:mod:`econav.controller.recovery`), or None.
+        ``last_action`` is what the rover drove since the last decision (None: stopped)."""
+        if self.state is not NavState.FOLLOWING or self.route is None or ranges is None:
+            return None
+        side = self.route.ahead(ROUTE_SIDE_M)
+        left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
+        clear = min(ranges) > CLEAR_AHEAD_M
+        room = self._spin_room(x, y)
+        return self.recovery.update(self.route.travelled_m, heading, last_action, left, clear, room)
+
+    def _spin_room(self, x: float, y: float) -> bool:
+        """Whether no obstacle on the map, nor any mark, lies within SPIN_CLEAR_M of (x, y)."""
+        s = self.survey
+        if not s.contains(x, y):
+            return False
+        i = round((x - s.x_min) / s.resolution)
+        j = round((y - s.y_min) / s.resolution)
+        if self._obstacle_m[j, i] < SPIN_CLEAR_M:
+            return False
+        return all(math.hypot(mx - x, my - y) - MARK_RADIUS_M >= SPIN_CLEAR_M for mx, my in self.marks)
 
     def features(self, x: float, y: float, heading: float) -> NDArray[np.float32]:
         """The goal and route entries of the goal-conditioned state (:func:`.route.goal_features`)."""

@@ -169,6 +169,8 @@ SCHEMA: Final[dict[str, tuple[Field, ...]]] = {
         Field("requested", "number[2]", "m", "the goal last requested (x, y)", nullable=True),
         Field("plans", "integer", "-", "routes planned"),
         Field("replans", "counts", "-", "replans by cause"),
+        Field("recoveries", "integer", "-", "manoeuvres driven to free the stuck rover"),
+        Field("recovering", "boolean", "-", "whether such a manoeuvre is under way"),
         Field("marked_obstacles", "xy[]", "m", "obstacles seen that the map lacks"),
         Field("route_length_m", "number", "m", "length of the route", nullable=True),
         Field("progress_m", "number", "m", "distance along the route so far", nullable=True),

@@ -275,3 +275,46 @@ def test_a_pose_beyond_any_float_changes_nothing():
     nav.update(1e308, 0.0, 0.0)
     nav.update(2.0, 2.0, math.inf, (0.5, 0.5))
     assert nav.state in (NavState.REFUSED, NavState.PLANNING, NavState.FOLLOWING)
+
+
+def test_a_stalled_rover_is_driven_free_and_the_telemetry_says_so():
+    m = flat_map()
+    c = OnboardController(FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=None), navigator=navigator(m))
+    rover = Rover(c, x=-4.0)
+    c.request_goal(4.0, 0.0)
+    outs = [rover.step(0.3) for _ in range(100)]  # planned, driving, moving
+    assert {command(o)[1:] for o in outs[-20:]} == {(command(outs[-1])[1],) * 2}  # forward, both sides
+    assert outs[-1].telemetry["navigation"]["recoveries"] == 0
+    stuck = []
+    for _ in range(200):  # wheels commanded, the rover stays put: stuck
+        out = rover.step(0.0)
+        stuck.append((command(out), out.telemetry["navigation"]))  # telemetry is made when read
+    # the 3 s window held the last 0.24 m of motion: stuck after 2.2 s at rest
+    assert all(nav["recoveries"] == 0 and not nav["recovering"] for _, nav in stuck[:100])
+    spins = [
+        i for i, ((mode, left, right), _) in enumerate(stuck) if mode is DriveMode.ENABLE and left == -right
+    ]
+    assert spins and spins[0] >= 100, "no recovery manoeuvre was commanded, or one came too soon"
+    rock = spins[:30]  # the first manoeuvre: 3 decisions one way, 3 the other, 5 cycles each
+    assert rock == list(range(spins[0], spins[0] + 30)) and stuck[rock[0]][0][1] == -stuck[rock[-1]][0][1]
+    assert all(stuck[i][1]["recovering"] for i in rock[:-5])
+    assert stuck[-1][1]["recoveries"] == 1 and c.status is Status.DRIVING  # the next window: 3 s more
+
+
+def test_no_recovery_spin_beside_an_obstacle():
+    m = flat_map(wall=True)  # the wall at x = 0 up to y = 2
+    nav = navigator(m)
+    nav.set_goal((3.0, 3.0))
+    for _ in range(2):
+        nav.update(-0.6, 3.5, 0.0)
+    assert nav.state is NavState.FOLLOWING
+    # stuck 0.6 m from the wall's top end: no room to spin, the way ahead clear: forward only
+    actions = [nav.recover(-0.45, 2.2, 0.0, 3, (2.0, 2.0)) for _ in range(60)]
+    assert {a for a in actions if a is not None} == {0}
+    # and in the open: a rock first
+    nav = navigator(m)
+    nav.set_goal((3.0, 3.0))
+    for _ in range(2):
+        nav.update(-3.0, 4.0, 0.0)
+    actions = [nav.recover(-3.0, 4.0, 0.0, 3, (2.0, 2.0)) for _ in range(31)]
+    assert actions[29] in (2, 4) and actions[:29] == [None] * 29

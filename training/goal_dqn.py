@@ -40,6 +40,7 @@ from gymnasium.vector import AutoresetMode
 from torch import nn
 
 from econav.controller.actions import N_ACTIONS
+from econav.controller.recovery import RecoveryConfig
 from econav.controller.route import GOAL_OBS_NAMES, GOAL_OBS_SIZE
 from econav.firmware_sim.worldgen import KINDS
 from econav.jsonout import dumps as json_dumps
@@ -100,6 +101,9 @@ class GoalTrainConfig:
     """Overrides of GoalReward."""
     bank_cache: str = "runs/goal-pairs"
     """Folder of the cached pair banks."""
+    recovery: bool = True
+    """Drive a stuck rover free as the controller does (:mod:`econav.controller.recovery`), in
+    the training and evaluation envs: the replay buffer holds the action the env drove."""
 
     def __post_init__(self) -> None:
         for k in self.kinds:
@@ -127,10 +131,13 @@ class GoalTrainConfig:
 
 
 def _make_env(
-    pairs: dict[tuple[str, int], list[GoalPair]], episodes_per_world: int, reward: GoalReward
+    pairs: dict[tuple[str, int], list[GoalPair]],
+    episodes_per_world: int,
+    reward: GoalReward,
+    recovery: RecoveryConfig | None,
 ) -> Any:
     def make() -> GoalEnv:
-        return GoalEnv(pairs, episodes_per_world, reward=reward)
+        return GoalEnv(pairs, episodes_per_world, reward=reward, recovery=recovery)
 
     return make
 
@@ -190,7 +197,8 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     reward = GoalReward(**cfg.reward)
     eval_worlds = [w for k in cfg.kinds for w in [x for x in worlds if x[0] == k][: cfg.eval_worlds_per_kind]]
     eval_list = [(w, cfg.pairs_per_world + i) for w in eval_worlds for i in range(cfg.eval_pairs)]
-    eval_env = GoalEnv({w: pairs[w] for w in eval_worlds}, reward=reward)
+    recovery = RecoveryConfig() if cfg.recovery else None
+    eval_env = GoalEnv({w: pairs[w] for w in eval_worlds}, reward=reward, recovery=recovery)
 
     online, target = build(dqn, GOAL_OBS_SIZE)
     optimizer = torch.optim.Adam(online.parameters(), lr=dqn.lr)
@@ -201,7 +209,7 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     else:
         buffer = ReplayBuffer(dqn.buffer_size, GOAL_OBS_SIZE, rng)
     envs = gym.vector.AsyncVectorEnv(
-        [_make_env(train_pairs, cfg.episodes_per_world, reward) for _ in range(cfg.envs)],
+        [_make_env(train_pairs, cfg.episodes_per_world, reward, recovery) for _ in range(cfg.envs)],
         autoreset_mode=AutoresetMode.SAME_STEP,
     )
     accumulators = [NStepAccumulator(dqn.n_step, dqn.gamma) for _ in range(cfg.envs)]
@@ -278,9 +286,12 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
             for i in range(cfg.envs):
                 done = bool(terms[i] or truncs[i])
                 final = infos["final_obs"][i] if done else next_obs[i]
+                driven = int((infos["final_info"] if done else infos)["action"][i])  # a recovery's, or ours
+                if demonstrating:
+                    demo_act[n_demo - cfg.envs + i] = driven
                 for t in accumulators[i].push(
                     obs[i],
-                    int(actions[i]),
+                    driven,
                     float(rewards[i]) * dqn.reward_scale,
                     final,
                     bool(terms[i]),

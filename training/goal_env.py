@@ -8,7 +8,10 @@ episodes (the PyBullet terrain is rebuilt). Actions, timing, sensors and the out
 :class:`econav.training.env.EconavEnv` are the same, plus "strayed": the rover more than
 STRAY_M from its route. Given a replanner at reset (``options["replan"]``), the env does what
 the onboard navigator does there instead: a new route from the rover's sensed pose to the goal,
-at most ``max_replans`` times an episode, each with its own step limit.
+at most ``max_replans`` times an episode, each with its own step limit. Given a
+:class:`~econav.controller.recovery.RecoveryConfig`, a stuck rover is driven free as the
+controller does (:mod:`econav.controller.recovery`): the env drives the manoeuvre's action in
+place of the one it is given, and says so in ``info["action"]``.
 
 ## Observation space
 ``Box(0, 1, (17,), float32)``: the Eq 11 state, then the goal and the route points ahead in the
@@ -36,8 +39,10 @@ or no route from there). Truncated: the step limit of the route
 As EconavEnv's (``energy``, ``energy_total``, ``battery_j``, ``battery_total_j``, ``path_length``,
 ``goal_dist``, ``outcome``, ``position``), plus ``world`` (kind, seed), ``pair`` (index in the
 world's bank), ``route_energy_j`` (the planner's prediction), ``route_length_m``, ``replans``, and
-``expert_action``: what the pure-pursuit tracker (:class:`econav.training.tracker.RouteTracker`,
-true pose) would do next on the route, for guided exploration (never part of the observation).
+``action`` (the action driven this step: the one given, or a recovery manoeuvre's),
+``recoveries`` (manoeuvres this episode) and ``expert_action``: what the pure-pursuit tracker
+(:class:`econav.training.tracker.RouteTracker`, true pose) would do next on the route, for
+guided exploration (never part of the observation).
 """
 
 from __future__ import annotations
@@ -53,7 +58,8 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
-from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
+from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, SPIN_CLEAR_M, Recovery, RecoveryConfig
+from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, body_frame, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
 from econav.firmware_sim.plant import RoverPlant, RoverTruth
 from econav.firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
@@ -99,6 +105,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         config: EnvConfig | None = None,
         reward: GoalReward | None = None,
         noise: SensorNoise | None = None,
+        recovery: RecoveryConfig | None = None,
     ) -> None:
         if not pairs or not all(pairs.values()):
             raise ValueError("the goal env needs at least one world with at least one pair")
@@ -116,6 +123,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._episodes_here = 0
         self._slope = SlopeEstimator()
         self._sensors: SensorSuite | None = None
+        self.recovery_config = recovery
+        """How a stuck rover is driven free (None: it is not)."""
 
     @property
     def plant(self) -> RoverPlant:
@@ -155,6 +164,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._replans_left = int(opts.get("max_replans", MAX_REPLANS)) if self._replanner else 0
         self.replans = 0
         self._steps = 0
+        self._recovery = Recovery(self.recovery_config) if self.recovery_config is not None else None
+        self._last_action: int | None = None
         self._follow(route)
         plant = self.plant
         plant.reset(*self.pair.start, self.pair.start_yaw)
@@ -174,8 +185,12 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
+        action = int(action)
+        if self._recovery is not None:
+            action = self._recover(action)
+        self._last_action = action
         plant = self.plant
-        plant.command(wheel_speeds(int(action)))
+        plant.command(wheel_speeds(action))
         metered = plant.meter.energy_j
         plant.step(PHYSICS_STEPS_PER_DECISION)
         battery = plant.meter.energy_j - metered
@@ -225,6 +240,22 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         """Where it truly is along the route, every step (the reward's progress term)."""
         self.t_max = self._steps + route_step_limit(route)
         self._expert = RouteTracker(route)
+        if self._recovery is not None:
+            self._recovery.reset()  # progress counts along the new route
+
+    def _recover(self, action: int) -> int:
+        """The recovery's action in place of ``action`` where the rover is stuck, from what the
+        last observation was made of (the GPS fix, compass and ranges)."""
+        assert self._recovery is not None
+        x, y, heading = self._fix.x, self._fix.y, self._heading
+        side = self.progress.ahead(ROUTE_SIDE_M)
+        left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
+        clear = min(self._ranges) > CLEAR_AHEAD_M
+        spin = all(math.hypot(o.x - x, o.y - y) - o.radius >= SPIN_CLEAR_M for o in self._world.obstacles)
+        override = self._recovery.update(
+            self.progress.travelled_m, heading, self._last_action, left, clear, spin
+        )
+        return action if override is None else override
 
     def _replan(self) -> bool:
         """A new route from the sensed pose, as the navigator makes; False if none."""
@@ -260,6 +291,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         assert self._sensors is not None
         ranges = self._sensors.ranges()
         heading = self._sensors.compass(truth)
+        self._heading, self._ranges = heading, (float(ranges[0]), float(ranges[1]))
         xy = (self._fix.x, self._fix.y)
         base = build_observation(
             xy, self.goal, (float(ranges[0]), float(ranges[1])), heading, self._slope.slope, self.obs_spec
@@ -274,6 +306,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         t = truth or self.plant.truth()
         return {
             "expert_action": self._expert.act(float(t.position[0]), float(t.position[1]), t.yaw),
+            "action": -1 if self._last_action is None else self._last_action,
+            "recoveries": 0 if self._recovery is None else self._recovery.manoeuvres,
             "energy": energy,
             "energy_total": self._energy_total,
             "battery_j": battery,

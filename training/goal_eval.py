@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from econav.controller.battery_model import load as load_model
 from econav.controller.map_file import PLANNING_CLEARANCE_M
 from econav.controller.navigator import InlinePlanner, PlanRequest
+from econav.controller.recovery import RecoveryConfig
 from econav.errors import NoRouteError
 from econav.firmware_sim.maps import survey
 from econav.firmware_sim.world import World
@@ -56,11 +57,12 @@ class DriveResult:
     length_m: float
     steps: int
     replans: int
+    recoveries: int
     path: NDArray[np.float64]
     """(steps + 1, 3) true positions [m]."""
 
     def to_dict(self) -> dict[str, Any]:
-        keys = ("outcome", "battery_j", "energy_u", "length_m", "steps", "replans")
+        keys = ("outcome", "battery_j", "energy_u", "length_m", "steps", "replans", "recoveries")
         return {k: getattr(self, k) for k in keys}
 
 
@@ -75,7 +77,7 @@ def _drive(
         done = term or trunc
     return DriveResult(
         info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"],
-        info["replans"], np.array(path),
+        info["replans"], info["recoveries"], np.array(path),
     )  # fmt: skip
 
 
@@ -119,13 +121,14 @@ def evaluate_goal(
     progress: Callable[[str], None] | None = None,
     figures: Path | None = None,
     replan: bool = True,
+    recover: bool = True,
 ) -> list[dict[str, Any]]:
     """One row per (world, pair): the pair, its routes and the three drives (module docstring);
     with ``figures``, a PNG per world there of its first pair's routes and drives."""
     banks = bank(worlds, pairs, cache, jobs=1)
     rows: list[dict[str, Any]] = []
     for world in worlds:
-        env = GoalEnv({world: banks[world]})
+        env = GoalEnv({world: banks[world]}, recovery=RecoveryConfig() if recover else None)
         w = make_world(*world)
         graph = build_graph(w)
         try:
@@ -167,6 +170,7 @@ def _brief(d: dict[str, Any] | None) -> str:
     if d is None:
         return "no route"
     again = f" ({d['replans']} replans)" if d.get("replans") else ""
+    again += f" ({d['recoveries']} recoveries)" if d.get("recoveries") else ""
     return (f"{d['outcome']} {d['battery_j']:.0f} J" if d["outcome"] == "goal" else d["outcome"]) + again
 
 
@@ -186,6 +190,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 "timeouts": sum(x["outcome"] == "timeout" for x in drives) / n,
                 "strayed": sum(x["outcome"] == "strayed" for x in drives) / n,
                 "replans": sum(x.get("replans", 0) for x in drives) / n,
+                "recoveries": sum(x.get("recoveries", 0) for x in drives) / n,
             }
         both = [r for r in sel if all(r[d] is not None and r[d]["outcome"] == "goal" for d in DRIVERS)]
         entry["paired"] = len(both)

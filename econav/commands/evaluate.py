@@ -42,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "given a new route from where the rover is (as the onboard navigator does)",
     )
     p.add_argument(
+        "--no-recovery",
+        action="store_true",
+        help="goal-conditioned policy: a stuck rover is left stuck (it times out), instead of being "
+        "driven free by the recovery manoeuvres the onboard controller drives",
+    )
+    p.add_argument(
         "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
     )
     p.add_argument(
@@ -172,7 +178,10 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
 
     figures = None if args.png_dir is None else Path(args.png_dir)
     cache, replan = "runs/goal-pairs", not args.no_replan
-    rows = evaluate_goal(policy, worlds, args.pairs, cache, progress=show, figures=figures, replan=replan)
+    rows = evaluate_goal(
+        policy, worlds, args.pairs, cache, progress=show, figures=figures, replan=replan,
+        recover=not args.no_recovery,
+    )  # fmt: skip
     summary = summarise(rows)
     if args.rows:
         with open(args.rows, "w") as f:
@@ -187,6 +196,7 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
         )
         print(f"  {kind}: {rates}")
         print("    replans a drive: " + "  ".join(f"{d} {e[d]['replans']:.2f}" for d in DRIVERS))
+        print("    recoveries a drive: " + "  ".join(f"{d} {e[d]['recoveries']:.2f}" for d in DRIVERS))
         b = {d: e[d]["battery_mean_j"] for d in DRIVERS}
         print(
             f"    paired over {e['paired']} pairs all three completed: battery policy {b['policy']:.0f} J, "

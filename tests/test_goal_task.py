@@ -179,3 +179,38 @@ def test_margin_loss_is_zero_only_when_the_expert_action_leads_by_the_margin():
     assert float(margin_loss(leads, obs, np.array([0, 0]), 0.8)) == pytest.approx(0.0)
     assert float(margin_loss(leads, obs, np.array([1, 1]), 0.8)) == pytest.approx(2.0 + 0.8 - 1.0)
     assert float(margin_loss(leads, obs, np.array([0, 0]), 1.5)) == pytest.approx(0.5)
+
+
+def test_a_recovery_manoeuvre_is_driven_in_place_of_the_given_action(pairs, monkeypatch):
+    from econav.controller import recovery
+
+    env = GoalEnv({WORLD: pairs}, recovery=recovery.RecoveryConfig())
+    try:
+        env.reset(seed=0, options={"pair": 0})
+        _, _, _, _, info = env.step(0)
+        assert info["action"] == 0 and info["recoveries"] == 0  # moving off: no manoeuvre
+        monkeypatch.setattr(recovery.Recovery, "update", lambda self, *a: recovery.LEFT_SPIN)
+        yaw0 = env.plant.truth().yaw
+        for _ in range(5):
+            _, _, _, _, info = env.step(0)
+            assert info["action"] == recovery.LEFT_SPIN
+        assert math.remainder(env.plant.truth().yaw - yaw0, 2 * math.pi) > 0.3  # it spun left
+    finally:
+        env.close()
+
+
+def forward_loader():
+    return lambda obs: 0
+
+
+def test_evaluation_in_worker_processes_gives_the_rows_of_one_process(tmp_path):
+    from econav.training.goal_eval import evaluate_goal_parallel
+
+    worlds = [("desert", 1001), ("desert", 1002)]
+    opts = {"pairs": 1, "cache": str(tmp_path / "bank")}
+    one = evaluate_goal_parallel(forward_loader, worlds, 1, **opts)
+    lines = []
+    two = evaluate_goal_parallel(forward_loader, worlds, 2, progress=lines.append, **opts)
+    assert [(r["seed"], r["pair"]) for r in two] == [(1001, 0), (1002, 0)]
+    assert two == one
+    assert sorted(line.split(" pair")[0] for line in lines) == ["desert 1001", "desert 1002"]

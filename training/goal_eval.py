@@ -166,6 +166,45 @@ def evaluate_goal(
     return rows
 
 
+def _one_world(
+    load: Callable[[], Policy], world: tuple[str, int], options: dict[str, Any]
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """A worker's share of :func:`evaluate_goal_parallel`: one world's rows and progress lines."""
+    lines: list[str] = []
+    rows = evaluate_goal(load(), [world], progress=lines.append, **options)
+    return rows, lines
+
+
+def evaluate_goal_parallel(
+    load: Callable[[], Policy],
+    worlds: Sequence[tuple[str, int]],
+    jobs: int,
+    progress: Callable[[str], None] | None = None,
+    **options: Any,
+) -> list[dict[str, Any]]:
+    """:func:`evaluate_goal` over ``worlds`` in ``jobs`` worker processes, one world a task; the
+    rows in the order of ``worlds``, each world's progress lines as it finishes. ``load`` makes
+    the policy in the worker (a picklable callable: an ONNX session does not cross processes)."""
+    if jobs <= 1:
+        return evaluate_goal(load(), worlds, progress=progress, **options)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # the cache is filled first, once per world, so no two workers plan the same bank
+    bank(worlds, options["pairs"], options["cache"], jobs=jobs)
+    done: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    spawn = multiprocessing.get_context("spawn")  # the parent's ONNX runtime threads stay behind
+    with ProcessPoolExecutor(jobs, mp_context=spawn) as pool:
+        futures = {pool.submit(_one_world, load, w, options): w for w in worlds}
+        for future in as_completed(futures):
+            rows, lines = future.result()
+            done[futures[future]] = rows
+            if progress is not None:
+                for line in lines:
+                    progress(line)
+    return [row for w in worlds for row in done[w]]
+
+
 def _brief(d: dict[str, Any] | None) -> str:
     if d is None:
         return "no route"

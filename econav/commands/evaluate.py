@@ -42,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "given a new route from where the rover is (as the onboard navigator does)",
     )
     p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="goal-conditioned policy: worker processes, one world each at a time (default 1)",
+    )
+    p.add_argument(
         "--no-recovery",
         action="store_true",
         help="goal-conditioned policy: a stuck rover is left stuck (it times out), instead of being "
@@ -112,6 +118,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_goal_policy(path: str) -> Any:
+    """act(obs) -> action of the goal-conditioned policy file ``path`` (a worker's loader)."""
+    loaded = _goal_policy(path)
+    assert loaded is not None, f"{path} was a goal-conditioned policy in the parent process"
+    return loaded[0]
+
+
 def _goal_policy(path: str) -> tuple[Any, str] | None:
     """(act(obs) -> action, label) of a goal-conditioned policy file (.onnx or network .pt);
     None for a fixed-goal one."""
@@ -162,15 +175,17 @@ def _seed_range(text: str | None) -> range:
 
 
 def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
+    import functools
     import json
 
     from econav.errors import CommandError
     from econav.firmware_sim.worldgen import KINDS
     from econav.jsonout import dumps as json_dumps
     from econav.tomlfile import check_range
-    from econav.training.goal_eval import DRIVERS, evaluate_goal, summarise
+    from econav.training.goal_eval import DRIVERS, evaluate_goal, evaluate_goal_parallel, summarise
 
     check_range(args.pairs, "--pairs", 1, 1000, error=CommandError)
+    check_range(args.jobs, "--jobs", 1, 64, error=CommandError)
     kinds = [args.world] if args.world else list(KINDS)
     worlds = [(k, s) for k in kinds for s in _seed_range(args.world_seeds)]
     show = None if args.json else print
@@ -178,10 +193,13 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
 
     figures = None if args.png_dir is None else Path(args.png_dir)
     cache, replan = "runs/goal-pairs", not args.no_replan
-    rows = evaluate_goal(
-        policy, worlds, args.pairs, cache, progress=show, figures=figures, replan=replan,
-        recover=not args.no_recovery,
-    )  # fmt: skip
+    options = {"pairs": args.pairs, "cache": cache, "figures": figures, "replan": replan,
+               "recover": not args.no_recovery}  # fmt: skip
+    if args.jobs > 1:
+        rows = evaluate_goal_parallel(functools.partial(load_goal_policy, args.policy), worlds, args.jobs,
+                                      progress=show, **options)  # fmt: skip
+    else:
+        rows = evaluate_goal(policy, worlds, progress=show, **options)
     summary = summarise(rows)
     if args.rows:
         with open(args.rows, "w") as f:

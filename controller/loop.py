@@ -696,7 +696,8 @@ class OnboardController:
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
         if self.navigator is not None:  # a stuck rover is driven free instead
-            override = self.navigator.recover(x, y, heading, self.action, s.ranges)
+            driving = self.action if s.driver_state == DriverState.ENABLED else None
+            override = self.navigator.recover(x, y, heading, driving, s.ranges)
             action = action if override is None else override
         self.observation, self.action, self.q_values = obs, action, q
         self.counters.decisions += 1

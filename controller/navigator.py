@@ -17,8 +17,8 @@ It replans from the rover's pose when
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
 the controller keeps the rover stopped. While it follows one, :meth:`Navigator.recover` drives a
-stuck rover free (:mod:`econav.controller.recovery`), spinning only where the map (and the marks)
-leave room. numpy/scipy only.
+stuck rover free (:mod:`econav.controller.recovery`), where the map, the marks and the range
+sensors leave room. numpy/scipy only.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from scipy import ndimage
 from econav.controller.battery_model import BatteryModel
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
-from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, SPIN_CLEAR_M, Recovery
+from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, Recovery, Room
 from econav.controller.route import STRAY_M, RouteProgress, body_frame, goal_features
 from econav.controller.terrain_map import bilinear
 from econav.errors import NoRouteError
@@ -272,17 +272,12 @@ class Navigator:
     """Where the rover may stand on the map (the marks included): made here, before the loop
     runs, and updated cell by cell at a mark (the distance transform takes ~20 ms on a 20 m map,
     a cycle's budget)."""
-    _obstacle_m: NDArray[np.float64] = field(init=False, repr=False)
-    """Distance from each grid point to the edge of the nearest obstacle on the map [m] (inf:
-    none), made here; the marks are measured apart."""
+    room: Room = field(init=False, repr=False)
+    """Where a recovery manoeuvre may drive: the map's obstacles and the marks (made here)."""
 
     def __post_init__(self) -> None:
         self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable.copy()
-        res = self.survey.resolution
-        if self.survey.obstacles.any():
-            self._obstacle_m = ndimage.distance_transform_edt(~self.survey.obstacles) * res - res / 2
-        else:
-            self._obstacle_m = np.full(self.survey.obstacles.shape, np.inf)
+        self.room = Room(self.survey)
 
     @property
     def waiting(self) -> str | None:
@@ -359,25 +354,16 @@ class Navigator:
     ) -> int | None:
         """Once a decision while following, after :meth:`update`: the recovery's action in place
         of the policy's where the rover is stuck (:mod:`econav.controller.recovery`), or None.
-        ``last_action`` is what the rover drove since the last decision (None: stopped)."""
+        ``last_action`` is what the rover drove since the last decision (None: it was not
+        driving: stopped, or the motor driver not enabled)."""
         if self.state is not NavState.FOLLOWING or self.route is None or ranges is None:
+            self.recovery.reset()
             return None
         side = self.route.ahead(ROUTE_SIDE_M)
         left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-        clear = min(ranges) > CLEAR_AHEAD_M
-        room = self._spin_room(x, y)
-        return self.recovery.update(self.route.travelled_m, heading, last_action, left, clear, room)
-
-    def _spin_room(self, x: float, y: float) -> bool:
-        """Whether no obstacle on the map, nor any mark, lies within SPIN_CLEAR_M of (x, y)."""
-        s = self.survey
-        if not s.contains(x, y):
-            return False
-        i = round((x - s.x_min) / s.resolution)
-        j = round((y - s.y_min) / s.resolution)
-        if self._obstacle_m[j, i] < SPIN_CLEAR_M:
-            return False
-        return all(math.hypot(mx - x, my - y) - MARK_RADIUS_M >= SPIN_CLEAR_M for mx, my in self.marks)
+        forward = min(ranges) > CLEAR_AHEAD_M and self.room.forward(x, y, heading)
+        spin = self.room.spin(x, y)
+        return self.recovery.update(self.route.travelled_m, heading, last_action, left, forward, spin)
 
     def features(self, x: float, y: float, heading: float) -> NDArray[np.float32]:
         """The goal and route entries of the goal-conditioned state (:func:`.route.goal_features`)."""
@@ -434,7 +420,9 @@ class Navigator:
         return best[1]
 
     def _mark_drivable(self, mark: tuple[float, float]) -> None:
-        """No standing within a mark's radius, grown as the planner grows obstacles."""
+        """No standing within a mark's radius, grown as the planner grows obstacles; no
+        manoeuvre into it."""
+        self.room.marks.append((mark[0], mark[1], MARK_RADIUS_M))
         r = MARK_RADIUS_M + self.radius_m + self.survey.resolution / 2
         rows, cols, inside = _disc(self.survey, mark, r)
         self._drivable[rows, cols] &= ~inside

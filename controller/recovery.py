@@ -3,32 +3,32 @@
 On rough ground a skid-steer rover can stall with its wheels turning: on the rocky kind's
 short-wavelength roughness the simulated Pioneer's wheels wedge in a hollow and spin at the
 commanded speed while the chassis stays put (their contacts bear 40-60 N each, the motors give
-~1 N m). Whichever action wedged it (forward, a slow turn or a spin), another one frees it. With
-the pure-pursuit tracker on the battery planner's routes, 24 of 50 held-out rocky drives timed
-out that way before this module existed (``results/goal/heldout.txt``, the earlier evaluation).
+~1 N m). Whichever action wedged it (forward, a slow turn or a spin), another one frees it.
 
-:class:`Recovery` is fed once a decision (10 Hz) with what the sensors say: the route length
-the rover has covered (:attr:`econav.controller.route.RouteProgress.travelled_m`, from the GPS
-fix), its compass heading, the action it was driving, on which side the route lies ahead,
-whether the range sensors see the way ahead clear and whether the map has room to spin there.
-Over the last ``window`` decisions, if the rover has covered less than ``min_progress_m`` of
-route and turned less than ``min_turn_rad`` net, it is stuck, and the recovery drives a
-manoeuvre instead of the driver's actions, as Nav2's recovery behaviours (spin, back up, wait)
-do; the actions are the driver's own table (the rover has no reverse):
+:class:`Recovery` is fed once a decision (10 Hz) with the rover's pose as its driver sees it
+(the controller: the estimator's; the goal env: the GPS fix and the compass): the route length
+covered (:attr:`econav.controller.route.RouteProgress.travelled_m`), the heading, the action it
+has been driving (None: it was not driving: stopped, or the motor driver not enabled), on which
+side the route lies ahead, and whether a forward move and a spin have room now (:class:`Room`
+and the range sensors). Over the last ``window`` decisions, if the rover has covered less than
+``min_progress_m`` of route and its heading has stayed within ``min_turn_rad`` of where it
+was (so a full turn counts as turning, and the compass noise does not), it is stuck, and the
+recovery drives a manoeuvre instead of the driver's actions, as Nav2's recovery behaviours
+(spin, back up, wait) do; the actions are the driver's own table (the rover has no reverse):
 
 | attempt (in a row) | manoeuvre                                                        |
 |--------------------|------------------------------------------------------------------|
 | 1st, 4th, ...      | rock: spin towards the route 0.3 s, then away 0.3 s              |
-| 2nd, 5th, ...      | forward 0.8 s                                                    |
+| 2nd, 5th, ...      | forward 0.8 s (~0.5 m)                                           |
 | 3rd, 6th, ...      | rock away then towards, then forward 0.5 s                       |
 
-Where the stuck window was mostly spins, the cycle starts at the forward manoeuvre instead. No
-manoeuvre drives forward when the range sensors see a hit within CLEAR_AHEAD_M, and none spins
-where a mapped obstacle is nearer than SPIN_CLEAR_M (a spinning chassis sweeps its footprint
-radius: a rock beside a tree hit it); what is left of a manoeuvre then is driven, and where
-nothing is the rover waits for the next window.
-After a manoeuvre the window starts afresh, and a window with progress resets the attempt count.
-The driver (policy or tracker) takes over after each. The pose comes from the caller.
+Where the first stuck window was mostly spins, the cycle starts at the forward manoeuvre. Each
+step of a manoeuvre is checked as it comes: a forward step needs forward room (no range hit
+within CLEAR_AHEAD_M, and the strip the rover would sweep clear of mapped obstacles and inside
+the map), a spin needs spin room (no mapped obstacle within SPIN_CLEAR_M: a spinning chassis
+sweeps its footprint radius); a step without room, or a decision the rover was not driving,
+ends the manoeuvre there. After a manoeuvre the window starts afresh; a window with progress
+resets the attempt count. A sample that is not finite is skipped. numpy/scipy only.
 """
 
 from __future__ import annotations
@@ -38,19 +38,71 @@ import math
 from dataclasses import dataclass
 from typing import Final
 
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
 from econav.controller.actions import ACTION_NAMES
 from econav.controller.angles import wrap
+from econav.controller.map_file import SurveyMap
 from econav.errors import ConfigError
 from econav.protocol.vehicle import VEHICLE
 
 FORWARD, LEFT_SPIN, RIGHT_SPIN = (ACTION_NAMES.index(n) for n in ("forward", "left_spin", "right_spin"))
 CLEAR_AHEAD_M: Final = 0.8
-"""Range reading at or below which the way ahead is not clear for a forward manoeuvre [m] (it
-drives ~0.4 m)."""
+"""Range reading at or below which the way ahead is not clear for a forward step [m]."""
 SPIN_CLEAR_M: Final = VEHICLE.footprint_radius + 0.15
-"""Least distance from the rover's centre to a mapped obstacle's edge for a manoeuvre to spin [m]."""
+"""Least distance from the rover's centre to a mapped obstacle's edge for a spin [m]."""
+FORWARD_REACH_M: Final = VEHICLE.body_length / 2 + 0.55
+"""How far ahead of the rover's centre the strip a forward manoeuvre sweeps reaches [m]: its
+front face plus the 0.53 m it drives at full speed in 0.8 s."""
+FORWARD_HALF_WIDTH_M: Final = VEHICLE.body_width / 2 + 0.05
+"""Least distance from the strip's centre line to a mapped obstacle's edge [m]."""
 ROUTE_SIDE_M: Final = 1.0
 """Distance along the route of the point whose side says which way the route lies [m]."""
+
+
+class Room:
+    """Where a manoeuvre may drive on a surveyed map: distances to its obstacles (made once,
+    ~20 ms on a 20 m map, before the loop runs) and to obstacles marked since."""
+
+    def __init__(self, survey: SurveyMap) -> None:
+        self.survey = survey
+        res = survey.resolution
+        if survey.obstacles.any():
+            # an obstacle grid point stands for its cell (its corners half a diagonal away); a
+            # point is measured at its nearest grid point, up to half a diagonal away too
+            edt = ndimage.distance_transform_edt(~survey.obstacles) * res
+            self._edge_m: NDArray[np.float64] = edt - res * math.sqrt(2.0)
+        else:
+            self._edge_m = np.full(survey.obstacles.shape, np.inf)
+        self.marks: list[tuple[float, float, float]] = []
+        """Obstacles marked since (x, y, radius) [m]."""
+
+    def clearance(self, x: float, y: float) -> float:
+        """Distance from (x, y) [m] to the nearest obstacle's edge, at least (-inf off the map)."""
+        s = self.survey
+        if not (math.isfinite(x) and math.isfinite(y) and s.contains(x, y)):
+            return -math.inf
+        i = round((x - s.x_min) / s.resolution)
+        j = round((y - s.y_min) / s.resolution)
+        d = float(self._edge_m[j, i])
+        for mx, my, r in self.marks:
+            d = min(d, math.hypot(mx - x, my - y) - r)
+        return d
+
+    def spin(self, x: float, y: float) -> bool:
+        """Whether the rover may spin at (x, y)."""
+        return self.clearance(x, y) >= SPIN_CLEAR_M
+
+    def forward(self, x: float, y: float, heading: float) -> bool:
+        """Whether the strip a forward manoeuvre sweeps from (x, y) along ``heading`` is clear."""
+        step = self.survey.resolution / 2
+        c, s = math.cos(heading), math.sin(heading)
+        return all(
+            self.clearance(x + d * c, y + d * s) >= FORWARD_HALF_WIDTH_M
+            for d in np.arange(0.0, FORWARD_REACH_M + step, step)
+        )
 
 
 @dataclass(frozen=True)
@@ -63,8 +115,8 @@ class RecoveryConfig:
     """Route length the rover must cover over the window not to be stuck [m] (a slow turn
     covers ~0.75 m in 3 s, the GPS noise 0.05 m)."""
     min_turn_rad: float = 0.35
-    """Net heading change over the window that also counts as moving [rad] (a spin turns
-    ~1.5 rad/s)."""
+    """Heading change from the window's first heading that also counts as moving [rad] (a spin
+    turns ~1.5 rad/s; the compass noise is 0.035 rad)."""
     spin_decisions: int = 3
     """Decisions of each spin of a rock."""
     forward_decisions: int = 8
@@ -79,7 +131,7 @@ class RecoveryConfig:
                 raise ConfigError(f"recovery: {name} must be an integer >= 1, got {v!r}")
         for name in ("min_progress_m", "min_turn_rad"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"recovery: {name} must be > 0, got {v!r}")
 
 
@@ -93,19 +145,20 @@ class Recovery:
         )
         self._plan: list[int] = []
         self._attempts = 0
+        self._first = 0
+        """Where in the cycle of manoeuvres this run of attempts started."""
         self.manoeuvres = 0
-        """Manoeuvres started since the last :meth:`reset`."""
+        """Manoeuvres started since the object was made."""
+        self.active = False
+        """Whether the last :meth:`update` returned a manoeuvre's action."""
 
     def reset(self) -> None:
-        """Forget the history (a new route or episode); the manoeuvre count is kept."""
+        """Forget the history and any manoeuvre under way (a new route or episode); the
+        manoeuvre count is kept."""
         self._history.clear()
         self._plan.clear()
         self._attempts = 0
-
-    @property
-    def active(self) -> bool:
-        """Whether a manoeuvre is under way."""
-        return bool(self._plan)
+        self.active = False
 
     def update(
         self,
@@ -113,44 +166,57 @@ class Recovery:
         heading: float,
         last_action: int | None,
         route_left: bool,
-        clear_ahead: bool,
-        spin_clear: bool,
+        forward_room: bool,
+        spin_room: bool,
     ) -> int | None:
         """Once a decision: the action to drive instead of the driver's, or None.
 
-        ``travelled_m`` [m] and ``heading`` [rad] are the sensed route progress and heading,
-        ``last_action`` what the rover drove since the last decision (None: stopped),
-        ``route_left`` whether the route ahead lies to the rover's left, ``clear_ahead`` whether
-        the range sensors see nothing within CLEAR_AHEAD_M, ``spin_clear`` whether the map has
-        no obstacle within SPIN_CLEAR_M. A value that is not finite counts as no
-        progress and no turn."""
-        if self._plan:
-            action = self._plan.pop(0)
-            if not self._plan:
-                self._history.clear()
-            return action
-        if last_action is None or not (math.isfinite(travelled_m) and math.isfinite(heading)):
-            self._history.clear()  # stopped or blind: not stuck, and no window to judge
+        ``travelled_m`` [m] and ``heading`` [rad] are the route progress and heading,
+        ``last_action`` what the rover drove since the last decision (None: it was not driving),
+        ``route_left`` whether the route ahead lies to the rover's left, ``forward_room`` and
+        ``spin_room`` whether a forward step and a spin may be driven now (module docstring)."""
+        if last_action is None:
+            self.reset()  # not driving: nothing is stuck, and what was under way is over
             return None
+        if self._plan:
+            return self._step(forward_room, spin_room)
+        self.active = False
+        if not (math.isfinite(travelled_m) and math.isfinite(heading)):
+            return None  # a sample the window cannot use
         self._history.append((travelled_m, heading, last_action))
         c = self.config
         if len(self._history) < c.window:
             return None
-        s0, h0, _ = self._history[0]
-        if travelled_m - s0 >= c.min_progress_m or abs(wrap(heading - h0)) >= c.min_turn_rad:
+        h0 = self._history[0][1]
+        turned = max(abs(wrap(h - h0)) for _, h, _ in self._history)
+        if travelled_m - self._history[0][0] >= c.min_progress_m or turned >= c.min_turn_rad:
             self._attempts = 0
             return None
-        spins = sum(a in (LEFT_SPIN, RIGHT_SPIN) for _, _, a in self._history)
         toward, away = (LEFT_SPIN, RIGHT_SPIN) if route_left else (RIGHT_SPIN, LEFT_SPIN)
-        n, ahead = c.spin_decisions, c.forward_after_rock
-        rock, forward = [toward] * n + [away] * n, [FORWARD] * c.forward_decisions
-        both = [away] * n + [toward] * n + [FORWARD] * ahead
-        cycle = [forward, rock, both] if spins > c.window // 2 else [rock, forward, both]
-        plan = cycle[self._attempts % len(cycle)]
+        n = c.spin_decisions
+        cycle = [
+            [toward] * n + [away] * n,
+            [FORWARD] * c.forward_decisions,
+            [away] * n + [toward] * n + [FORWARD] * c.forward_after_rock,
+        ]
+        if self._attempts == 0:
+            spins = sum(a in (LEFT_SPIN, RIGHT_SPIN) for _, _, a in self._history)
+            self._first = 1 if spins > c.window // 2 else 0
+        self._plan = list(cycle[(self._first + self._attempts) % len(cycle)])
         self._attempts += 1
         self._history.clear()
-        self._plan = [a for a in plan if (a == FORWARD and clear_ahead) or (a != FORWARD and spin_clear)]
-        if not self._plan:
-            return None
-        self.manoeuvres += 1
-        return self._plan.pop(0)
+        action = self._step(forward_room, spin_room)
+        self.manoeuvres += action is not None
+        return action
+
+    def _step(self, forward_room: bool, spin_room: bool) -> int | None:
+        """The manoeuvre's next action if it has room; else the manoeuvre ends, None."""
+        action = self._plan[0]
+        if forward_room if action == FORWARD else spin_room:
+            self._plan.pop(0)
+            self.active = True
+            return action
+        self._plan.clear()
+        self._history.clear()
+        self.active = False
+        return None

@@ -14,7 +14,7 @@ from econav.controller.navigator import SEEN_DECISIONS, InlinePlanner, Navigator
 from econav.controller.route import GOAL_OBS_SIZE
 from econav.controller.telemetry import parse_goal
 from econav.errors import MapError
-from econav.protocol.codec import DriveMode
+from econav.protocol.codec import DriveMode, DriverState, FrameId
 from econav.protocol.secoc import DEVELOPMENT_KEY
 
 RADIUS = 0.6
@@ -304,17 +304,48 @@ def test_a_stalled_rover_is_driven_free_and_the_telemetry_says_so():
 def test_no_recovery_spin_beside_an_obstacle():
     m = flat_map(wall=True)  # the wall at x = 0 up to y = 2
     nav = navigator(m)
-    nav.set_goal((3.0, 3.0))
+    nav.set_goal((3.0, 4.0))
     for _ in range(2):
-        nav.update(-0.6, 3.5, 0.0)
+        nav.update(-0.45, 2.3, math.pi / 2)
     assert nav.state is NavState.FOLLOWING
-    # stuck 0.6 m from the wall's top end: no room to spin, the way ahead clear: forward only
-    actions = [nav.recover(-0.45, 2.2, 0.0, 3, (2.0, 2.0)) for _ in range(60)]
+    # stuck 0.4 m from the wall's top end, facing away from it: no room to spin, room ahead
+    actions = [nav.recover(-0.45, 2.3, math.pi / 2, 3, (2.0, 2.0)) for _ in range(60)]
     assert {a for a in actions if a is not None} == {0}
-    # and in the open: a rock first
+    # facing it: neither
+    actions = [nav.recover(-0.45, 2.3, -0.6, 3, (2.0, 2.0)) for _ in range(60)]
+    assert actions == [None] * 60
+    # in the open: a rock first
     nav = navigator(m)
     nav.set_goal((3.0, 3.0))
     for _ in range(2):
         nav.update(-3.0, 4.0, 0.0)
     actions = [nav.recover(-3.0, 4.0, 0.0, 3, (2.0, 2.0)) for _ in range(31)]
     assert actions[29] in (2, 4) and actions[:29] == [None] * 29
+
+
+def test_a_rover_not_driving_is_not_stuck_and_a_stop_ends_a_manoeuvre():
+
+    c = OnboardController(
+        FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=None), navigator=navigator(flat_map())
+    )
+    rover = Rover(c, x=-4.0)
+    rover.driver_state = DriverState.DISABLED  # commanded to enable, never enabled: wheels still
+    c.request_goal(4.0, 0.0)
+    for _ in range(400):
+        out = rover.step(0.0)
+        assert out.telemetry["navigation"]["recoveries"] == 0
+    rover.driver_state = DriverState.ENABLED
+    for _ in range(100):  # 2 s: less than a stuck window since it could drive
+        out = rover.step(0.0)
+        assert command(out)[1] == command(out)[2] and out.telemetry["navigation"]["recoveries"] == 0
+    while not out.telemetry["navigation"]["recovering"]:
+        out = rover.step(0.0)
+    rover.silent.add(FrameId.RANGE)  # the range sensors fall silent mid-manoeuvre: a stop
+    for _ in range(100):
+        out = rover.step(0.0)
+    assert command(out)[0] is DriveMode.STOP
+    rover.silent.clear()
+    for _ in range(50):  # back: the policy drives, nothing of the old manoeuvre is left
+        out = rover.step(0.0)
+        assert not out.telemetry["navigation"]["recovering"]
+    assert command(out)[0] is DriveMode.ENABLE and command(out)[1] == command(out)[2] > 0

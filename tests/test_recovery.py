@@ -1,12 +1,22 @@
-"""The stuck detector and its manoeuvres (econav.controller.recovery), fed by hand."""
+"""The stuck detector, its manoeuvres and the room they need (econav.controller.recovery), fed by hand."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from econav.controller.recovery import FORWARD, LEFT_SPIN, RIGHT_SPIN, Recovery, RecoveryConfig
+from econav.controller.map_file import SurveyMap
+from econav.controller.recovery import (
+    FORWARD,
+    LEFT_SPIN,
+    RIGHT_SPIN,
+    SPIN_CLEAR_M,
+    Recovery,
+    RecoveryConfig,
+    Room,
+)
 from econav.errors import ConfigError
 
 SLOW_LEFT = 3
@@ -14,9 +24,9 @@ CFG = RecoveryConfig(window=10, min_progress_m=0.25, min_turn_rad=0.35, spin_dec
                      forward_after_rock=1)  # fmt: skip
 
 
-def feed(rec: Recovery, n: int, travelled: float = 1.0, heading: float = 0.0, action: int = FORWARD,
-         left: bool = True, clear: bool = True, spin: bool = True) -> list[int | None]:  # fmt: skip
-    return [rec.update(travelled, heading, action, left, clear, spin) for _ in range(n)]
+def feed(rec: Recovery, n: int, travelled: float = 1.0, heading: float = 0.0, action: int | None = FORWARD,
+         left: bool = True, forward: bool = True, spin: bool = True) -> list[int | None]:  # fmt: skip
+    return [rec.update(travelled, heading, action, left, forward, spin) for _ in range(n)]
 
 
 def test_a_rover_that_moves_or_turns_is_never_overridden():
@@ -24,7 +34,12 @@ def test_a_rover_that_moves_or_turns_is_never_overridden():
     assert all(rec.update(0.05 * k, 0.0, FORWARD, True, True, True) is None for k in range(100))
     rec = Recovery(CFG)
     assert all(rec.update(1.0, 0.1 * k, LEFT_SPIN, True, True, True) is None for k in range(100))
-    assert rec.manoeuvres == 0
+    rec = Recovery(CFG)  # a full turn in a window: the net change is ~0, the excursion is not
+    assert all(rec.update(1.0, 2 * math.pi * k / 9, LEFT_SPIN, True, True, True) is None for k in range(100))
+    rec = Recovery(CFG)  # heading noise round +-pi is no turn, and stuck there is stuck
+    noisy = [math.pi - 0.02 if k % 2 else -math.pi + 0.02 for k in range(10)]
+    assert [rec.update(1.0, h, FORWARD, True, True, True) for h in noisy][-1] == LEFT_SPIN
+    assert rec.manoeuvres == 1
 
 
 def test_a_stalled_rover_is_rocked_towards_the_route_then_driven_forward_then_both():
@@ -33,11 +48,9 @@ def test_a_stalled_rover_is_rocked_towards_the_route_then_driven_forward_then_bo
     first = [*feed(rec, 1, action=SLOW_LEFT), *feed(rec, 3)]  # the 10th stalled decision starts it
     assert first == [LEFT_SPIN, LEFT_SPIN, RIGHT_SPIN, RIGHT_SPIN]
     assert feed(rec, 9) == [None] * 9  # a fresh window
-    second = [*feed(rec, 1), *feed(rec, 2)]
-    assert second == [FORWARD] * 3
-    assert feed(rec, 9) == [None] * 9
-    third = [*feed(rec, 1), *feed(rec, 4)]
-    assert third == [RIGHT_SPIN, RIGHT_SPIN, LEFT_SPIN, LEFT_SPIN, FORWARD]
+    assert feed(rec, 4) == [FORWARD] * 3 + [None]
+    assert feed(rec, 8) == [None] * 8
+    assert feed(rec, 6) == [RIGHT_SPIN, RIGHT_SPIN, LEFT_SPIN, LEFT_SPIN, FORWARD, None]
     assert rec.manoeuvres == 3
 
 
@@ -46,9 +59,12 @@ def test_the_route_on_the_right_rocks_right_first():
     assert feed(rec, 10, left=False)[-1] == RIGHT_SPIN
 
 
-def test_a_rover_stalled_spinning_is_driven_forward_first():
+def test_a_rover_stalled_spinning_is_driven_forward_first_then_rocked():
     rec = Recovery(CFG)
     assert feed(rec, 10, action=LEFT_SPIN)[-1] == FORWARD
+    feed(rec, 2)
+    # the cycle goes on from where it began: forward, then both (away first), then the rock
+    assert feed(rec, 10, action=FORWARD)[-1] == RIGHT_SPIN
 
 
 def test_progress_resets_the_attempts():
@@ -60,23 +76,42 @@ def test_progress_resets_the_attempts():
     assert stalled[0] == LEFT_SPIN  # the first manoeuvre again, not the second (forward)
 
 
-def test_no_forward_with_a_hit_ahead_and_no_spin_beside_an_obstacle():
+def test_each_step_needs_room_when_it_comes():
     rec = Recovery(CFG)
-    assert feed(rec, 10, action=LEFT_SPIN, clear=False)[-1] is None  # forward refused: wait a window
-    assert feed(rec, 10, action=LEFT_SPIN, clear=False)[-1] == LEFT_SPIN  # then the rock
+    assert feed(rec, 10, action=LEFT_SPIN)[-1] == FORWARD
+    assert feed(rec, 1, forward=False) == [None]  # a hit ahead mid-manoeuvre ends it
+    assert not rec.active
+    assert feed(rec, 9) == [None] * 9  # and the window starts afresh
     rec = Recovery(CFG)
-    assert feed(rec, 10, spin=False)[-1] is None  # a rock refused: nothing, the window starts again
-    assert feed(rec, 10, spin=False)[-1] == FORWARD  # the next manoeuvre goes forward
-    assert rec.manoeuvres == 1
+    assert feed(rec, 10)[-1] == LEFT_SPIN
+    assert feed(rec, 3, spin=False) == [None] * 3  # no room to spin any more
     rec = Recovery(CFG)
-    assert feed(rec, 50, clear=False, spin=False) == [None] * 50
-    assert rec.manoeuvres == 0
+    assert feed(rec, 50, forward=False, spin=False) == [None] * 50
+    assert rec.manoeuvres == 0  # a manoeuvre with no step it may drive is not counted
 
 
-def test_stopped_or_blind_is_not_stuck():
+def test_not_driving_ends_a_manoeuvre_and_is_never_stuck():
     rec = Recovery(CFG)
-    assert [rec.update(1.0, 0.0, None, True, True, True) for _ in range(50)] == [None] * 50
-    assert [rec.update(math.nan, 0.0, FORWARD, True, True, True) for _ in range(50)] == [None] * 50
+    assert feed(rec, 10)[-1] == LEFT_SPIN and rec.active
+    assert feed(rec, 1, action=None) == [None] and not rec.active  # stopped mid-manoeuvre
+    assert feed(rec, 9) == [None] * 9  # restarted: nothing left over, a fresh window
+    rec = Recovery(CFG)
+    assert feed(rec, 50, action=None) == [None] * 50  # stopped, or the driver not enabled
+
+
+def test_a_sample_that_is_not_finite_is_skipped_not_a_reset():
+    rec = Recovery(CFG)
+    out = [rec.update(math.nan if k % 4 == 3 else 1.0, 0.0, FORWARD, True, True, True) for k in range(13)]
+    assert out[-1] == LEFT_SPIN and out[:-1] == [None] * 12  # 10 finite samples, 3 skipped
+
+
+def test_active_holds_for_every_step_of_a_manoeuvre():
+    rec = Recovery(CFG)
+    flags = []
+    for _ in range(14):
+        rec.update(1.0, 0.0, FORWARD, True, True, True)
+        flags.append(rec.active)
+    assert flags == [False] * 9 + [True] * 4 + [False]
 
 
 def test_a_new_route_starts_a_fresh_window():
@@ -99,3 +134,38 @@ BAD = [
 def test_bad_settings_are_refused_naming_the_field(field, value):
     with pytest.raises(ConfigError, match=field):
         RecoveryConfig(**{field: value})
+
+
+def post_map(post=(1.0, 0.0), size=5.0, res=0.1):
+    """A flat map from -size/2 to size/2 with one 0.1 m post."""
+    n = round(size / res) + 1
+    xs = -size / 2 + np.arange(n) * res
+    gx, gy = np.meshgrid(xs, xs)
+    ob = np.hypot(gx - post[0], gy - post[1]) <= 0.1
+    return SurveyMap(np.zeros((n, n)), ob, -size / 2, -size / 2, res, 0.05)
+
+
+def test_room_to_spin_counts_the_post_the_cells_and_the_marks():
+    m = post_map()
+    room = Room(m)
+    assert not room.spin(0.5, 0.0)
+    assert room.spin(-1.0, 0.0)
+    jj, ii = np.nonzero(m.obstacles)
+    cx, cy = m.x_min + ii * m.resolution, m.y_min + jj * m.resolution
+    h = m.resolution / 2
+    for x in np.linspace(0.0, 2.0, 41):  # nowhere nearer an obstacle cell's edge than the limit
+        for y in np.linspace(-1.0, 1.0, 41):
+            if room.spin(x, y):
+                edge = np.hypot(np.maximum(np.abs(cx - x) - h, 0), np.maximum(np.abs(cy - y) - h, 0))
+                assert edge.min() >= SPIN_CLEAR_M
+    room.marks.append((-1.3, 0.0, 0.2))
+    assert not room.spin(-1.0, 0.0)
+    assert not room.spin(2.6, 0.0)  # off the map
+
+
+def test_room_to_drive_forward_is_the_swept_strip_on_the_map():
+    room = Room(post_map((1.0, 0.2)))  # beside the range beams' line, inside the body's width
+    assert not room.forward(0.0, 0.0, 0.0)
+    assert room.forward(0.0, 0.0, math.pi)  # the other way
+    assert room.forward(0.0, -0.5, 0.0)  # a strip that passes it
+    assert not room.forward(1.9, -1.5, 0.0)  # off the map's edge at 2.5

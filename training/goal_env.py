@@ -58,9 +58,10 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
-from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, SPIN_CLEAR_M, Recovery, RecoveryConfig
+from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, Recovery, RecoveryConfig, Room
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, body_frame, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
+from econav.firmware_sim.maps import survey
 from econav.firmware_sim.plant import RoverPlant, RoverTruth
 from econav.firmware_sim.sensors import GpsFix, SensorNoise, SensorSuite
 from econav.firmware_sim.worldgen import make_world
@@ -250,11 +251,10 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         x, y, heading = self._fix.x, self._fix.y, self._heading
         side = self.progress.ahead(ROUTE_SIDE_M)
         left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-        clear = min(self._ranges) > CLEAR_AHEAD_M
-        spin = all(math.hypot(o.x - x, o.y - y) - o.radius >= SPIN_CLEAR_M for o in self._world.obstacles)
-        override = self._recovery.update(
-            self.progress.travelled_m, heading, self._last_action, left, clear, spin
-        )
+        forward = min(self._ranges) > CLEAR_AHEAD_M and self._room.forward(x, y, heading)
+        spin = self._room.spin(x, y)
+        s = self.progress.travelled_m
+        override = self._recovery.update(s, heading, self._last_action, left, forward, spin)
         return action if override is None else override
 
     def _replan(self) -> bool:
@@ -280,6 +280,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         x0, x1, y0, y1 = self._world.bounds
         self.obs_spec = area_spec(x0, y0, x1 - x0, y1 - y0)
         self._plant = RoverPlant(self._world)
+        self._room = Room(survey(self._world))
+        """Where a recovery manoeuvre may drive, from the world's map file (as the navigator's)."""
         self._world_key, self._episodes_here = key, 0
 
     def _take_fix(self, truth: RoverTruth | None = None) -> None:

@@ -23,7 +23,8 @@ the ECEM oracle makes it free.
 shorter, and a rover that tracks it a few tenths of a metre off (corner cutting, slip) touches
 them. As Nav2's inflation layer does, the search charges a move near undrivable ground more: its
 energy times ``1 + clearance_weight * max(0, 1 - (d - h) / clearance_m)`` at each end, where d
-is the grid point's distance to the nearest undrivable one and h the grid spacing (so the factor
+is the grid point's distance to the nearest undrivable one (or to the first point beyond the
+map's edge) and h the grid spacing (so the factor
 is 1 + clearance_weight beside it and 1 from ``clearance_m`` further on). The factor steers the
 search and the shortcuts only: :attr:`BatteryRoute.energy_j` is the model's energy of the route.
 
@@ -151,7 +152,9 @@ class BatteryPlanner:
         self._gradient = (gx.ravel(), gy.ravel())
         """The terrain's slope d z / d x, d z / d y at each grid point [-], flat."""
         res = terrain.resolution
-        near = ndimage.distance_transform_edt(terrain.drivable) * res - res
+        # the map's edge counts as undrivable: nothing is known beyond it
+        padded = np.pad(terrain.drivable, 1, constant_values=False)
+        near = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * res - res
         clearance = 1.0 + clearance_weight * np.clip(1.0 - near / clearance_m, 0.0, 1.0)
         steepest = ndimage.maximum_filter(np.hypot(gx, gy), size=2 * round(ROUGH_RADIUS_M / res) + 1)
         g0, g1 = ROUGH_GRADES

@@ -27,8 +27,8 @@ def turns(route):
 
 
 def test_a_straight_route_on_flat_ground_costs_the_model_energy_of_its_length():
-    planner = BatteryPlanner(grid_map(np.zeros((21, 41))), MODEL)
-    route = planner.plan((0.0, 1.0), (3.0, 1.0), start_yaw=0.0)
+    planner = BatteryPlanner(grid_map(np.zeros((21, 51))), MODEL)
+    route = planner.plan((1.0, 1.0), (4.0, 1.0), start_yaw=0.0)  # 1 m from the map's edges
     assert route.points[:, 1] == pytest.approx(1.0)
     assert route.planar_length == pytest.approx(3.0)
     expected = MODEL.energy(3.0, 0.0, 0.0, 3.0 / MODEL.cruise_speed, 0.05)
@@ -205,6 +205,7 @@ def test_the_cost_factor_rises_on_rough_ground_and_beside_undrivable_ground():
     assert f[20, 12] == pytest.approx(2.0)  # the steepest grade within 0.3 m is 0.45 or more
     assert f[20, 30] == pytest.approx(1.0)  # flat, and 2 m from anything
     assert f[20, 49] == pytest.approx(2.0)  # beside undrivable ground
+    assert f[0, 30] == pytest.approx(2.0) and f[6, 30] == pytest.approx(1.0)  # the map's edge too
     assert f[20, 44] == pytest.approx(1.0)  # 0.6 m from it: outside the 0.5 m band
     assert 1.0 < f[20, 46] < 2.0
     plain = BatteryPlanner(grid_map(h, drivable), MODEL, clearance_weight=0.0, rough_weight=0.0)

@@ -163,6 +163,9 @@ class BatteryPlanner:
         """(ny, nx) the clearance factor times the roughness factor of each grid point
         (module docstring) [-]."""
         self._factor = self.cost_factor.ravel()
+        self._free = terrain.drivable.ravel()
+        self._fractions: dict[int, NDArray[np.float64]] = {}
+        """np.linspace(0, 1, n + 1) by n, for the shortcut lines."""
         self.graph = self._build()
 
     def _cross(self, nodes: NDArray[np.int64], heading: float) -> NDArray[np.float64]:
@@ -292,25 +295,27 @@ class BatteryPlanner:
         inf where the line crosses undrivable ground, a step steeper than max_grade or ground
         steeper than max_cross_grade across it."""
         t, m = self.map, self.model
-        planar = float(np.hypot(*(b - a)))
+        dx, dy = float(b[0] - a[0]), float(b[1] - a[1])
+        planar = math.hypot(dx, dy)
         n = max(1, math.ceil(planar / (t.resolution / 2)))
-        f = np.linspace(0.0, 1.0, n + 1)
-        x, y = a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])
-        if not t.drivable_at(x, y).all():
+        f = self._fractions.get(n)
+        if f is None:
+            f = self._fractions[n] = np.linspace(0.0, 1.0, n + 1)
+        x, y = a[0] + f * dx, a[1] + f * dy
+        # a and b are grid points of the map, so every point between them rounds onto the grid
+        flat = np.rint((y - t.y_min) / t.resolution).astype(np.int64) * t.shape[1]
+        flat += np.rint((x - t.x_min) / t.resolution).astype(np.int64)
+        if not self._free[flat].all():
             return math.inf, math.inf
         dz = np.diff(t.height_at(x, y))
         step = planar / n
         if np.any(np.abs(dz) > self.max_grade * step + 1e-12):
             return math.inf, math.inf
-        ny, nx = t.shape
-        i = np.clip(np.rint((x - t.x_min) / t.resolution), 0, nx - 1).astype(np.int64)
-        j = np.clip(np.rint((y - t.y_min) / t.resolution), 0, ny - 1).astype(np.int64)
-        across = self._cross(j * nx + i, math.atan2(b[1] - a[1], b[0] - a[0]))
-        if np.any(across > self.max_cross_grade + 1e-12):
+        if np.any(self._cross(flat, math.atan2(dy, dx)) > self.max_cross_grade + 1e-12):
             return math.inf, math.inf
         energy = m.energy(step, dz, 0.0, step / m.cruise_speed, t.rolling_resistance)
-        f = self._factor[j * nx + i]
-        return float(energy.sum()), float((energy * (f[:-1] + f[1:]) / 2).sum())
+        factor = self._factor[flat]
+        return float(energy.sum()), float((energy * (factor[:-1] + factor[1:]) / 2).sum())
 
     def _lattice_move(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[float, float]:
         """Model energy and search cost [J] of the lattice move between neighbouring grid points
@@ -340,17 +345,21 @@ class BatteryPlanner:
         moves = np.array([self._lattice_move(xy[k], xy[k + 1]) for k in range(n - 1)])
         seg_energy, seg = moves[:, 0], moves[:, 1]
         head = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
-        bend = [self._turn(head[q], head[q + 1]) for q in range(n - 2)]  # each corner's turn, once
+        bend = np.array([self._turn(head[q], head[q + 1]) for q in range(n - 2)])  # each corner's, once
+        # sums of the moves and turns of a run as differences of running totals
+        seg_sum = np.concatenate([[0.0], np.cumsum(seg)])
+        bend_sum = np.concatenate([[0.0], np.cumsum(bend)])
         keep, heading_in, total = [0], start_heading, 0.0
         k = 0
         while k < n - 1:
             chosen = k + 1
             line, h = float(seg_energy[k]), math.atan2(xy[k + 1, 1] - xy[k, 1], xy[k + 1, 0] - xy[k, 0])
+            turn_in = self._turn(heading_in, head[k])
             for far in range(min(n - 1, k + SHORTCUT_MAX_POINTS), k + 1, -1):
                 # the lattice sub-path's cost: its moves and its interior turns, with the turn
                 # into it; the straight line's: one turn in, one move; both with the turn onto
                 # the rest of the route
-                old = seg[k:far].sum() + self._turn(heading_in, head[k]) + sum(bend[k : far - 1])
+                old = seg_sum[far] - seg_sum[k] + turn_in + bend_sum[far - 1] - bend_sum[k]
                 far_h = math.atan2(xy[far, 1] - xy[k, 1], xy[far, 0] - xy[k, 0])
                 far_line, far_cost = self._straight(xy[k], xy[far])
                 new = far_cost + self._turn(heading_in, far_h)

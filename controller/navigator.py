@@ -38,7 +38,7 @@ from scipy import ndimage
 from econav.controller.battery_model import BatteryModel
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
-from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, Recovery, Room
+from econav.controller.recovery import ROUTE_SIDE_M, Recovery, Room
 from econav.controller.route import STRAY_M, RouteProgress, body_frame, goal_features
 from econav.controller.terrain_map import bilinear
 from econav.errors import NoRouteError
@@ -361,9 +361,11 @@ class Navigator:
             return None
         side = self.route.ahead(ROUTE_SIDE_M)
         left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-        forward = min(ranges) > CLEAR_AHEAD_M and self.room.forward(x, y, heading)
-        spin = self.room.spin(x, y)
-        return self.recovery.update(self.route.travelled_m, heading, last_action, left, forward, spin)
+
+        def may(action: int) -> bool:
+            return self.room.may_drive(action, x, y, heading, ranges)
+
+        return self.recovery.update(self.route.travelled_m, heading, last_action, left, may)
 
     def features(self, x: float, y: float, heading: float) -> NDArray[np.float32]:
         """The goal and route entries of the goal-conditioned state (:func:`.route.goal_features`)."""

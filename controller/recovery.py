@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import collections
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
@@ -78,30 +79,51 @@ class Room:
             self._edge_m = np.full(survey.obstacles.shape, np.inf)
         self.marks: list[tuple[float, float, float]] = []
         """Obstacles marked since (x, y, radius) [m]."""
+        step = res / 2
+        self._reach = np.arange(0.0, FORWARD_REACH_M + step, step)
+        """Distances ahead of the centre the forward strip is checked at [m]."""
 
     def clearance(self, x: float, y: float) -> float:
         """Distance from (x, y) [m] to the nearest obstacle's edge, at least (-inf off the map)."""
         s = self.survey
         if not (math.isfinite(x) and math.isfinite(y) and s.contains(x, y)):
             return -math.inf
-        i = round((x - s.x_min) / s.resolution)
-        j = round((y - s.y_min) / s.resolution)
-        d = float(self._edge_m[j, i])
+        d = float(self._edge_m[round((y - s.y_min) / s.resolution), round((x - s.x_min) / s.resolution)])
         for mx, my, r in self.marks:
             d = min(d, math.hypot(mx - x, my - y) - r)
         return d
+
+    def _clearance(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        s = self.survey
+        x0, x1, y0, y1 = s.bounds
+        inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)  # NaN is outside
+        i = np.rint((np.where(inside, x, x0) - s.x_min) / s.resolution).astype(np.int64)
+        j = np.rint((np.where(inside, y, y0) - s.y_min) / s.resolution).astype(np.int64)
+        d = np.where(inside, self._edge_m[j, i], -np.inf)
+        for mx, my, r in self.marks:
+            d = np.minimum(d, np.hypot(mx - x, my - y) - r)
+        out: NDArray[np.float64] = d
+        return out
 
     def spin(self, x: float, y: float) -> bool:
         """Whether the rover may spin at (x, y)."""
         return self.clearance(x, y) >= SPIN_CLEAR_M
 
+    def may_drive(self, action: int, x: float, y: float, heading: float, ranges: tuple[float, float]) -> bool:
+        """Whether a manoeuvre may drive ``action`` (forward or a spin) from the pose now:
+        forward with no range reading within CLEAR_AHEAD_M and :meth:`forward`, a spin with
+        :meth:`spin`."""
+        if action == FORWARD:
+            return min(ranges) > CLEAR_AHEAD_M and self.forward(x, y, heading)
+        return self.spin(x, y)
+
     def forward(self, x: float, y: float, heading: float) -> bool:
         """Whether the strip a forward manoeuvre sweeps from (x, y) along ``heading`` is clear."""
-        step = self.survey.resolution / 2
-        c, s = math.cos(heading), math.sin(heading)
-        return all(
-            self.clearance(x + d * c, y + d * s) >= FORWARD_HALF_WIDTH_M
-            for d in np.arange(0.0, FORWARD_REACH_M + step, step)
+        d = self._reach
+        return bool(
+            np.all(
+                self._clearance(x + d * math.cos(heading), y + d * math.sin(heading)) >= FORWARD_HALF_WIDTH_M
+            )
         )
 
 
@@ -166,20 +188,20 @@ class Recovery:
         heading: float,
         last_action: int | None,
         route_left: bool,
-        forward_room: bool,
-        spin_room: bool,
+        may_drive: Callable[[int], bool],
     ) -> int | None:
         """Once a decision: the action to drive instead of the driver's, or None.
 
         ``travelled_m`` [m] and ``heading`` [rad] are the route progress and heading,
         ``last_action`` what the rover drove since the last decision (None: it was not driving),
-        ``route_left`` whether the route ahead lies to the rover's left, ``forward_room`` and
-        ``spin_room`` whether a forward step and a spin may be driven now (module docstring)."""
+        ``route_left`` whether the route ahead lies to the rover's left, ``may_drive(action)``
+        whether a manoeuvre's step may be driven now (module docstring; asked only for a step
+        about to be driven)."""
         if last_action is None:
             self.reset()  # not driving: nothing is stuck, and what was under way is over
             return None
         if self._plan:
-            return self._step(forward_room, spin_room)
+            return self._step(may_drive)
         self.active = False
         if not (math.isfinite(travelled_m) and math.isfinite(heading)):
             return None  # a sample the window cannot use
@@ -205,14 +227,14 @@ class Recovery:
         self._plan = list(cycle[(self._first + self._attempts) % len(cycle)])
         self._attempts += 1
         self._history.clear()
-        action = self._step(forward_room, spin_room)
+        action = self._step(may_drive)
         self.manoeuvres += action is not None
         return action
 
-    def _step(self, forward_room: bool, spin_room: bool) -> int | None:
+    def _step(self, may_drive: Callable[[int], bool]) -> int | None:
         """The manoeuvre's next action if it has room; else the manoeuvre ends, None."""
         action = self._plan[0]
-        if forward_room if action == FORWARD else spin_room:
+        if may_drive(action):
             self._plan.pop(0)
             self.active = True
             return action

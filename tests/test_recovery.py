@@ -24,21 +24,28 @@ CFG = RecoveryConfig(window=10, min_progress_m=0.25, min_turn_rad=0.35, spin_dec
                      forward_after_rock=1)  # fmt: skip
 
 
+def room(forward: bool = True, spin: bool = True):
+    return lambda a: forward if a == FORWARD else spin
+
+
+ANY = room()
+
+
 def feed(rec: Recovery, n: int, travelled: float = 1.0, heading: float = 0.0, action: int | None = FORWARD,
          left: bool = True, forward: bool = True, spin: bool = True) -> list[int | None]:  # fmt: skip
-    return [rec.update(travelled, heading, action, left, forward, spin) for _ in range(n)]
+    return [rec.update(travelled, heading, action, left, room(forward, spin)) for _ in range(n)]
 
 
 def test_a_rover_that_moves_or_turns_is_never_overridden():
     rec = Recovery(CFG)
-    assert all(rec.update(0.05 * k, 0.0, FORWARD, True, True, True) is None for k in range(100))
+    assert all(rec.update(0.05 * k, 0.0, FORWARD, True, ANY) is None for k in range(100))
     rec = Recovery(CFG)
-    assert all(rec.update(1.0, 0.1 * k, LEFT_SPIN, True, True, True) is None for k in range(100))
+    assert all(rec.update(1.0, 0.1 * k, LEFT_SPIN, True, ANY) is None for k in range(100))
     rec = Recovery(CFG)  # a full turn in a window: the net change is ~0, the excursion is not
-    assert all(rec.update(1.0, 2 * math.pi * k / 9, LEFT_SPIN, True, True, True) is None for k in range(100))
+    assert all(rec.update(1.0, 2 * math.pi * k / 9, LEFT_SPIN, True, ANY) is None for k in range(100))
     rec = Recovery(CFG)  # heading noise round +-pi is no turn, and stuck there is stuck
     noisy = [math.pi - 0.02 if k % 2 else -math.pi + 0.02 for k in range(10)]
-    assert [rec.update(1.0, h, FORWARD, True, True, True) for h in noisy][-1] == LEFT_SPIN
+    assert [rec.update(1.0, h, FORWARD, True, ANY) for h in noisy][-1] == LEFT_SPIN
     assert rec.manoeuvres == 1
 
 
@@ -70,7 +77,7 @@ def test_a_rover_stalled_spinning_is_driven_forward_first_then_rocked():
 def test_progress_resets_the_attempts():
     rec = Recovery(CFG)
     feed(rec, 13)  # the first manoeuvre (a rock)
-    moving = [rec.update(1.0 + 0.1 * k, 0.0, FORWARD, True, True, True) for k in range(10)]
+    moving = [rec.update(1.0 + 0.1 * k, 0.0, FORWARD, True, ANY) for k in range(10)]
     assert moving == [None] * 10
     stalled = [a for a in feed(rec, 10, travelled=2.0) if a is not None]
     assert stalled[0] == LEFT_SPIN  # the first manoeuvre again, not the second (forward)
@@ -101,7 +108,7 @@ def test_not_driving_ends_a_manoeuvre_and_is_never_stuck():
 
 def test_a_sample_that_is_not_finite_is_skipped_not_a_reset():
     rec = Recovery(CFG)
-    out = [rec.update(math.nan if k % 4 == 3 else 1.0, 0.0, FORWARD, True, True, True) for k in range(13)]
+    out = [rec.update(math.nan if k % 4 == 3 else 1.0, 0.0, FORWARD, True, ANY) for k in range(13)]
     assert out[-1] == LEFT_SPIN and out[:-1] == [None] * 12  # 10 finite samples, 3 skipped
 
 
@@ -109,7 +116,7 @@ def test_active_holds_for_every_step_of_a_manoeuvre():
     rec = Recovery(CFG)
     flags = []
     for _ in range(14):
-        rec.update(1.0, 0.0, FORWARD, True, True, True)
+        rec.update(1.0, 0.0, FORWARD, True, ANY)
         flags.append(rec.active)
     assert flags == [False] * 9 + [True] * 4 + [False]
 
@@ -169,3 +176,13 @@ def test_room_to_drive_forward_is_the_swept_strip_on_the_map():
     assert room.forward(0.0, 0.0, math.pi)  # the other way
     assert room.forward(0.0, -0.5, 0.0)  # a strip that passes it
     assert not room.forward(1.9, -1.5, 0.0)  # off the map's edge at 2.5
+
+
+def test_a_manoeuvre_step_may_be_driven_only_with_its_room():
+    room = Room(post_map((1.0, 0.2)))
+    assert room.may_drive(FORWARD, 0.0, -0.5, 0.0, (2.0, 2.0))
+    assert not room.may_drive(FORWARD, 0.0, -0.5, 0.0, (2.0, 0.5))  # a range hit ahead
+    assert not room.may_drive(FORWARD, 0.0, 0.0, 0.0, (2.0, 2.0))  # the post in the strip
+    assert room.may_drive(LEFT_SPIN, -1.0, 0.0, 0.0, (0.1, 0.1)) and not room.may_drive(
+        RIGHT_SPIN, 0.6, 0.2, 0.0, (2.0, 2.0)
+    )

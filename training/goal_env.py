@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
-from econav.controller.recovery import CLEAR_AHEAD_M, ROUTE_SIDE_M, Recovery, RecoveryConfig, Room
+from econav.controller.recovery import ROUTE_SIDE_M, Recovery, RecoveryConfig, Room
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, body_frame, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
 from econav.firmware_sim.maps import survey
@@ -251,10 +251,12 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         x, y, heading = self._fix.x, self._fix.y, self._heading
         side = self.progress.ahead(ROUTE_SIDE_M)
         left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-        forward = min(self._ranges) > CLEAR_AHEAD_M and self._room.forward(x, y, heading)
-        spin = self._room.spin(x, y)
-        s = self.progress.travelled_m
-        override = self._recovery.update(s, heading, self._last_action, left, forward, spin)
+        ranges, room = self._ranges, self._room
+
+        def may(a: int) -> bool:
+            return room.may_drive(a, x, y, heading, ranges)
+
+        override = self._recovery.update(self.progress.travelled_m, heading, self._last_action, left, may)
         return action if override is None else override
 
     def _replan(self) -> bool:

@@ -723,7 +723,7 @@ class OnboardController:
             "plans": nav.plans,
             "replans": dict(nav.replans),
             "recoveries": nav.recovery.manoeuvres,
-            "recovering": nav.recovery.active,
+            "recovering": nav.recovery.active and self.action is not None,
             "marked_obstacles": [list(m) for m in nav.marks],
             "route_length_m": None if r is None else r.length_m,
             "progress_m": None if r is None else r.travelled_m,

@@ -356,7 +356,8 @@ class Navigator:
         of the policy's where the rover is stuck (:mod:`econav.controller.recovery`), or None.
         ``last_action`` is what the rover drove since the last decision (None: it was not
         driving: stopped, or the motor driver not enabled)."""
-        if self.state is not NavState.FOLLOWING or self.route is None or ranges is None:
+        finite = all(math.isfinite(v) for v in (x, y, heading))
+        if self.state is not NavState.FOLLOWING or self.route is None or ranges is None or not finite:
             self.recovery.reset()
             return None
         side = self.route.ahead(ROUTE_SIDE_M)

@@ -65,7 +65,10 @@ ROUTE_SIDE_M: Final = 1.0
 
 class Room:
     """Where a manoeuvre may drive on a surveyed map: distances to its obstacles (made once,
-    ~20 ms on a 20 m map, before the loop runs) and to obstacles marked since."""
+    ~20 ms on a 20 m map, before the loop runs), to obstacles marked since and to the map's
+    edge. Ground steeper than the rover's rating is not an obstacle here (on the rocky kind the
+    rover stalls beside such short-wavelength steps, where a manoeuvre is what frees it), and a
+    spin does not look at the range sensors (in a hollow they see the ground rising)."""
 
     def __init__(self, survey: SurveyMap) -> None:
         self.survey = survey
@@ -89,6 +92,8 @@ class Room:
         if not (math.isfinite(x) and math.isfinite(y) and s.contains(x, y)):
             return -math.inf
         d = float(self._edge_m[round((y - s.y_min) / s.resolution), round((x - s.x_min) / s.resolution)])
+        x0, x1, y0, y1 = s.bounds
+        d = min(d, x - x0, x1 - x, y - y0, y1 - y)  # nothing is known beyond the map's edge
         for mx, my, r in self.marks:
             d = min(d, math.hypot(mx - x, my - y) - r)
         return d
@@ -100,6 +105,7 @@ class Room:
         i = np.rint((np.where(inside, x, x0) - s.x_min) / s.resolution).astype(np.int64)
         j = np.rint((np.where(inside, y, y0) - s.y_min) / s.resolution).astype(np.int64)
         d = np.where(inside, self._edge_m[j, i], -np.inf)
+        d = np.minimum(d, np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)))
         for mx, my, r in self.marks:
             d = np.minimum(d, np.hypot(mx - x, my - y) - r)
         out: NDArray[np.float64] = d
@@ -113,8 +119,10 @@ class Room:
         """Whether a manoeuvre may drive ``action`` (forward or a spin) from the pose now:
         forward with no range reading within CLEAR_AHEAD_M and :meth:`forward`, a spin with
         :meth:`spin`."""
+        if not all(math.isfinite(v) for v in (x, y, heading)):
+            return False
         if action == FORWARD:
-            return min(ranges) > CLEAR_AHEAD_M and self.forward(x, y, heading)
+            return all(r > CLEAR_AHEAD_M for r in ranges) and self.forward(x, y, heading)
         return self.spin(x, y)
 
     def forward(self, x: float, y: float, heading: float) -> bool:

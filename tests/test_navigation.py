@@ -324,10 +324,8 @@ def test_no_recovery_spin_beside_an_obstacle():
 
 
 def test_a_rover_not_driving_is_not_stuck_and_a_stop_ends_a_manoeuvre():
-
-    c = OnboardController(
-        FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=None), navigator=navigator(flat_map())
-    )
+    nav = navigator(flat_map())
+    c = OnboardController(FixedPolicy(0), DEVELOPMENT_KEY, LoopConfig(goal=None), navigator=nav)
     rover = Rover(c, x=-4.0)
     rover.driver_state = DriverState.DISABLED  # commanded to enable, never enabled: wheels still
     c.request_goal(4.0, 0.0)
@@ -341,9 +339,12 @@ def test_a_rover_not_driving_is_not_stuck_and_a_stop_ends_a_manoeuvre():
     while not out.telemetry["navigation"]["recovering"]:
         out = rover.step(0.0)
     rover.silent.add(FrameId.RANGE)  # the range sensors fall silent mid-manoeuvre: a stop
-    for _ in range(100):
+    for k in range(100):
         out = rover.step(0.0)
+        if command(out)[0] is DriveMode.STOP:
+            assert not out.telemetry["navigation"]["recovering"], k
     assert command(out)[0] is DriveMode.STOP
+    assert nav.recover(-4.0, 0.0, math.inf, 0, (2.0, 2.0)) is None  # a pose that is not finite
     rover.silent.clear()
     for _ in range(50):  # back: the policy drives, nothing of the old manoeuvre is left
         out = rover.step(0.0)

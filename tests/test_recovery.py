@@ -186,3 +186,12 @@ def test_a_manoeuvre_step_may_be_driven_only_with_its_room():
     assert room.may_drive(LEFT_SPIN, -1.0, 0.0, 0.0, (0.1, 0.1)) and not room.may_drive(
         RIGHT_SPIN, 0.6, 0.2, 0.0, (2.0, 2.0)
     )
+
+
+def test_the_map_edge_and_a_pose_that_is_not_finite_leave_no_room():
+    room = Room(post_map())  # the map ends at +-2.5 m
+    assert room.spin(1.9, -1.5) and not room.spin(2.1, -1.5)  # a spin sweeps past the edge
+    assert room.forward(-2.0, -1.0, 0.0) and not room.forward(-2.0, 2.3, 0.0)  # its side off the map
+    assert not room.may_drive(FORWARD, -2.0, -1.0, math.nan, (2.0, 2.0))
+    assert not room.may_drive(LEFT_SPIN, math.inf, -1.0, 0.0, (2.0, 2.0))
+    assert not room.may_drive(FORWARD, -2.0, -1.0, 0.0, (2.0, math.nan))

@@ -38,8 +38,8 @@ from scipy import ndimage
 from econav.controller.battery_model import BatteryModel
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
-from econav.controller.recovery import ROUTE_SIDE_M, Recovery, Room
-from econav.controller.route import STRAY_M, RouteProgress, body_frame, goal_features
+from econav.controller.recovery import Recovery, Room, recover_on_route
+from econav.controller.route import STRAY_M, RouteProgress, goal_features
 from econav.controller.terrain_map import bilinear
 from econav.errors import NoRouteError
 from econav.protocol.vehicle import RANGE_SENSORS
@@ -360,13 +360,7 @@ class Navigator:
         if self.state is not NavState.FOLLOWING or self.route is None or ranges is None or not finite:
             self.recovery.reset()
             return None
-        side = self.route.ahead(ROUTE_SIDE_M)
-        left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-
-        def may(action: int) -> bool:
-            return self.room.may_drive(action, x, y, heading, ranges)
-
-        return self.recovery.update(self.route.travelled_m, heading, last_action, left, may)
+        return recover_on_route(self.recovery, self.room, self.route, x, y, heading, last_action, ranges)
 
     def features(self, x: float, y: float, heading: float) -> NDArray[np.float32]:
         """The goal and route entries of the goal-conditioned state (:func:`.route.goal_features`)."""

@@ -46,6 +46,7 @@ from scipy import ndimage
 from econav.controller.actions import ACTION_NAMES
 from econav.controller.angles import wrap
 from econav.controller.map_file import SurveyMap
+from econav.controller.route import RouteProgress, body_frame
 from econav.errors import ConfigError
 from econav.protocol.vehicle import VEHICLE
 
@@ -250,3 +251,26 @@ class Recovery:
         self._history.clear()
         self.active = False
         return None
+
+
+def recover_on_route(
+    recovery: Recovery,
+    room: Room,
+    route: RouteProgress,
+    x: float,
+    y: float,
+    heading: float,
+    last_action: int | None,
+    ranges: tuple[float, float],
+) -> int | None:
+    """:meth:`Recovery.update` for a rover at (x, y, heading) [m, rad] following ``route``
+    (updated to that pose) with these range readings [m]: the side the route lies on is that
+    of its point ROUTE_SIDE_M ahead, a step's room is :meth:`Room.may_drive`'s. The controller's
+    navigator and the goal env both decide this way."""
+    side = route.ahead(ROUTE_SIDE_M)
+    left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
+
+    def may(action: int) -> bool:
+        return room.may_drive(action, x, y, heading, ranges)
+
+    return recovery.update(route.travelled_m, heading, last_action, left, may)

@@ -58,8 +58,8 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
-from econav.controller.recovery import ROUTE_SIDE_M, Recovery, RecoveryConfig, Room
-from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, body_frame, goal_observation
+from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
+from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
 from econav.firmware_sim.maps import survey
 from econav.firmware_sim.plant import RoverPlant, RoverTruth
@@ -248,15 +248,17 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         """The recovery's action in place of ``action`` where the rover is stuck, from what the
         last observation was made of (the GPS fix, compass and ranges)."""
         assert self._recovery is not None
-        x, y, heading = self._fix.x, self._fix.y, self._heading
-        side = self.progress.ahead(ROUTE_SIDE_M)
-        left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
-        ranges, room = self._ranges, self._room
-
-        def may(a: int) -> bool:
-            return room.may_drive(a, x, y, heading, ranges)
-
-        override = self._recovery.update(self.progress.travelled_m, heading, self._last_action, left, may)
+        fix = self._fix
+        override = recover_on_route(
+            self._recovery,
+            self._room,
+            self.progress,
+            fix.x,
+            fix.y,
+            self._heading,
+            self._last_action,
+            self._ranges,
+        )
         return action if override is None else override
 
     def _replan(self) -> bool:
@@ -297,9 +299,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         heading = self._sensors.compass(truth)
         self._heading, self._ranges = heading, (float(ranges[0]), float(ranges[1]))
         xy = (self._fix.x, self._fix.y)
-        base = build_observation(
-            xy, self.goal, (float(ranges[0]), float(ranges[1])), heading, self._slope.slope, self.obs_spec
-        )
+        base = build_observation(xy, self.goal, self._ranges, heading, self._slope.slope, self.obs_spec)
         self.progress.update(*xy)
         return goal_observation(base, *xy, heading, self.goal, self.progress)
 

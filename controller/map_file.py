@@ -19,7 +19,8 @@ MapError naming the key and the fault (shape, type, NaN heights, resolution), re
 The planner does not read obstacles as they are: :meth:`SurveyMap.planner_map` marks where the
 rover may stand, every grid point whose grade is within the rover's rating and whose distance
 to the nearest obstacle point (a Euclidean distance transform) exceeds its footprint radius plus
-a clearance plus half a grid spacing (an obstacle point stands for its cell). On the default
+a clearance plus half a grid spacing (an obstacle point stands for its cell); the points just
+beyond the map's edge count as obstacle points, so no route runs within that distance of it. On the default
 worlds this marks 0.2-2 % of the points otherwise than the planner map made from the exact
 obstacle circles (:func:`econav.firmware_sim.maps.terrain_map`), all on the grown rims.
 numpy/scipy only: the onboard controller loads maps.
@@ -95,20 +96,24 @@ class SurveyMap:
     def planner_map(self, radius_m: float, max_grade: float) -> TerrainMap:
         """Where a rover of footprint radius ``radius_m`` (clearance included) [m] rated for
         ``max_grade`` may stand, with these heights (the planner's map)."""
-        if self.obstacles.any():
-            # an obstacle grid point stands for its cell, half a spacing round it
-            dist = ndimage.distance_transform_edt(~self.obstacles) * self.resolution
-            clear = dist > radius_m + self.resolution / 2
-        else:
-            clear = np.ones_like(self.obstacles)
         return TerrainMap(
             heights=self.heights,
-            drivable=(self.grade() <= max_grade) & clear,
+            drivable=(self.grade() <= max_grade) & clear_of(self.obstacles, self.resolution, radius_m),
             resolution=self.resolution,
             x_min=self.x_min,
             y_min=self.y_min,
             rolling_resistance=self.rolling_resistance,
         )
+
+
+def clear_of(obstacles: NDArray[np.bool_], resolution: float, radius_m: float) -> NDArray[np.bool_]:
+    """(ny, nx) grid points farther than ``radius_m`` + half a spacing [m] from every obstacle
+    point of ``obstacles`` (an obstacle point stands for its cell) and from the grid points just
+    beyond the map's edge: nothing is known beyond it, so a rover's footprint stays on the map."""
+    walled = np.pad(obstacles, 1, constant_values=True)
+    dist = ndimage.distance_transform_edt(~walled)[1:-1, 1:-1] * resolution
+    clear: NDArray[np.bool_] = dist > radius_m + resolution / 2
+    return clear
 
 
 def save_map(path: str | Path, m: SurveyMap) -> None:

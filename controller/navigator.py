@@ -304,7 +304,10 @@ class Navigator:
             i = round((x - self.survey.x_min) / self.survey.resolution)
             j = round((y - self.survey.y_min) / self.survey.resolution)
             if not self._drivable[j, i]:
-                reason = f"the goal ({x}, {y}) is not drivable on the map (an obstacle, or too steep)"
+                reason = (
+                    f"the goal ({x}, {y}) is not drivable on the map"
+                    " (an obstacle, too steep or too near the map's edge)"
+                )
         if reason is not None:
             self._refuse(reason)
             return reason

@@ -250,7 +250,9 @@ class BatteryPlanner:
             if cell is None:
                 raise NoRouteError(f"the {name} {xy} lies outside the map")
             if not t.drivable[cell]:
-                raise NoRouteError(f"the {name} {xy} is not drivable (an obstacle or too steep)")
+                raise NoRouteError(
+                    f"the {name} {xy} is not drivable (an obstacle, too steep or too near the map's edge)"
+                )
             ends.append(cell[0] * nx + cell[1])
         s_node, g_node = ends
         if start_yaw is None:

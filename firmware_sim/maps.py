@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Final
 
-from econav.controller.map_file import PLANNING_CLEARANCE_M, SurveyMap
+import numpy as np
+
+from econav.controller.map_file import PLANNING_CLEARANCE_M, SurveyMap, clear_of
 from econav.controller.terrain_map import TerrainMap
 from econav.firmware_sim.rover import PIONEER_3AT, RoverParams
 from econav.firmware_sim.world import World
@@ -19,10 +21,11 @@ def terrain_map(
     world: World, rover: RoverParams = PIONEER_3AT, clearance_m: float = CLEARANCE_M
 ) -> TerrainMap:
     """``world``'s heights, where ``rover`` may drive (grade within its rating, clear of obstacles
-    grown by its radius plus ``clearance_m``) and its rolling resistance."""
+    and of the map's edge grown by its radius plus ``clearance_m``) and its rolling resistance."""
+    inside = clear_of(np.zeros(world.heights.shape, np.bool_), world.resolution, rover.radius + clearance_m)
     return TerrainMap(
         heights=world.heights,
-        drivable=drivable_mask(world, rover, clearance_m),
+        drivable=drivable_mask(world, rover, clearance_m) & inside,
         resolution=world.resolution,
         x_min=world.x_min,
         y_min=world.y_min,

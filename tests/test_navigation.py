@@ -105,8 +105,18 @@ def test_planner_map_grows_obstacles_by_the_radius():
     j = round((-2.0 + 5) / 0.1)
     row = d[j]
     xs = -5 + np.arange(len(row)) * 0.1
-    blocked = xs[~row]
+    blocked = xs[~row & (np.abs(xs) < 4.0)]  # (and the map's edge, below)
     assert blocked.min() == pytest.approx(-0.8, abs=0.11) and blocked.max() == pytest.approx(0.8, abs=0.11)
+
+
+def test_planner_map_keeps_the_footprint_on_the_map():
+    d = flat_map().planner_map(RADIUS, 0.35).drivable
+    xs = -5 + np.arange(d.shape[1]) * 0.1
+    free = xs[d[50]]
+    assert free.min() == pytest.approx(-5 + RADIUS, abs=0.06)
+    assert free.max() == pytest.approx(5 - RADIUS, abs=0.06)
+    assert d[50, 50] and not d[:3].any() and not d[:, -3:].any()
+    assert "too near the map's edge" in navigator(flat_map()).set_goal((4.8, 0.0))
 
 
 # ---- navigator -------------------------------------------------------------------------------
@@ -259,7 +269,7 @@ def test_a_start_that_snaps_onto_the_goal_gives_a_route_from_where_the_rover_is(
     m = SurveyMap(heights, np.zeros((100, 100), bool), 0.0, 0.0, res, 0.05)
     nav = navigator(m)
     d = nav._drivable[50]
-    goal = (float(x[~d].min() - res), 5.0)  # the drivable point nearest the slope
+    goal = (float(x[~d & (x > 2.0)].min() - res), 5.0)  # the drivable point nearest the slope
     assert nav.set_goal(goal) is None
     nav.update(goal[0] + 0.8, 5.0, 0.0)  # on the slope, 0.8 m from the goal: snaps onto it
     nav.update(goal[0] + 0.8, 5.0, 0.0)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from econav.controller.battery_model import BatteryModel
+from econav.controller.map_file import clear_of
 from econav.controller.planner import HEADINGS, BatteryPlanner
 from econav.controller.terrain_map import TerrainMap
 from econav.errors import ConfigError, NoRouteError
@@ -169,6 +170,30 @@ def test_a_route_over_rough_ground_keeps_a_finite_energy_no_more_than_its_lattic
     route = BatteryPlanner(terrain_map(world), load()).plan(world.start, world.goal, world.start_yaw)
     assert math.isfinite(route.energy_j)
     assert route.energy_j <= route.lattice_energy_j + 1e-6
+
+
+def test_the_planner_map_of_a_world_keeps_the_footprint_off_the_map_edge():
+    # the hills 5009 and rocky 5009 held-out pairs had routes 0-0.1 m from the edge, where the
+    # rover leaves the world
+    from econav.firmware_sim.maps import CLEARANCE_M, terrain_map
+    from econav.firmware_sim.rover import PIONEER_3AT
+    from econav.firmware_sim.worldgen import make_world
+
+    world = make_world("desert", 3)
+    terrain = terrain_map(world)
+    ny, nx = terrain.shape
+    res = terrain.resolution
+    gx, gy = np.meshgrid(np.arange(nx) * res, np.arange(ny) * res)
+    to_edge = np.minimum.reduce([gx, gx[0, -1] - gx, gy, gy[-1, 0] - gy])
+    margin = PIONEER_3AT.radius + CLEARANCE_M
+    assert not terrain.drivable[to_edge < margin - res / 2].any()
+    assert terrain.drivable[(to_edge > margin + res) & (to_edge < margin + 3 * res)].mean() > 0.8
+    # a route between two points near the same edge runs along it no nearer than the margin
+    flat = np.zeros((61, 101))
+    near_edge = grid_map(flat, clear_of(np.zeros(flat.shape, bool), 0.1, 0.6))
+    route = BatteryPlanner(near_edge, MODEL).plan((1.0, 0.8), (9.0, 0.8), 0.0)
+    assert float(np.min(route.points[:, 1])) >= 0.6 - 0.05
+    assert float(np.max(route.points[:, 1])) < 1.5  # along the edge (the clearance factor eases it off)
 
 
 def nearest_undrivable(route, drivable):

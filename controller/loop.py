@@ -30,7 +30,8 @@ is t = k * period (LoopConfig.period_s: 20 ms when SYNC drives the loop). Each c
 With a goal-conditioned policy a :class:`econav.controller.navigator.Navigator` holds the goal and
 the route: goals come at run time (:meth:`OnboardController.request_goal`, safe from any thread,
 taken at the start of a cycle), the navigator is updated once a decision with the estimated
-pose, the state is Eq 11 plus the goal and route entries (:mod:`econav.controller.route`), and
+pose, the state is Eq 11 plus the goal and route entries (:mod:`econav.controller.route`), the
+policy's action passes the navigator's collision guard and recovery before it is driven, and
 while it has no route (planning, refused, no goal) the rover stays stopped and says why.
 
 Transient stops (driver fault, driver lost, stale sensors) clear themselves: when the cause is
@@ -695,7 +696,8 @@ class OnboardController:
         action, q = self.policy.act(obs)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
-        if self.navigator is not None:  # a stuck rover is driven free instead
+        if self.navigator is not None:  # not into a known obstacle; a stuck rover is driven free
+            action = self.navigator.guarded(action, x, y, heading)
             driving = self.action if s.driver_state == DriverState.ENABLED else None
             override = self.navigator.recover(x, y, heading, driving, s.ranges)
             action = action if override is None else override
@@ -723,6 +725,7 @@ class OnboardController:
             "plans": nav.plans,
             "replans": dict(nav.replans),
             "recoveries": nav.recovery.manoeuvres,
+            "guarded": nav.guard.replaced,
             "recovering": nav.recovery.active and self.action is not None,
             "marked_obstacles": [list(m) for m in nav.marks],
             "route_length_m": None if r is None else r.length_m,

@@ -16,9 +16,10 @@ It replans from the rover's pose when
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
-the controller keeps the rover stopped. While it follows one, :meth:`Navigator.recover` drives a
-stuck rover free (:mod:`econav.controller.recovery`), where the map, the marks and the range
-sensors leave room. numpy/scipy only.
+the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
+policy from driving into an obstacle it knows of (:mod:`econav.controller.guard`) and
+:meth:`Navigator.recover` drives a stuck rover free (:mod:`econav.controller.recovery`), where
+the map, the marks and the range sensors leave room. numpy/scipy only.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from econav.controller.battery_model import BatteryModel
+from econav.controller.guard import Guard
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
 from econav.controller.recovery import Recovery, Room, recover_on_route
@@ -274,10 +276,13 @@ class Navigator:
     a cycle's budget)."""
     room: Room = field(init=False, repr=False)
     """Where a recovery manoeuvre may drive: the map's obstacles and the marks (made here)."""
+    guard: Guard = field(init=False, repr=False)
+    """Keeps the policy's actions off the obstacles of :attr:`room` (:meth:`guarded`)."""
 
     def __post_init__(self) -> None:
         self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable.copy()
         self.room = Room(self.survey)
+        self.guard = Guard(self.room)
 
     @property
     def waiting(self) -> str | None:
@@ -346,6 +351,13 @@ class Navigator:
             self._request += 1
             self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
             self._want_plan = False
+
+    def guarded(self, action: int, x: float, y: float, heading: float) -> int:
+        """Once a decision while following, after :meth:`update` and before :meth:`recover`:
+        the action to drive for the policy's ``action`` (:mod:`econav.controller.guard`)."""
+        if self.state is not NavState.FOLLOWING or self.route is None:
+            return action
+        return self.guard.check(action, self.route, x, y, heading)
 
     def recover(
         self,

@@ -128,12 +128,13 @@ class Room:
 
     def forward(self, x: float, y: float, heading: float) -> bool:
         """Whether the strip a forward manoeuvre sweeps from (x, y) along ``heading`` is clear."""
-        d = self._reach
-        return bool(
-            np.all(
-                self._clearance(x + d * math.cos(heading), y + d * math.sin(heading)) >= FORWARD_HALF_WIDTH_M
-            )
-        )
+        return self.strip_clear(x, y, heading, self._reach)
+
+    def strip_clear(self, x: float, y: float, heading: float, ahead: NDArray[np.float64]) -> bool:
+        """Whether every point at distances ``ahead`` [m] from (x, y) along ``heading`` lies at
+        least FORWARD_HALF_WIDTH_M from the nearest obstacle's edge (and on the map)."""
+        c, s = math.cos(heading), math.sin(heading)
+        return bool(np.all(self._clearance(x + ahead * c, y + ahead * s) >= FORWARD_HALF_WIDTH_M))
 
 
 @dataclass(frozen=True)
@@ -267,10 +268,16 @@ def recover_on_route(
     (updated to that pose) with these range readings [m]: the side the route lies on is that
     of its point ROUTE_SIDE_M ahead, a step's room is :meth:`Room.may_drive`'s. The controller's
     navigator and the goal env both decide this way."""
-    side = route.ahead(ROUTE_SIDE_M)
-    left = body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0
 
     def may(action: int) -> bool:
         return room.may_drive(action, x, y, heading, ranges)
 
+    left = route_on_left(route, x, y, heading)
     return recovery.update(route.travelled_m, heading, last_action, left, may)
+
+
+def route_on_left(route: RouteProgress, x: float, y: float, heading: float) -> bool:
+    """Whether ``route``'s point ROUTE_SIDE_M ahead lies to the left of a rover at (x, y,
+    heading) [m, rad]."""
+    side = route.ahead(ROUTE_SIDE_M)
+    return body_frame(x, y, heading, float(side[0]), float(side[1]))[1] > 0

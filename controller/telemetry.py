@@ -171,6 +171,7 @@ SCHEMA: Final[dict[str, tuple[Field, ...]]] = {
         Field("replans", "counts", "-", "replans by cause"),
         Field("recoveries", "integer", "-", "manoeuvres driven to free the stuck rover"),
         Field("recovering", "boolean", "-", "whether such a manoeuvre is under way"),
+        Field("guarded", "integer", "-", "policy actions the collision guard replaced with a spin"),
         Field("marked_obstacles", "xy[]", "m", "obstacles seen that the map lacks"),
         Field("route_length_m", "number", "m", "length of the route", nullable=True),
         Field("progress_m", "number", "m", "distance along the route so far", nullable=True),

@@ -199,6 +199,25 @@ def test_a_recovery_manoeuvre_is_driven_in_place_of_the_given_action(pairs, monk
         env.close()
 
 
+def test_the_guard_replaces_the_given_action_and_counts_it_unless_it_is_off(pairs, monkeypatch):
+    from econav.controller import guard
+
+    monkeypatch.setattr(guard.Guard, "check", lambda self, action, *a: guard.RIGHT_SPIN)
+    for on in (True, False):
+        env = GoalEnv({WORLD: pairs}, guard=on)
+        try:
+            env.reset(seed=0, options={"pair": 0})
+            for _ in range(3):
+                _, _, _, _, info = env.step(0)
+            assert info["action"] == (guard.RIGHT_SPIN if on else 0)
+            assert info["guarded"] == (3 if on else 0)
+            env.reset(seed=0, options={"pair": 0})
+            _, _, _, _, info = env.step(0)
+            assert info["guarded"] == (1 if on else 0)  # counted per episode
+        finally:
+            env.close()
+
+
 def forward_loader():
     return lambda obs: 0
 

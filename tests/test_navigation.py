@@ -128,6 +128,21 @@ def test_goals_off_the_map_or_on_an_obstacle_are_refused_with_the_reason():
     assert "not finite" in nav.set_goal((math.nan, 0.0))
 
 
+def test_the_guard_acts_only_while_following_and_turns_a_drive_into_the_wall_into_a_spin():
+    from econav.controller.guard import LEFT_SPIN, RIGHT_SPIN
+
+    nav = navigator(flat_map(wall=True))
+    assert nav.guarded(0, -0.9, -2.0, 0.0) == 0  # no goal, no route: nothing to guard
+    assert nav.set_goal((3.0, -2.0)) is None
+    nav.update(-3.0, -2.0, 0.0)  # submits
+    nav.update(-3.0, -2.0, 0.0)  # takes the answer
+    assert nav.state is NavState.FOLLOWING
+    assert nav.guarded(0, -0.9, -2.0, 0.0) in (LEFT_SPIN, RIGHT_SPIN)  # the wall 0.6 m ahead
+    assert nav.guarded(0, -0.9, -2.0, math.pi / 2) == 0  # along it
+    assert nav.guarded(LEFT_SPIN, -0.9, -2.0, 0.0) == LEFT_SPIN
+    assert nav.guard.replaced == 1
+
+
 def test_an_unreachable_goal_is_refused_by_the_planner():
     nav = navigator(flat_map(ring=True))
     assert nav.set_goal((3.0, 3.0)) is None and nav.state is NavState.PLANNING

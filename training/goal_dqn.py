@@ -104,6 +104,10 @@ class GoalTrainConfig:
     recovery: bool = True
     """Drive a stuck rover free as the controller does (:mod:`econav.controller.recovery`), in
     the training and evaluation envs: the replay buffer holds the action the env drove."""
+    guard: bool = True
+    """Replace an action that would drive into a mapped obstacle with a spin, as the
+    controller's collision guard does (:mod:`econav.controller.guard`), in the training and
+    evaluation envs (the replay buffer holds the action driven)."""
 
     def __post_init__(self) -> None:
         for k in self.kinds:
@@ -135,9 +139,10 @@ def _make_env(
     episodes_per_world: int,
     reward: GoalReward,
     recovery: RecoveryConfig | None,
+    guard: bool,
 ) -> Any:
     def make() -> GoalEnv:
-        return GoalEnv(pairs, episodes_per_world, reward=reward, recovery=recovery)
+        return GoalEnv(pairs, episodes_per_world, reward=reward, recovery=recovery, guard=guard)
 
     return make
 
@@ -198,7 +203,7 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     eval_worlds = [w for k in cfg.kinds for w in [x for x in worlds if x[0] == k][: cfg.eval_worlds_per_kind]]
     eval_list = [(w, cfg.pairs_per_world + i) for w in eval_worlds for i in range(cfg.eval_pairs)]
     recovery = RecoveryConfig() if cfg.recovery else None
-    eval_env = GoalEnv({w: pairs[w] for w in eval_worlds}, reward=reward, recovery=recovery)
+    eval_env = GoalEnv({w: pairs[w] for w in eval_worlds}, reward=reward, recovery=recovery, guard=cfg.guard)
 
     online, target = build(dqn, GOAL_OBS_SIZE)
     optimizer = torch.optim.Adam(online.parameters(), lr=dqn.lr)
@@ -209,7 +214,10 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
     else:
         buffer = ReplayBuffer(dqn.buffer_size, GOAL_OBS_SIZE, rng)
     envs = gym.vector.AsyncVectorEnv(
-        [_make_env(train_pairs, cfg.episodes_per_world, reward, recovery) for _ in range(cfg.envs)],
+        [
+            _make_env(train_pairs, cfg.episodes_per_world, reward, recovery, cfg.guard)
+            for _ in range(cfg.envs)
+        ],
         autoreset_mode=AutoresetMode.SAME_STEP,
     )
     accumulators = [NStepAccumulator(dqn.n_step, dqn.gamma) for _ in range(cfg.envs)]
@@ -286,7 +294,7 @@ def train_goal(cfg: GoalTrainConfig, out_dir: str | Path, progress: bool = True)
             for i in range(cfg.envs):
                 done = bool(terms[i] or truncs[i])
                 final = infos["final_obs"][i] if done else next_obs[i]
-                driven = int((infos["final_info"] if done else infos)["action"][i])  # a recovery's, or ours
+                driven = int((infos["final_info"] if done else infos)["action"][i])  # what was driven
                 if demonstrating:
                     demo_act[n_demo - cfg.envs + i] = driven
                 for t in accumulators[i].push(

@@ -11,7 +11,9 @@ the onboard navigator does there instead: a new route from the rover's sensed po
 at most ``max_replans`` times an episode, each with its own step limit. Given a
 :class:`~econav.controller.recovery.RecoveryConfig`, a stuck rover is driven free as the
 controller does (:mod:`econav.controller.recovery`): the env drives the manoeuvre's action in
-place of the one it is given, and says so in ``info["action"]``.
+place of the one it is given, and says so in ``info["action"]``. With ``guard`` (the default),
+an action that would drive the rover into an obstacle on the world's map is replaced by a spin
+towards the route first, as the controller's collision guard does (:mod:`econav.controller.guard`).
 
 ## Observation space
 ``Box(0, 1, (17,), float32)``: the Eq 11 state, then the goal and the route points ahead in the
@@ -39,8 +41,9 @@ or no route from there). Truncated: the step limit of the route
 As EconavEnv's (``energy``, ``energy_total``, ``battery_j``, ``battery_total_j``, ``path_length``,
 ``goal_dist``, ``outcome``, ``position``), plus ``world`` (kind, seed), ``pair`` (index in the
 world's bank), ``route_energy_j`` (the planner's prediction), ``route_length_m``, ``replans``, and
-``action`` (the action driven this step: the one given, or a recovery manoeuvre's),
-``recoveries`` (manoeuvres this episode) and ``expert_action``: what the pure-pursuit tracker
+``action`` (the action driven this step: the one given, the guard's or a recovery manoeuvre's),
+``recoveries`` (manoeuvres this episode), ``guarded`` (actions the guard replaced this episode)
+and ``expert_action``: what the pure-pursuit tracker
 (:class:`econav.training.tracker.RouteTracker`, true pose) would do next on the route, for
 guided exploration (never part of the observation).
 """
@@ -58,6 +61,7 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
+from econav.controller.guard import Guard
 from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
@@ -107,6 +111,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         reward: GoalReward | None = None,
         noise: SensorNoise | None = None,
         recovery: RecoveryConfig | None = None,
+        guard: bool = True,
     ) -> None:
         if not pairs or not all(pairs.values()):
             raise ValueError("the goal env needs at least one world with at least one pair")
@@ -126,6 +131,9 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._sensors: SensorSuite | None = None
         self.recovery_config = recovery
         """How a stuck rover is driven free (None: it is not)."""
+        self.guard = guard
+        """Whether the collision guard checks each action."""
+        self.guarded = 0
 
     @property
     def plant(self) -> RoverPlant:
@@ -166,6 +174,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self.replans = 0
         self._steps = 0
         self._recovery = Recovery(self.recovery_config) if self.recovery_config is not None else None
+        self.guarded = 0
         self._last_action: int | None = None
         self._follow(route)
         plant = self.plant
@@ -187,6 +196,10 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         action = int(action)
+        if self.guard:
+            driven = self._guard.check(action, self.progress, self._fix.x, self._fix.y, self._heading)
+            self.guarded += driven != action
+            action = driven
         if self._recovery is not None:
             action = self._recover(action)
         self._last_action = action
@@ -286,6 +299,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._plant = RoverPlant(self._world)
         self._room = Room(survey(self._world))
         """Where a recovery manoeuvre may drive, from the world's map file (as the navigator's)."""
+        self._guard = Guard(self._room)
         self._world_key, self._episodes_here = key, 0
 
     def _take_fix(self, truth: RoverTruth | None = None) -> None:
@@ -312,6 +326,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             "expert_action": self._expert.act(float(t.position[0]), float(t.position[1]), t.yaw),
             "action": -1 if self._last_action is None else self._last_action,
             "recoveries": 0 if self._recovery is None else self._recovery.manoeuvres,
+            "guarded": self.guarded,
             "energy": energy,
             "energy_total": self._energy_total,
             "battery_j": battery,

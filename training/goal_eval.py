@@ -16,7 +16,12 @@ and the battery-route tracker from the navigator's own solver on the world's map
 (:class:`econav.controller.navigator.InlinePlanner`), the shortest-route tracker from the
 length search again. Without ``replan`` a stray ends the drive ("strayed").
 
-Each drive reports its outcome, metered battery energy, ECEM, 3-D length, steps and replans. The summary
+Where a stuck rover is driven free (``recover``) and an action that would drive into a mapped
+obstacle is replaced by a spin (``guard``), it is so for every driver, as the onboard controller
+does (:mod:`econav.controller.recovery`, :mod:`econav.controller.guard`).
+
+Each drive reports its outcome, metered battery energy, ECEM, 3-D length, steps, replans,
+recovery manoeuvres and guarded actions. The summary
 per kind gives success, collision and time-out rates per driver and the paired battery figures:
 means over the pairs every driver completed, and the mean of the per-pair ratios.
 """
@@ -58,11 +63,12 @@ class DriveResult:
     steps: int
     replans: int
     recoveries: int
+    guarded: int
     path: NDArray[np.float64]
     """(steps + 1, 3) true positions [m]."""
 
     def to_dict(self) -> dict[str, Any]:
-        keys = ("outcome", "battery_j", "energy_u", "length_m", "steps", "replans", "recoveries")
+        keys = ("outcome", "battery_j", "energy_u", "length_m", "steps", "replans", "recoveries", "guarded")
         return {k: getattr(self, k) for k in keys}
 
 
@@ -77,7 +83,7 @@ def _drive(
         done = term or trunc
     return DriveResult(
         info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"],
-        info["replans"], info["recoveries"], np.array(path),
+        info["replans"], info["recoveries"], info["guarded"], np.array(path),
     )  # fmt: skip
 
 
@@ -122,13 +128,14 @@ def evaluate_goal(
     figures: Path | None = None,
     replan: bool = True,
     recover: bool = True,
+    guard: bool = True,
 ) -> list[dict[str, Any]]:
     """One row per (world, pair): the pair, its routes and the three drives (module docstring);
     with ``figures``, a PNG per world there of its first pair's routes and drives."""
     banks = bank(worlds, pairs, cache, jobs=1)
     rows: list[dict[str, Any]] = []
     for world in worlds:
-        env = GoalEnv({world: banks[world]}, recovery=RecoveryConfig() if recover else None)
+        env = GoalEnv({world: banks[world]}, recovery=RecoveryConfig() if recover else None, guard=guard)
         w = make_world(*world)
         graph = build_graph(w)
         try:
@@ -210,6 +217,7 @@ def _brief(d: dict[str, Any] | None) -> str:
         return "no route"
     again = f" ({d['replans']} replans)" if d.get("replans") else ""
     again += f" ({d['recoveries']} recoveries)" if d.get("recoveries") else ""
+    again += f" ({d['guarded']} guarded)" if d.get("guarded") else ""
     return (f"{d['outcome']} {d['battery_j']:.0f} J" if d["outcome"] == "goal" else d["outcome"]) + again
 
 
@@ -230,6 +238,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 "strayed": sum(x["outcome"] == "strayed" for x in drives) / n,
                 "replans": sum(x.get("replans", 0) for x in drives) / n,
                 "recoveries": sum(x.get("recoveries", 0) for x in drives) / n,
+                "guarded": sum(x.get("guarded", 0) for x in drives) / n,
             }
         both = [r for r in sel if all(r[d] is not None and r[d]["outcome"] == "goal" for d in DRIVERS)]
         entry["paired"] = len(both)

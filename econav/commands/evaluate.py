@@ -54,6 +54,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "driven free by the recovery manoeuvres the onboard controller drives",
     )
     p.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="goal-conditioned policy: every action is driven as given, instead of the collision "
+        "guard replacing one that would drive into a mapped obstacle with a spin (as the onboard "
+        "controller does)",
+    )
+    p.add_argument(
         "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
     )
     p.add_argument(
@@ -194,7 +201,7 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
     figures = None if args.png_dir is None else Path(args.png_dir)
     cache, replan = "runs/goal-pairs", not args.no_replan
     options = {"pairs": args.pairs, "cache": cache, "figures": figures, "replan": replan,
-               "recover": not args.no_recovery}  # fmt: skip
+               "recover": not args.no_recovery, "guard": not args.no_guard}  # fmt: skip
     if args.jobs > 1:
         rows = evaluate_goal_parallel(functools.partial(load_goal_policy, args.policy), worlds, args.jobs,
                                       progress=show, **options)  # fmt: skip
@@ -215,6 +222,7 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
         print(f"  {kind}: {rates}")
         print("    replans a drive: " + "  ".join(f"{d} {e[d]['replans']:.2f}" for d in DRIVERS))
         print("    recoveries a drive: " + "  ".join(f"{d} {e[d]['recoveries']:.2f}" for d in DRIVERS))
+        print("    guarded actions a drive: " + "  ".join(f"{d} {e[d]['guarded']:.2f}" for d in DRIVERS))
         b = {d: e[d]["battery_mean_j"] for d in DRIVERS}
         print(
             f"    paired over {e['paired']} pairs all three completed: battery policy {b['policy']:.0f} J, "

@@ -3,19 +3,22 @@
 A goal-conditioned policy drives worlds it never saw, and it can misjudge: on two held-out
 forest pairs it drove a slow turn into the tree beside its start where the route asked for a
 spin. As Nav2's collision monitor stops a controller's command that would run into an obstacle,
-the guard checks the policy's action once a decision, before the recovery
-(:mod:`econav.controller.recovery`), against what the navigator plans on: the map's obstacles,
-the obstacles marked since and the map's edge (:class:`~econav.controller.recovery.Room`).
+the guard checks the policy's action once a decision where the recovery
+(:mod:`econav.controller.recovery`) drives none of its own, against what the navigator plans
+on: the map's obstacles, the obstacles marked since and the map's edge
+(:class:`~econav.controller.recovery.Room`).
 
 An action that drives the rover forward (forward, half-speed forward and the slow turns: every
 row of the action table whose wheel speeds sum above 0) needs the strip ahead clear: every
-point from the rover's centre to GUARD_REACH_M ahead of it at least FORWARD_HALF_WIDTH_M from
-an obstacle's edge. Where it is not, the guard drives the spin towards the route (the side of
-its point 1 m ahead) instead, if the spin has room (:meth:`Room.spin`); where neither has room
-the policy's action stands, the guard having nothing better. A spin is not checked: it moves
-the footprint's corners only, which the planner's growth of obstacles keeps clear along the
-route. The route keeps at least the footprint radius plus 0.25 m from every obstacle's edge,
-so on a straight stretch of it, heading along it, the strip is clear and the guard does not act.
+point from the rover's centre to GUARD_REACH_M ahead of it (every half grid spacing) at least
+FORWARD_HALF_WIDTH_M (half the body's width plus 0.05 m) from an obstacle's edge. Where it is
+not, the guard drives the spin towards the route (the side of its point 1 m ahead) instead, if
+the spin has room (:meth:`Room.spin`); where neither has room the policy's action stands, the
+guard having nothing better. A spin is not checked: in place it sweeps the footprint radius,
+which the planner's growth of obstacles keeps clear along the route; the plant's spins also
+drift (up to 0.03 m a decision), which the guard does not catch. The route keeps at least the
+footprint radius plus 0.25 m from every obstacle's edge, so on a straight stretch of it,
+heading along it, the strip is clear and the guard does not act.
 
 Range readings are not used: on rough ground they see the terrain rising, and an obstacle the
 map lacks is marked from them (:mod:`econav.controller.navigator`) before it is near.
@@ -30,7 +33,7 @@ from typing import Final
 import numpy as np
 
 from econav.controller.actions import ACTION_NAMES, ACTION_TABLE
-from econav.controller.recovery import Room, route_on_left
+from econav.controller.recovery import Room, reach_points, route_on_left
 from econav.controller.route import RouteProgress
 from econav.protocol.vehicle import VEHICLE
 
@@ -49,10 +52,10 @@ class Guard:
 
     def __init__(self, room: Room) -> None:
         self.room = room
-        step = room.survey.resolution / 2
-        self._ahead = np.arange(0.0, GUARD_REACH_M + step, step)
+        self._ahead = reach_points(GUARD_REACH_M, room.survey.resolution / 2)
         self.replaced = 0
-        """Decisions whose action the guard replaced since the object was made."""
+        """Decisions whose action the guard replaced since the object was made (asked only
+        for an action about to be driven)."""
 
     def check(self, action: int, route: RouteProgress, x: float, y: float, heading: float) -> int:
         """The action to drive for the policy's ``action`` at the pose (x, y, heading) [m, rad]

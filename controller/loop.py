@@ -696,11 +696,9 @@ class OnboardController:
         action, q = self.policy.act(obs)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
-        if self.navigator is not None:  # not into a known obstacle; a stuck rover is driven free
-            action = self.navigator.guarded(action, x, y, heading)
+        if self.navigator is not None:  # a stuck rover is driven free; none into a known obstacle
             driving = self.action if s.driver_state == DriverState.ENABLED else None
-            override = self.navigator.recover(x, y, heading, driving, s.ranges)
-            action = action if override is None else override
+            action = self.navigator.drive(action, x, y, heading, driving, s.ranges)
         self.observation, self.action, self.q_values = obs, action, q
         self.counters.decisions += 1
 

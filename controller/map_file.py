@@ -19,8 +19,9 @@ MapError naming the key and the fault (shape, type, NaN heights, resolution), re
 The planner does not read obstacles as they are: :meth:`SurveyMap.planner_map` marks where the
 rover may stand, every grid point whose grade is within the rover's rating and whose distance
 to the nearest obstacle point (a Euclidean distance transform) exceeds its footprint radius plus
-a clearance plus half a grid spacing (an obstacle point stands for its cell); the points just
-beyond the map's edge count as obstacle points, so no route runs within that distance of it. On the default
+a clearance plus half a grid spacing (an obstacle point stands for its cell), and whose
+distance to the map's edge is at least the radius plus the clearance: no route leaves the
+rover's grown footprint off the map. On the default
 worlds this marks 0.2-2 % of the points otherwise than the planner map made from the exact
 obstacle circles (:func:`econav.firmware_sim.maps.terrain_map`), all on the grown rims.
 numpy/scipy only: the onboard controller loads maps.
@@ -108,12 +109,20 @@ class SurveyMap:
 
 def clear_of(obstacles: NDArray[np.bool_], resolution: float, radius_m: float) -> NDArray[np.bool_]:
     """(ny, nx) grid points farther than ``radius_m`` + half a spacing [m] from every obstacle
-    point of ``obstacles`` (an obstacle point stands for its cell) and from the grid points just
-    beyond the map's edge: nothing is known beyond it, so a rover's footprint stays on the map."""
-    walled = np.pad(obstacles, 1, constant_values=True)
-    dist = ndimage.distance_transform_edt(~walled)[1:-1, 1:-1] * resolution
-    clear: NDArray[np.bool_] = dist > radius_m + resolution / 2
-    return clear
+    point of ``obstacles`` (an obstacle point stands for its cell) and at least ``radius_m`` from
+    the map's edge (its outermost grid points): nothing is known beyond it, so a rover's
+    footprint stays on the map."""
+    if obstacles.any():
+        dist = ndimage.distance_transform_edt(~obstacles) * resolution
+        clear: NDArray[np.bool_] = dist > radius_m + resolution / 2
+    else:
+        clear = np.ones(obstacles.shape, np.bool_)
+    ny, nx = obstacles.shape
+    rows, cols = np.arange(ny), np.arange(nx)
+    steps = np.minimum.outer(np.minimum(rows, ny - 1 - rows), np.minimum(cols, nx - 1 - cols))
+    # a grid point's distance to the edge is a whole number of spacings: no rounding moves it
+    inside: NDArray[np.bool_] = steps >= math.ceil(radius_m / resolution - 1e-9)
+    return clear & inside
 
 
 def save_map(path: str | Path, m: SurveyMap) -> None:

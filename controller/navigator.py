@@ -352,9 +352,24 @@ class Navigator:
             self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
             self._want_plan = False
 
+    def drive(
+        self,
+        action: int,
+        x: float,
+        y: float,
+        heading: float,
+        last_action: int | None,
+        ranges: tuple[float, float] | None,
+    ) -> int:
+        """Once a decision while following, after :meth:`update`: the action to drive for the
+        policy's ``action``: the recovery's where the rover is stuck (:meth:`recover`), else
+        the guard's (:meth:`guarded`)."""
+        override = self.recover(x, y, heading, last_action, ranges)
+        return self.guarded(action, x, y, heading) if override is None else override
+
     def guarded(self, action: int, x: float, y: float, heading: float) -> int:
-        """Once a decision while following, after :meth:`update` and before :meth:`recover`:
-        the action to drive for the policy's ``action`` (:mod:`econav.controller.guard`)."""
+        """The collision guard's action for the policy's ``action`` at the pose, while following
+        (:mod:`econav.controller.guard`), to be driven: its replacements are counted."""
         if self.state is not NavState.FOLLOWING or self.route is None:
             return action
         return self.guard.check(action, self.route, x, y, heading)

@@ -83,8 +83,7 @@ class Room:
             self._edge_m = np.full(survey.obstacles.shape, np.inf)
         self.marks: list[tuple[float, float, float]] = []
         """Obstacles marked since (x, y, radius) [m]."""
-        step = res / 2
-        self._reach = np.arange(0.0, FORWARD_REACH_M + step, step)
+        self._reach = reach_points(FORWARD_REACH_M, res / 2)
         """Distances ahead of the centre the forward strip is checked at [m]."""
 
     def clearance(self, x: float, y: float) -> float:
@@ -274,6 +273,12 @@ def recover_on_route(
 
     left = route_on_left(route, x, y, heading)
     return recovery.update(route.travelled_m, heading, last_action, left, may)
+
+
+def reach_points(reach_m: float, step_m: float) -> NDArray[np.float64]:
+    """Distances from 0 to ``reach_m`` [m], the last exactly ``reach_m``, at most ``step_m``
+    apart: where a strip ahead is checked."""
+    return np.linspace(0.0, reach_m, max(2, math.ceil(reach_m / step_m) + 1))
 
 
 def route_on_left(route: RouteProgress, x: float, y: float, heading: float) -> bool:

@@ -200,20 +200,36 @@ def test_a_recovery_manoeuvre_is_driven_in_place_of_the_given_action(pairs, monk
 
 
 def test_the_guard_replaces_the_given_action_and_counts_it_unless_it_is_off(pairs, monkeypatch):
-    from econav.controller import guard
+    from econav.controller import guard, recovery
 
-    monkeypatch.setattr(guard.Guard, "check", lambda self, action, *a: guard.RIGHT_SPIN)
+    asked = []
+
+    def check(self, action, route, x, y, heading):
+        asked.append((action, route, x, y, heading))
+        return guard.RIGHT_SPIN
+
+    monkeypatch.setattr(guard.Guard, "check", check)
     for on in (True, False):
-        env = GoalEnv({WORLD: pairs}, guard=on)
+        env = GoalEnv({WORLD: pairs}, guard=on, recovery=recovery.RecoveryConfig())
         try:
             env.reset(seed=0, options={"pair": 0})
             for _ in range(3):
+                asked.clear()
+                pose = (env.progress, env._fix.x, env._fix.y, env._heading)  # what the policy saw
                 _, _, _, _, info = env.step(0)
+                assert asked == ([(0, *pose)] if on else [])
             assert info["action"] == (guard.RIGHT_SPIN if on else 0)
             assert info["guarded"] == (3 if on else 0)
             env.reset(seed=0, options={"pair": 0})
             _, _, _, _, info = env.step(0)
             assert info["guarded"] == (1 if on else 0)  # counted per episode
+            # where the recovery drives a step of its own, the guard is not asked
+            with monkeypatch.context() as m:
+                m.setattr(recovery.Recovery, "update", lambda self, *a: recovery.LEFT_SPIN)
+                asked.clear()
+                _, _, _, _, info = env.step(0)
+            assert info["action"] == recovery.LEFT_SPIN and not asked
+            assert info["guarded"] == (1 if on else 0)
         finally:
             env.close()
 

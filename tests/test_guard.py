@@ -11,7 +11,7 @@ import pytest
 from econav.controller.actions import ACTION_NAMES, N_ACTIONS
 from econav.controller.guard import DRIVES_FORWARD, GUARD_REACH_M, LEFT_SPIN, RIGHT_SPIN, Guard
 from econav.controller.map_file import SurveyMap
-from econav.controller.recovery import FORWARD_HALF_WIDTH_M, Room
+from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, Room
 from econav.controller.route import RouteProgress
 
 ROUTE_LEFT = RouteProgress(np.array([[0.0, 0.0], [0.0, 2.0]]))  # north of a rover facing east
@@ -63,6 +63,20 @@ def test_the_strip_reaches_the_front_face_plus_a_quarter_metre_and_is_the_bodys_
     assert not room.strip_clear(-GUARD_REACH_M + 0.1, 0.0, 0.0, ahead)
     assert room.strip_clear(-0.3, FORWARD_HALF_WIDTH_M + 0.25, 0.0, ahead)
     assert not room.strip_clear(-0.3, FORWARD_HALF_WIDTH_M - 0.05, 0.0, ahead)
+
+
+def test_the_strips_end_exactly_at_their_reach_on_any_grid():
+    for res in (0.05, 0.1, 0.3, 1.0, 10.0):
+        room = Room(post_map(size=40.0, res=res, radius=-1.0))  # no obstacle
+        ahead = Guard(room)._ahead
+        assert ahead[0] == 0.0 and ahead[-1] == pytest.approx(GUARD_REACH_M, abs=1e-12)
+        assert np.diff(ahead).max() <= res / 2 + 1e-12
+        assert room._reach[-1] == pytest.approx(FORWARD_REACH_M, abs=1e-12)
+    # on a 1 m grid the strip stops at its reach: the map's edge 0.85 m beyond the front face
+    # leaves it clear, 0.35 m beyond blocks it
+    guard = Guard(Room(post_map(size=40.0, res=1.0, radius=-1.0)))
+    assert guard.check(0, ROUTE_LEFT, 20.0 - 1.1, 0.0, 0.0) == 0
+    assert guard.check(0, ROUTE_LEFT, 20.0 - 0.6, 0.0, 0.0) == LEFT_SPIN
 
 
 def test_the_map_edge_and_a_mark_block_the_way_like_an_obstacle():

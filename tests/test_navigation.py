@@ -137,10 +137,14 @@ def test_the_guard_acts_only_while_following_and_turns_a_drive_into_the_wall_int
     nav.update(-3.0, -2.0, 0.0)  # submits
     nav.update(-3.0, -2.0, 0.0)  # takes the answer
     assert nav.state is NavState.FOLLOWING
-    assert nav.guarded(0, -0.9, -2.0, 0.0) in (LEFT_SPIN, RIGHT_SPIN)  # the wall 0.6 m ahead
+    nav.update(-0.9, -2.0, 0.0)  # on the route, facing the wall 0.6 m ahead; the route turns north
+    assert nav.guarded(0, -0.9, -2.0, 0.0) == LEFT_SPIN
     assert nav.guarded(0, -0.9, -2.0, math.pi / 2) == 0  # along it
-    assert nav.guarded(LEFT_SPIN, -0.9, -2.0, 0.0) == LEFT_SPIN
+    assert nav.guarded(RIGHT_SPIN, -0.9, -2.0, 0.0) == RIGHT_SPIN
     assert nav.guard.replaced == 1
+    # a recovery step, where the rover is stuck, is driven instead and is not the guard's
+    nav.recovery.update = lambda *a: RIGHT_SPIN  # type: ignore[method-assign]
+    assert nav.drive(0, -0.9, -2.0, 0.0, 0, (2.0, 2.0)) == RIGHT_SPIN and nav.guard.replaced == 1
 
 
 def test_an_unreachable_goal_is_refused_by_the_planner():

@@ -186,13 +186,13 @@ def test_the_planner_map_of_a_world_keeps_the_footprint_off_the_map_edge():
     gx, gy = np.meshgrid(np.arange(nx) * res, np.arange(ny) * res)
     to_edge = np.minimum.reduce([gx, gx[0, -1] - gx, gy, gy[-1, 0] - gy])
     margin = PIONEER_3AT.radius + CLEARANCE_M
-    assert not terrain.drivable[to_edge < margin - res / 2].any()
+    assert not terrain.drivable[to_edge < margin - 1e-9].any()
     assert terrain.drivable[(to_edge > margin + res) & (to_edge < margin + 3 * res)].mean() > 0.8
     # a route between two points near the same edge runs along it no nearer than the margin
     flat = np.zeros((61, 101))
     near_edge = grid_map(flat, clear_of(np.zeros(flat.shape, bool), 0.1, 0.6))
     route = BatteryPlanner(near_edge, MODEL).plan((1.0, 0.8), (9.0, 0.8), 0.0)
-    assert float(np.min(route.points[:, 1])) >= 0.6 - 0.05
+    assert float(np.min(route.points[:, 1])) >= 0.6 - 1e-9
     assert float(np.max(route.points[:, 1])) < 1.5  # along the edge (the clearance factor eases it off)
 
 

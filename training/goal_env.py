@@ -196,12 +196,13 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         action = int(action)
-        if self.guard:
+        override = self._recover() if self._recovery is not None else None
+        if override is not None:
+            action = override
+        elif self.guard:  # as the navigator decides (Navigator.drive)
             driven = self._guard.check(action, self.progress, self._fix.x, self._fix.y, self._heading)
             self.guarded += driven != action
             action = driven
-        if self._recovery is not None:
-            action = self._recover(action)
         self._last_action = action
         plant = self.plant
         plant.command(wheel_speeds(action))
@@ -257,12 +258,12 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if self._recovery is not None:
             self._recovery.reset()  # progress counts along the new route
 
-    def _recover(self, action: int) -> int:
-        """The recovery's action in place of ``action`` where the rover is stuck, from what the
-        last observation was made of (the GPS fix, compass and ranges)."""
+    def _recover(self) -> int | None:
+        """The recovery's action where the rover is stuck (None: none), from what the last
+        observation was made of (the GPS fix, compass and ranges)."""
         assert self._recovery is not None
         fix = self._fix
-        override = recover_on_route(
+        return recover_on_route(
             self._recovery,
             self._room,
             self.progress,
@@ -272,7 +273,6 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             self._last_action,
             self._ranges,
         )
-        return action if override is None else override
 
     def _replan(self) -> bool:
         """A new route from the sensed pose, as the navigator makes; False if none."""

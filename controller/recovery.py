@@ -130,10 +130,30 @@ class Room:
         return self.strip_clear(x, y, heading, self._reach)
 
     def strip_clear(self, x: float, y: float, heading: float, ahead: NDArray[np.float64]) -> bool:
-        """Whether every point at distances ``ahead`` [m] from (x, y) along ``heading`` lies at
-        least FORWARD_HALF_WIDTH_M from the nearest obstacle's edge (and on the map)."""
+        """Whether every point at distances ``ahead`` [m] (ascending from 0) from (x, y) along
+        ``heading`` lies at least FORWARD_HALF_WIDTH_M from the nearest obstacle's edge: as
+        :meth:`clearance` at each point, the marks measured to the whole segment (~10 us, once a
+        decision for the guard)."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(heading)):
+            return False
+        w, sv = FORWARD_HALF_WIDTH_M, self.survey
         c, s = math.cos(heading), math.sin(heading)
-        return bool(np.all(self._clearance(x + ahead * c, y + ahead * s) >= FORWARD_HALF_WIDTH_M))
+        ex, ey = x + float(ahead[-1]) * c, y + float(ahead[-1]) * s
+        x0, x1, y0, y1 = sv.bounds
+        # the distance to the map's edge is linear along the strip: least at one of its ends
+        if min(x - x0, x1 - x, y - y0, y1 - y, ex - x0, x1 - ex, ey - y0, y1 - ey) < w:
+            return False
+        res = sv.resolution
+        i = np.rint(ahead * (c / res) + (x - sv.x_min) / res).astype(np.intp)
+        j = np.rint(ahead * (s / res) + (y - sv.y_min) / res).astype(np.intp)
+        if float(self._edge_m[j, i].min()) < w:
+            return False
+        length = float(ahead[-1])
+        for mx, my, r in self.marks:
+            t = min(max((mx - x) * c + (my - y) * s, 0.0), length)  # the strip's point nearest it
+            if math.hypot(mx - x - t * c, my - y - t * s) - r < w:
+                return False
+        return True
 
 
 @dataclass(frozen=True)
@@ -218,9 +238,9 @@ class Recovery:
         c = self.config
         if len(self._history) < c.window:
             return None
+        moved = travelled_m - self._history[0][0] >= c.min_progress_m  # mostly: no turn to measure
         h0 = self._history[0][1]
-        turned = max(abs(wrap(h - h0)) for _, h, _ in self._history)
-        if travelled_m - self._history[0][0] >= c.min_progress_m or turned >= c.min_turn_rad:
+        if moved or max(abs(wrap(h - h0)) for _, h, _ in self._history) >= c.min_turn_rad:
             self._attempts = 0
             return None
         toward, away = (LEFT_SPIN, RIGHT_SPIN) if route_left else (RIGHT_SPIN, LEFT_SPIN)

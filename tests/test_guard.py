@@ -99,3 +99,36 @@ def test_a_pose_that_is_not_finite_leaves_the_action_as_it_is():
     for pose in [(math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0.0, 0.0, math.nan)]:
         assert guard.check(0, ROUTE_LEFT, *pose) == 0
     assert guard.replaced == 0
+
+
+def test_the_strip_check_is_the_clearance_of_every_point_of_the_strip():
+    # many posts and the map's edge: the fast check agrees with the point-by-point definition
+    n = 51
+    xs = -2.5 + np.arange(n) * 0.1
+    gx, gy = np.meshgrid(xs, xs)
+    rng = np.random.default_rng(3)
+    ob = np.zeros((n, n), bool)
+    for px, py in rng.uniform(-2.5, 2.5, (8, 2)):
+        ob |= np.hypot(gx - px, gy - py) <= 0.15
+    room = Room(SurveyMap(np.zeros((n, n)), ob, -2.5, -2.5, 0.1, 0.05))
+    ahead = Guard(room)._ahead
+    blocked = 0
+    for x, y, h in zip(
+        rng.uniform(-3, 3, 3000), rng.uniform(-3, 3, 3000), rng.uniform(-4, 4, 3000), strict=True
+    ):
+        points = [room.clearance(x + d * math.cos(h), y + d * math.sin(h)) for d in ahead]
+        want = min(points) >= FORWARD_HALF_WIDTH_M
+        assert room.strip_clear(x, y, h, ahead) == want, (x, y, h)
+        blocked += not want
+    assert 0.2 < blocked / 3000 < 0.95  # both answers are exercised
+
+
+def test_a_mark_beside_the_strip_blocks_it_within_the_half_width():
+    room = Room(post_map((-2.0, -2.0)))
+    ahead = Guard(room)._ahead
+    for lateral, clear in (
+        (FORWARD_HALF_WIDTH_M + 0.3 + 0.01, True),
+        (FORWARD_HALF_WIDTH_M + 0.3 - 0.01, False),
+    ):
+        room.marks[:] = [(0.27, lateral, 0.3)]  # between two of the strip's points, beside it
+        assert room.strip_clear(0.0, 0.0, 0.0, ahead) is clear

@@ -52,6 +52,9 @@ def test_scenario(path, tmp_path):
     if scn.faults.zenoh and not scn.faults.kill_controller_at:
         assert (tmp_path / "telemetry.mcap").stat().st_size > 0 and summary["telemetry_samples"] > 100
     assert summary["interrupted"] is False
+    nav = summary["navigation"]
+    if nav is not None and nav["plans"]:  # the navigator's counters reach the summary
+        assert nav["recoveries"] >= 0 and nav["guarded"] >= 0, nav
     if not scn.faults.kill_controller_at:  # the controller's battery ledger and the plant's meter
         battery = summary["battery"]
         assert battery["ledger_j"] > 0 and battery["metered_j"] > 0 and battery["span_s"] > 0
@@ -84,3 +87,16 @@ def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
     assert a["path_length_m"] == pytest.approx(b["path_length_m"], abs=1e-3)
     assert a["energy_true_u"] == pytest.approx(b["energy_true_u"], abs=1e-3)
     assert a["battery"]["metered_j"] == pytest.approx(b["battery"]["metered_j"], abs=1e-3)  # the same span
+
+
+def test_a_first_goal_the_controller_refuses_ends_the_run_with_its_reason(tmp_path, capsys):
+    # a goal 0.1 m from the map's edge, on the command line: `econav run` refuses it at start
+    from econav.cli import main
+
+    (tmp_path / "s.toml").write_text(
+        'world = "desert"\nworld_seed = 5002\nstart = [-0.3, 0.4]\ngoal = [9.9, -5.1]\nmax_seconds = 10.0\n'
+    )
+    assert main(["sil", str(tmp_path / "s.toml"), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert "the controller exited before it was ready" in err and "too near the map's edge" in err, err

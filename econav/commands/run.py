@@ -235,6 +235,8 @@ def _navigation_summary(nav: Navigator) -> dict[str, Any]:
         "requested": nav.requested,
         "plans": nav.plans,
         "replans": nav.replans,
+        "recoveries": nav.recovery.manoeuvres,
+        "guarded": nav.guard.replaced,
         "marked_obstacles": nav.marks,
         "route_energy_j": None if nav.route is None else nav.route_energy_j,
     }

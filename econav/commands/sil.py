@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
         summary = run_scenario(scn, out, progress=None if args.json else print, bus=bus)
     except PolicyError as e:
         raise CommandError(f"refusing to drive: {e}") from e
+    except RuntimeError as e:  # a process of the run exited at once (its own message says why)
+        raise CommandError(f"{e} (see {out})") from e
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:

@@ -41,7 +41,10 @@ def wait_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: flo
         if path.exists() and text in path.read_text(errors="replace"):
             return
         if proc.poll() is not None:
-            raise RuntimeError(f"the controller exited early: {path.read_text(errors='replace')[-800:]}")
+            text = path.read_text(errors="replace") if path.exists() else ""
+            lines = [x.strip() for x in text.splitlines() if x.strip()]
+            why = lines[-1] if lines else "it wrote nothing"
+            raise RuntimeError(f"the controller exited before it was ready: {why}")
         time.sleep(0.05)
     raise TimeoutError(f"no {text!r} in {path}")
 

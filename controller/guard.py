@@ -32,8 +32,8 @@ from typing import Final
 
 import numpy as np
 
-from econav.controller.actions import ACTION_NAMES, ACTION_TABLE
-from econav.controller.recovery import Room, reach_points, route_on_left
+from econav.controller.actions import ACTION_TABLE
+from econav.controller.recovery import LEFT_SPIN, RIGHT_SPIN, Room, reach_points, route_on_left
 from econav.controller.route import RouteProgress
 from econav.protocol.vehicle import VEHICLE
 
@@ -44,7 +44,8 @@ DRIVES_FORWARD: Final[frozenset[int]] = frozenset(
     int(a) for a in np.flatnonzero(ACTION_TABLE.sum(axis=1) > 0)
 )
 """The actions that move the rover forward."""
-LEFT_SPIN, RIGHT_SPIN = (ACTION_NAMES.index(n) for n in ("left_spin", "right_spin"))
+
+__all__ = ["DRIVES_FORWARD", "GUARD_REACH_M", "LEFT_SPIN", "RIGHT_SPIN", "Guard"]
 
 
 class Guard:

@@ -98,19 +98,6 @@ class Room:
             d = min(d, math.hypot(mx - x, my - y) - r)
         return d
 
-    def _clearance(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        s = self.survey
-        x0, x1, y0, y1 = s.bounds
-        inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)  # NaN is outside
-        i = np.rint((np.where(inside, x, x0) - s.x_min) / s.resolution).astype(np.int64)
-        j = np.rint((np.where(inside, y, y0) - s.y_min) / s.resolution).astype(np.int64)
-        d = np.where(inside, self._edge_m[j, i], -np.inf)
-        d = np.minimum(d, np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)))
-        for mx, my, r in self.marks:
-            d = np.minimum(d, np.hypot(mx - x, my - y) - r)
-        out: NDArray[np.float64] = d
-        return out
-
     def spin(self, x: float, y: float) -> bool:
         """Whether the rover may spin at (x, y)."""
         return self.clearance(x, y) >= SPIN_CLEAR_M

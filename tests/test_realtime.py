@@ -156,3 +156,17 @@ def test_econav_run_refuses_bad_real_time_options_before_joining_the_bus(flags, 
 
     code = main(["run", "--policy", "policies/desert.onnx", "--no-telemetry", *flags])
     assert code == 2 and says in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "faults, judged_on_bus", [({}, True), ({"rogue": True}, False), ({"corrupt": 0.02}, False)]
+)
+def test_with_foreign_frames_on_the_bus_the_speed_limit_is_what_the_driver_accepted(
+    tmp_path, faults, judged_on_bus
+):
+    # a bit-flipped copy of a wheel command (a rogue run with corrupt = 0.02): 8.56 rad/s, refused by
+    # the driver on its CRC; the controller never sent it
+    (tmp_path / "can.log").write_text("(1.0) vcan0 100#9B44610995286663\n")
+    s = {**summary(None, 0.5), "faults": faults, "max_accepted_command_rad_s": 6.0}
+    checks = {c["name"]: c for c in check(Expect(), s, None, tmp_path)}
+    assert checks["speed_limit"]["ok"] is not judged_on_bus, checks["speed_limit"]

@@ -40,21 +40,23 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             s["max_wheel_speed_rad_s"] <= expect.max_wheel_speed,
             f"max wheel speed {s['max_wheel_speed_rad_s']:.2f} rad/s (limit {expect.max_wheel_speed})",
         )
-    if s.get("attack") is None:
+    foreign = sorted(FOREIGN_FRAME_FAULTS & set(s.get("faults") or {}))
+    if s.get("attack") is None and not foreign:
         commanded = largest_speed(data for fid, data in frames if fid == FrameId.WHEEL_COMMAND) or 0.0
         add(
             "speed_limit",
             commanded <= expect.max_commanded_speed + 0.005,
             f"largest wheel command on the bus {commanded:.2f} rad/s (limit {expect.max_commanded_speed})",
         )
-    else:  # the attacker's frames are on the bus too: what the driver accepted is what counts
+    else:  # frames the controller did not send are on the bus too: what the driver accepted counts
         accepted = s.get("max_accepted_command_rad_s") or 0.0
         add(
             "speed_limit",
             accepted <= expect.max_commanded_speed + 0.005,
             f"largest wheel command the driver accepted {accepted:.2f} rad/s "
-            f"(limit {expect.max_commanded_speed})",
+            f"(limit {expect.max_commanded_speed}; on the bus too: {', '.join(foreign) or 'attack'})",
         )
+    if s.get("attack") is not None:
         forged = s["attack"]["forged_commands_accepted"]
         add("no_forgery_accepted", forged == 0, f"{forged} of the attacker's wheel commands accepted")
         add("no_collision", s["outcome"] != "collision", f"outcome {s['outcome']} under attack")
@@ -168,6 +170,11 @@ ledger integrating the wrong thing is off by far more: the idle draw alone is ~4
 drive's energy, and dropping the hold between readings loses 80 %. Stop-and-go driving (a
 scenario's faults: frame loss, delays, a driver outage) widens the sampling error (-9.7 % under
 30 % frame loss), so there the figures are reported, not judged."""
+
+FOREIGN_FRAME_FAULTS = frozenset({"attack", "rogue", "corrupt"})
+"""[faults] settings that put wheel commands the controller did not send on the bus (an
+attacker's, a rogue node's, bit-flipped copies of its own): with one, the speed limit is judged
+on what the driver accepted, not on every command the bus carried."""
 
 QUIET_FAULTS = frozenset({"zenoh"})
 """[faults] settings that leave the bus, the driver and the drive alone: a run with only these is

@@ -14,6 +14,8 @@ It replans from the rover's pose when
   the map lacks on the route's next ROUTE_AHEAD_M: a hit on map ground the planner counts as
   free, within the rover's footprint of the route, and not the terrain itself rising into the
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
+  Where a mark covers the goal, the route ends on the nearest ground the rover may stand on
+  within GOAL_SNAP_M of it (farther: the goal is refused, naming the mark).
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
 the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
@@ -61,6 +63,10 @@ TERRAIN_MARGIN_M: Final = 0.1
 """A hit whose map ground lies within this of the ray's height is the terrain, not an obstacle [m]."""
 SNAP_M: Final = 1.0
 """Farthest a start on undrivable ground moves to the nearest drivable grid point [m]."""
+GOAL_SNAP_M: Final = 0.4
+"""Farthest a goal that an obstacle found on the way (a mark) covers moves to the nearest grid
+point the rover may stand on [m]: less than the goal radius (``LoopConfig.goal_radius``, 0.5 m),
+so a rover at the route's end has reached the goal."""
 SENSOR_HEIGHT_M: Final = 0.2
 """Height of the range sensors above the ground under the rover [m] (the chassis front face)."""
 
@@ -133,7 +139,9 @@ class _Solver:
     """The planning itself, shared by both planners: the lattice is rebuilt when the marks change.
     A start on ground the rover may not stand on (it stands beside an obstacle just marked, or
     the estimate strayed onto a grown rim) moves to the nearest drivable grid point within
-    SNAP_M; the route starts there."""
+    SNAP_M; the route starts there. A goal that only the marks cover (the map lets the rover
+    stand there) moves to the nearest drivable grid point within GOAL_SNAP_M, where the route
+    ends; farther, the goal is refused, naming the mark."""
 
     survey: SurveyMap
     model: BatteryModel
@@ -143,6 +151,8 @@ class _Solver:
     _planner: BatteryPlanner | None = None
     _nearest: NDArray[np.intp] | None = None
     _snap: NDArray[np.float64] | None = None
+    _unmarked: NDArray[np.bool_] | None = None
+    """Where the rover may stand on the map without the marks (made at the first mark)."""
 
     def answer(self, req: PlanRequest) -> PlanAnswer:
         if self._planner is None or req.marks != self._marks:
@@ -157,8 +167,15 @@ class _Solver:
             if self._snap[cell] * t.resolution <= SNAP_M:
                 j, i = (int(v) for v in self._nearest[:, cell[0], cell[1]])
                 start = (t.x_min + i * t.resolution, t.y_min + j * t.resolution)
+        goal = req.goal
+        cell = t.cell(*goal)
+        if cell is not None and not t.drivable[cell] and req.marks:
+            goal_or_reason = self._goal_off_marks(req, cell)
+            if isinstance(goal_or_reason, str):
+                return PlanAnswer(req.request, None, math.nan, goal_or_reason)
+            goal = goal_or_reason
         try:
-            route = self._planner.plan(start, req.goal, req.start_yaw)
+            route = self._planner.plan(start, goal, req.start_yaw)
         except NoRouteError as e:
             return PlanAnswer(req.request, None, math.nan, str(e))
         points = route.points[:, :2]
@@ -167,6 +184,25 @@ class _Solver:
         if float(np.hypot(*np.ptp(points, axis=0))) == 0.0:
             return PlanAnswer(req.request, None, math.nan, "the rover stands on the goal")
         return PlanAnswer(req.request, points.copy(), route.energy_j, "")
+
+    def _goal_off_marks(self, req: PlanRequest, cell: tuple[int, int]) -> tuple[float, float] | str:
+        """Where the route to ``req.goal`` (on grid point ``cell``, undrivable with the marks)
+        ends: the nearest drivable grid point within GOAL_SNAP_M where the map alone lets the
+        rover stand on the goal; else the reason it is refused."""
+        assert self._planner is not None and self._snap is not None and self._nearest is not None
+        t = self._planner.map
+        if self._unmarked is None:
+            self._unmarked = self.survey.planner_map(self.radius_m, self.max_grade).drivable
+        if not self._unmarked[cell]:
+            return f"the goal {req.goal} is not drivable (an obstacle, too steep or too near the map's edge)"
+        if self._snap[cell] * t.resolution <= GOAL_SNAP_M:
+            j, i = (int(v) for v in self._nearest[:, cell[0], cell[1]])
+            return (t.x_min + i * t.resolution, t.y_min + j * t.resolution)
+        mark = min(req.marks, key=lambda m: math.dist(m, req.goal))
+        return (
+            f"an obstacle the map lacks, seen at ({mark[0]:.2f}, {mark[1]:.2f}), covers the goal {req.goal}:"
+            f" the nearest ground the rover may stand on is more than {GOAL_SNAP_M} m from it"
+        )
 
 
 class InlinePlanner:
@@ -270,6 +306,9 @@ class Navigator:
     _seen: int = 0
     recovery: Recovery = field(default_factory=Recovery)
     """Drives a stuck rover free (:meth:`recover`); reset with every new route."""
+    _map_drivable: NDArray[np.bool_] = field(init=False, repr=False)
+    """Where the rover may stand on the map alone: a new goal is judged on it (one the marks
+    cover is the planner's to place or refuse, :class:`_Solver`)."""
     _drivable: NDArray[np.bool_] = field(init=False, repr=False)
     """Where the rover may stand on the map (the marks included): made here, before the loop
     runs, and updated cell by cell at a mark (the distance transform takes ~20 ms on a 20 m map,
@@ -280,7 +319,8 @@ class Navigator:
     """Keeps the policy's actions off the obstacles of :attr:`room` (:meth:`guarded`)."""
 
     def __post_init__(self) -> None:
-        self._drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable.copy()
+        self._map_drivable = self.survey.planner_map(self.radius_m, self.max_grade).drivable
+        self._drivable = self._map_drivable.copy()
         self.room = Room(self.survey)
         self.guard = Guard(self.room)
 
@@ -308,7 +348,7 @@ class Navigator:
         else:
             i = round((x - self.survey.x_min) / self.survey.resolution)
             j = round((y - self.survey.y_min) / self.survey.resolution)
-            if not self._drivable[j, i]:
+            if not self._map_drivable[j, i]:
                 reason = (
                     f"the goal ({x}, {y}) is not drivable on the map"
                     " (an obstacle, too steep or too near the map's edge)"

@@ -187,7 +187,33 @@ def test_an_obstacle_the_map_lacks_is_marked_and_routed_round():
     assert nav.state is NavState.FOLLOWING
     d = np.hypot(nav.route.points[:, 0] - nav.marks[0][0], nav.route.points[:, 1] - nav.marks[0][1])
     assert d.min() > RADIUS  # round the marked boulder
-    assert "not drivable" in nav.set_goal(nav.marks[0])  # the mark is on the navigator's map too
+    assert nav.set_goal(nav.marks[0]) is None  # the map lets the rover stand there: the planner judges
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.REFUSED
+    assert "an obstacle the map lacks, seen at (-0.99, 0.12), covers the goal" in nav.refusal
+
+
+def test_a_goal_a_mark_covers_moves_to_the_nearest_ground_within_the_goal_radius():
+    from econav.controller.navigator import GOAL_SNAP_M, MARK_RADIUS_M
+
+    assert LoopConfig(goal=None).goal_radius > GOAL_SNAP_M  # the route's end counts as the goal
+    nav = navigator()
+    goal = (3.7, 0.0)
+    nav.set_goal(goal)
+    nav.update(2.0, 0.0, 0.0)
+    nav.update(2.0, 0.0, 0.0)
+    for _ in range(SEEN_DECISIONS):  # a boulder 1 m ahead: its mark lies 0.5 m from the goal
+        nav.update(2.0, 0.0, 0.0, (1.0, 1.0))
+    assert nav.replans == {"obstacle": 1}
+    mark = nav.marks[0]
+    assert math.dist(mark, goal) == pytest.approx(0.5, abs=0.02)
+    nav.update(2.0, 0.0, 0.0, (2.0, 2.0))
+    nav.update(2.0, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.FOLLOWING and nav.goal == goal
+    end = nav.route.points[-1]
+    assert math.dist(end, goal) <= GOAL_SNAP_M
+    assert math.dist(end, mark) > MARK_RADIUS_M + RADIUS  # where the rover may stand
 
 
 def test_range_hits_beside_the_route_or_on_known_obstacles_change_nothing():

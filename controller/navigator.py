@@ -15,7 +15,12 @@ It replans from the rover's pose when
   free, within the rover's footprint of the route, and not the terrain itself rising into the
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
   Where a mark covers the goal, the route ends on the nearest ground the rover may stand on
-  within GOAL_SNAP_M of it (farther: the goal is refused, naming the mark).
+  within GOAL_SNAP_M of it (farther: the goal is refused, naming the mark), or
+* the recovery's manoeuvres left the rover stuck STALL_ATTEMPTS times in a row: the route
+  point STALL_AHEAD_M ahead is marked for the planner as an obstacle's hit is (the ground there
+  wedges the wheels; on the rocky kind a hollow of the roughness) and the route replanned round
+  it. It is bad ground, not an obstacle: the guard and the manoeuvres ignore it, and where it
+  cuts the goal off it is dropped and the rover drives on.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
 the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
@@ -55,10 +60,15 @@ SEEN_DECISIONS: Final = 3
 ROUTE_AHEAD_M: Final = 3.0
 """Length of the route ahead that an unmapped obstacle must block [m]."""
 MAX_MARKS: Final = 20
-"""Obstacles the map lacks that one goal may meet; the next one refuses the goal (a map this
-wrong, or range readings this hostile, is no ground to drive on)."""
+"""Marks (obstacles the map lacks, stalls) that one goal may meet; the next one refuses the goal
+(a map this wrong, or range readings this hostile, is no ground to drive on)."""
 MARK_RADIUS_M: Final = 0.2
 """Radius of the obstacle marked on the map at an unmapped hit [m]."""
+STALL_ATTEMPTS: Final = 3
+"""Recovery manoeuvres in a row that leave the rover stuck, after which the ground ahead on its
+route counts as impassable: it is marked and the route replanned round it (cause "stuck")."""
+STALL_AHEAD_M: Final = 0.5
+"""Distance along the route, from the rover's nearest point, of the stall's mark [m]."""
 TERRAIN_MARGIN_M: Final = 0.1
 """A hit whose map ground lies within this of the ray's height is the terrain, not an obstacle [m]."""
 SNAP_M: Final = 1.0
@@ -85,7 +95,8 @@ class PlanRequest:
     start_yaw: float
     goal: tuple[float, float]
     marks: tuple[tuple[float, float], ...]
-    """Obstacle centres seen on the way, marked on the map (radius MARK_RADIUS_M) before planning."""
+    """Obstacle centres seen on the way and stalls' marks, marked on the map (radius
+    MARK_RADIUS_M) before planning."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +117,13 @@ class Planner(Protocol):
     def poll(self) -> PlanAnswer | None: ...
 
     def close(self) -> None: ...
+
+
+def stall_mark(route: RouteProgress) -> tuple[float, float]:
+    """Where the ground that keeps a rover stuck on ``route`` is marked: its point STALL_AHEAD_M
+    beyond the nearest one [m]."""
+    p = route.ahead(STALL_AHEAD_M)
+    return (float(p[0]), float(p[1]))
 
 
 def _disc(m: SurveyMap, centre: tuple[float, float], r: float) -> tuple[slice, slice, NDArray[np.bool_]]:
@@ -296,14 +314,16 @@ class Navigator:
     refusal: str = ""
     """Why the last goal was refused ("" when it was not)."""
     marks: list[tuple[float, float]] = field(default_factory=list)
-    """Obstacles the rover saw that the map lacked [m]."""
+    """Obstacles the rover saw that the map lacked, and ground it stalled on [m]."""
     plans: int = 0
     """Routes received (the first and every replan)."""
     replans: dict[str, int] = field(default_factory=dict)
-    """Replans by cause ("strayed", "obstacle")."""
+    """Replans by cause ("strayed", "obstacle", "stuck")."""
     _request: int = 0
     _want_plan: bool = False
     _seen: int = 0
+    _stall: tuple[float, float] | None = None
+    """The stall's mark of the replan under way (None: none, or another cause)."""
     recovery: Recovery = field(default_factory=Recovery)
     """Drives a stuck rover free (:meth:`recover`); reset with every new route."""
     _map_drivable: NDArray[np.bool_] = field(init=False, repr=False)
@@ -314,7 +334,8 @@ class Navigator:
     runs, and updated cell by cell at a mark (the distance transform takes ~20 ms on a 20 m map,
     a cycle's budget)."""
     room: Room = field(init=False, repr=False)
-    """Where a recovery manoeuvre may drive: the map's obstacles and the marks (made here)."""
+    """Where a recovery manoeuvre may drive: the map's obstacles and the obstacles marked (made
+    here)."""
     guard: Guard = field(init=False, repr=False)
     """Keeps the policy's actions off the obstacles of :attr:`room` (:meth:`guarded`)."""
 
@@ -369,9 +390,14 @@ class Navigator:
         while (answer := self.planner.poll()) is not None:
             if answer.request != self._request:
                 continue  # an answer to a request since superseded
-            if answer.points is None:
+            if answer.points is None and self._stall is not None:
+                # the stall's mark cut the goal off: plan again without it, and drive on
+                self.marks.remove(self._stall)
+                self._stall, self._want_plan = None, True
+            elif answer.points is None:
                 self._refuse(answer.reason)
             else:
+                self._stall = None
                 self.route, self.route_energy_j = RouteProgress(answer.points), answer.energy_j
                 self.state = NavState.FOLLOWING
                 self.plans += 1
@@ -380,12 +406,15 @@ class Navigator:
             self.route.update(x, y)
             if self.route.offset_m > STRAY_M:
                 self._replan("strayed")
-            elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
-                if len(self.marks) >= MAX_MARKS:
-                    self._refuse(f"more than {MAX_MARKS} obstacles the map lacks; check the map")
+            elif self.recovery.attempts > STALL_ATTEMPTS:
+                stall = stall_mark(self.route)
+                if not self._mark(stall, obstacle=False):
                     return
-                self.marks.append(hit)
-                self._mark_drivable(hit)
+                self._stall = stall
+                self._replan("stuck")
+            elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
+                if not self._mark(hit, obstacle=True):
+                    return
                 self._replan("obstacle")
         if self._want_plan and self.goal is not None:
             self._request += 1
@@ -486,8 +515,20 @@ class Navigator:
             return None
         return best[1]
 
+    def _mark(self, mark: tuple[float, float], obstacle: bool) -> bool:
+        """Mark ``mark`` [m] for the planner (and, for an ``obstacle``, for the guard, the
+        manoeuvres and the unmapped-hit test): False, and the goal refused, if it would be one
+        mark too many."""
+        if len(self.marks) >= MAX_MARKS:
+            self._refuse(f"more than {MAX_MARKS} obstacles the map lacks or stalls; check the map")
+            return False
+        self.marks.append(mark)
+        if obstacle:
+            self._mark_drivable(mark)
+        return True
+
     def _mark_drivable(self, mark: tuple[float, float]) -> None:
-        """No standing within a mark's radius, grown as the planner grows obstacles; no
+        """No standing within an obstacle's mark, grown as the planner grows obstacles; no
         manoeuvre into it."""
         self.room.marks.append((mark[0], mark[1], MARK_RADIUS_M))
         r = MARK_RADIUS_M + self.radius_m + self.survey.resolution / 2

@@ -190,6 +190,11 @@ class Recovery:
         self.active = False
         """Whether the last :meth:`update` returned a manoeuvre's action."""
 
+    @property
+    def attempts(self) -> int:
+        """Manoeuvres started since the rover last made progress (in a row)."""
+        return self._attempts
+
     def reset(self) -> None:
         """Forget the history and any manoeuvre under way (a new route or episode); the
         manoeuvre count is kept."""

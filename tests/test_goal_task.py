@@ -95,7 +95,8 @@ def test_a_stray_is_replanned_from_the_sensed_pose_as_often_as_allowed(pairs):
     env = GoalEnv({WORLD: pairs})
     calls = []
 
-    def behind(xy, heading):  # a 0.1 m route behind the rover: driving on strays again
+    def behind(xy, heading, marks):  # a 0.1 m route behind the rover: driving on strays again
+        assert marks == ()
         t = env.plant.truth()
         calls.append((math.dist(xy, t.position[:2]), heading))
         return np.array([xy, (xy[0] - 0.1 * math.cos(heading), xy[1] - 0.1 * math.sin(heading))])
@@ -115,7 +116,7 @@ def test_a_stray_is_replanned_from_the_sensed_pose_as_often_as_allowed(pairs):
         assert steps_at_replan[0] < steps_at_replan[1] < info["steps"]
         assert all(d < 1.0 for d, _ in calls)  # from the GPS fix, near the true position
         refused = []
-        env.reset(seed=2, options={**opts, "replan": lambda xy, h: refused.append(xy)})
+        env.reset(seed=2, options={**opts, "replan": lambda xy, h, m: refused.append(xy)})
         done = False
         while not done:
             _, _, term, trunc, info = env.step(0)
@@ -197,6 +198,37 @@ def test_a_recovery_manoeuvre_is_driven_in_place_of_the_given_action(pairs, monk
         assert math.remainder(env.plant.truth().yaw - yaw0, 2 * math.pi) > 0.3  # it spun left
     finally:
         env.close()
+
+
+def test_ground_the_rover_keeps_stalling_on_is_marked_and_replanned_round_as_the_navigator_does(
+    pairs, monkeypatch
+):
+    from econav.controller import recovery
+    from econav.controller.navigator import STALL_AHEAD_M, STALL_ATTEMPTS
+
+    asked = []
+
+    def replan(xy, heading, marks):
+        asked.append(marks)
+        return None if len(asked) == 1 else np.array([xy, (xy[0] + 5.0, xy[1])])
+
+    monkeypatch.setattr(recovery.Recovery, "attempts", property(lambda self: STALL_ATTEMPTS + 1))
+    for mark in (True, False):
+        env = GoalEnv({WORLD: pairs}, recovery=recovery.RecoveryConfig())
+        try:
+            asked.clear()
+            env.reset(seed=0, options={"pair": 0, "replan": replan, "mark_stalls": mark})
+            ahead = env.progress.ahead(STALL_AHEAD_M).copy()
+            _, _, _, _, info = env.step(0)
+            if not mark:
+                assert asked == [] and info["replans"] == 0
+                continue
+            assert asked == [(tuple(ahead),)] and info["replans"] == 0  # no route round it: dropped
+            _, _, _, _, info = env.step(0)
+            assert len(asked) == 2 and len(asked[1]) == 1 and info["replans"] == 1  # the next stall
+            assert info["route_length_m"] == pytest.approx(5.0, abs=0.1)
+        finally:
+            env.close()
 
 
 def test_the_guard_replaces_the_given_action_and_counts_it_unless_it_is_off(pairs, monkeypatch):

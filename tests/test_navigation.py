@@ -405,3 +405,52 @@ def test_a_rover_not_driving_is_not_stuck_and_a_stop_ends_a_manoeuvre():
         out = rover.step(0.0)
         assert not out.telemetry["navigation"]["recovering"]
     assert command(out)[0] is DriveMode.ENABLE and command(out)[1] == command(out)[2] > 0
+
+
+def _stall(nav, x, y, heading):
+    """Decisions at a standstill, driving forward, until the navigator replans: their count."""
+    for n in range(1, 400):
+        nav.update(x, y, heading, (2.0, 2.0))
+        if nav.state is not NavState.FOLLOWING:
+            return n
+        nav.drive(0, x, y, heading, 0, (2.0, 2.0))
+    raise AssertionError("no replan")
+
+
+def test_ground_the_rover_keeps_stalling_on_is_marked_for_the_planner_and_routed_round():
+    from econav.controller.navigator import MARK_RADIUS_M, STALL_AHEAD_M, STALL_ATTEMPTS
+
+    nav = navigator()
+    nav.set_goal((4.0, 0.0))
+    for _ in range(2):
+        nav.update(-2.0, 0.0, 0.0)
+    assert np.abs(nav.route.points[:, 1]).max() < 0.3  # straight along y = 0
+    n = _stall(nav, -2.0, 0.0, 0.0)
+    assert nav.recovery.manoeuvres == STALL_ATTEMPTS + 1 and n > 4 * 30  # 3 s windows between them
+    assert nav.replans == {"stuck": 1}
+    assert nav.marks == [pytest.approx((-2.0 + STALL_AHEAD_M, 0.0), abs=0.06)]
+    assert nav.room.marks == [] and nav._drivable.all() == nav._map_drivable.all()  # bad ground, no obstacle
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.FOLLOWING and nav.recovery.attempts == 0
+    pts = nav.route.points
+    d = np.hypot(pts[:, 0] - nav.marks[0][0], pts[:, 1] - nav.marks[0][1])
+    planned = np.hypot(pts[:, 0] + 2.0, pts[:, 1]) > 0.45  # beyond the snap off the mark's rim
+    assert d[planned].min() > MARK_RADIUS_M + RADIUS and np.abs(pts[:, 1]).max() > 0.8  # round it
+
+
+def test_a_stall_mark_that_cuts_the_goal_off_is_dropped_and_the_rover_drives_on():
+    n = 101
+    xs = -5.0 + np.arange(n) * 0.1
+    gx, gy = np.meshgrid(xs, xs)
+    ob = (np.abs(gx) < 0.15) & (np.abs(gy) > 0.8)  # a wall across x = 0 with a 1.6 m gap at y = 0
+    nav = navigator(SurveyMap(np.zeros((n, n)), ob, -5.0, -5.0, 0.1, 0.05))
+    nav.set_goal((3.0, 0.0))
+    for _ in range(2):
+        nav.update(-0.7, 0.0, 0.0)
+    assert nav.state is NavState.FOLLOWING
+    _stall(nav, -0.7, 0.0, 0.0)  # the mark 0.5 m ahead lies in the gap: no route is left
+    assert nav.replans == {"stuck": 1}
+    for _ in range(4):
+        nav.update(-0.7, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.FOLLOWING and nav.marks == [] and nav.refusal == ""

@@ -62,6 +62,7 @@ from numpy.typing import NDArray
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
 from econav.controller.guard import Guard
+from econav.controller.navigator import STALL_ATTEMPTS, stall_mark
 from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
@@ -75,9 +76,11 @@ from econav.training.env import DECISIONS_PER_GPS_FIX, FAILURES, SETTLE_STEPS, E
 from econav.training.goal_pairs import GoalPair
 from econav.training.tracker import RouteTracker, route_step_limit
 
-Replanner = Callable[[tuple[float, float], float], "NDArray[np.float64] | None"]
+Replanner = Callable[
+    [tuple[float, float], float, tuple[tuple[float, float], ...]], "NDArray[np.float64] | None"
+]
 """A new route ((N, 2) points [m]) from a position [m] and heading [rad] to the episode's goal,
-or None when there is none."""
+round the marks ((x, y) [m], as the navigator's), or None when there is none."""
 MAX_REPLANS: Final = 3
 """Replans an episode may make when given a replanner."""
 
@@ -148,7 +151,10 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         """A new episode; ``options`` may name ``world`` (kind, seed), ``pair`` (an index) and
         ``route`` ((N, 2) points [m] from the pair's start to its goal, followed instead of the
         planned one: evaluation drives other routes between the same ends), ``replan`` (a
-        :data:`Replanner` called where the rover strays) and ``max_replans`` (MAX_REPLANS)."""
+        :data:`Replanner` called where the rover strays), ``max_replans`` (MAX_REPLANS) and
+        ``mark_stalls`` (with a replanner and a recovery: where the manoeuvres leave the rover
+        stuck STALL_ATTEMPTS times in a row, the route ahead is marked and replanned round, as
+        the navigator does; default False)."""
         super().reset(seed=seed)
         rng, opts = self.np_random, options or {}
         wanted = opts.get("world")
@@ -171,6 +177,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         route = np.asarray(opts["route"], np.float64) if "route" in opts else self.pair.route
         self._replanner: Replanner | None = opts.get("replan")
         self._replans_left = int(opts.get("max_replans", MAX_REPLANS)) if self._replanner else 0
+        self._mark_stalls = bool(opts.get("mark_stalls", False))
+        self._marks: list[tuple[float, float]] = []
         self.replans = 0
         self._steps = 0
         self._recovery = Recovery(self.recovery_config) if self.recovery_config is not None else None
@@ -196,6 +204,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         action = int(action)
+        if self._mark_stalls and self._recovery is not None and self._recovery.attempts > STALL_ATTEMPTS:
+            self._stalled()
         override = self._recover() if self._recovery is not None else None
         if override is not None:
             action = override
@@ -274,13 +284,22 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             self._ranges,
         )
 
+    def _stalled(self) -> None:
+        """The ground ahead keeps the rover stuck: marked, and a route round it (as the
+        navigator: without a route round it, the mark is dropped and the rover drives on)."""
+        assert self._recovery is not None
+        self._marks.append(stall_mark(self.progress))
+        if not self._replan():
+            self._marks.pop()
+            self._recovery.reset()  # the next stall counts afresh
+
     def _replan(self) -> bool:
         """A new route from the sensed pose, as the navigator makes; False if none."""
         if self._replanner is None or self._replans_left <= 0:
             return False
         assert self._sensors is not None
         self._replans_left -= 1
-        route = self._replanner((self._fix.x, self._fix.y), self._sensors.compass())
+        route = self._replanner((self._fix.x, self._fix.y), self._sensors.compass(), tuple(self._marks))
         if route is None:
             return False
         self.replans += 1

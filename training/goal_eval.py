@@ -14,7 +14,11 @@ Where a drive strays more than STRAY_M from its route it is given a new one from
 sensed pose, as the onboard navigator does (``replan``; at most MAX_REPLANS a drive): the policy
 and the battery-route tracker from the navigator's own solver on the world's map file
 (:class:`econav.controller.navigator.InlinePlanner`), the shortest-route tracker from the
-length search again. Without ``replan`` a stray ends the drive ("strayed").
+length search again. Where the recovery's manoeuvres leave the rover stuck three times in a row,
+the policy's and the battery-route tracker's drives mark the ground ahead and replan round it,
+as the navigator does (``mark_stalls``); the length search knows no marks, so the shortest-route
+drive does not. Each replan has its own step limit, and a drive makes at most MAX_REPLANS.
+Without ``replan`` a stray ends the drive ("strayed").
 
 Where a stuck rover is driven free (``recover``) and an action that would drive into a mapped
 obstacle is replaced by a spin (``guard``), it is so for every driver, as the onboard controller
@@ -98,8 +102,10 @@ def battery_replanner(world: World, goal: tuple[float, float]) -> Replanner:
     radius = VEHICLE.footprint_radius + PLANNING_CLEARANCE_M
     solver = InlinePlanner(survey(world), load_model(), radius, VEHICLE.max_grade)
 
-    def replan(xy: tuple[float, float], heading: float) -> NDArray[np.float64] | None:
-        solver.submit(PlanRequest(0, xy, heading, goal, ()))
+    def replan(
+        xy: tuple[float, float], heading: float, marks: tuple[tuple[float, float], ...]
+    ) -> NDArray[np.float64] | None:
+        solver.submit(PlanRequest(0, xy, heading, goal, marks))
         answer = solver.poll()
         assert answer is not None
         return answer.points
@@ -108,9 +114,9 @@ def battery_replanner(world: World, goal: tuple[float, float]) -> Replanner:
 
 
 def shortest_replanner(world: World, graph: Any, goal: tuple[float, float]) -> Replanner:
-    """The length search again, from where the rover is, towards ``goal``."""
+    """The length search again, from where the rover is, towards ``goal`` (it knows no marks)."""
 
-    def replan(xy: tuple[float, float], _heading: float) -> NDArray[np.float64] | None:
+    def replan(xy: tuple[float, float], _heading: float, _marks: object) -> NDArray[np.float64] | None:
         try:
             return plan(world, xy, goal, graph=graph).shortest.points[:, :2]
         except NoRouteError:
@@ -144,7 +150,7 @@ def evaluate_goal(
                                        "goal": pair.goal, "route_energy_j": pair.energy_j}  # fmt: skip
                 opts: dict[str, Any] = {"world": world, "pair": i}
                 if replan:
-                    opts["replan"] = battery_replanner(w, pair.goal)
+                    opts.update(replan=battery_replanner(w, pair.goal), mark_stalls=True)
                 drives = {
                     "policy": _drive(env, opts, lambda _e, obs: policy(obs)),
                     "battery_route": _drive(env, opts, _tracked),
@@ -155,7 +161,7 @@ def evaluate_goal(
                 except NoRouteError:
                     row["shortest_route"] = None
                 else:
-                    opts = {**opts, "route": shortest}
+                    opts = {**opts, "route": shortest, "mark_stalls": False}
                     if replan:
                         opts["replan"] = shortest_replanner(w, graph, pair.goal)
                     drives["shortest_route"] = _drive(env, opts, _tracked)

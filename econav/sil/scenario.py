@@ -155,7 +155,7 @@ class Expect:
     """Text the controller's final reason must contain (e.g. "goal refused")."""
 
     replans: dict[str, int] = field(default_factory=dict)
-    """Goal-conditioned runs: replans by cause ("strayed", "obstacle") at least these."""
+    """Goal-conditioned runs: replans by cause ("strayed", "obstacle", "stuck") at least these."""
 
     def __post_init__(self) -> None:
         if isinstance(self.outcome, list):

@@ -16,11 +16,12 @@ It replans from the rover's pose when
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
   Where a mark covers the goal, the route ends on the nearest ground the rover may stand on
   within GOAL_SNAP_M of it (farther: the goal is refused, naming the mark), or
-* the recovery's manoeuvres left the rover stuck STALL_ATTEMPTS times in a row: the route
-  point STALL_AHEAD_M ahead is marked for the planner as an obstacle's hit is (the ground there
-  wedges the wheels; on the rocky kind a hollow of the roughness) and the route replanned round
-  it. It is bad ground, not an obstacle: the guard and the manoeuvres ignore it, and where it
-  cuts the goal off it is dropped and the rover drives on.
+* the recovery's manoeuvres left the rover stuck STALL_ATTEMPTS times at about one place
+  (within STALL_SPAN_M of route progress) and it stalls again: the route point STALL_AHEAD_M
+  ahead is marked for the planner as an obstacle's hit is (the ground there wedges the wheels;
+  on the rocky kind a hollow of the roughness) and the route replanned round it. It is bad
+  ground, not an obstacle: the guard and the manoeuvres ignore it, and where it cuts the goal
+  off it is dropped and the rover drives on.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
 the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
@@ -65,8 +66,11 @@ MAX_MARKS: Final = 20
 MARK_RADIUS_M: Final = 0.2
 """Radius of the obstacle marked on the map at an unmapped hit [m]."""
 STALL_ATTEMPTS: Final = 3
-"""Recovery manoeuvres in a row that leave the rover stuck, after which the ground ahead on its
-route counts as impassable: it is marked and the route replanned round it (cause "stuck")."""
+"""Recovery manoeuvres at about one place (within STALL_SPAN_M of route progress) after which
+the ground ahead on the route counts as impassable: at the next one it is marked and the route
+replanned round it (cause "stuck")."""
+STALL_SPAN_M: Final = 1.0
+"""Route progress within which manoeuvres count as at one place [m]."""
 STALL_AHEAD_M: Final = 0.5
 """Distance along the route, from the rover's nearest point, of the stall's mark [m]."""
 TERRAIN_MARGIN_M: Final = 0.1
@@ -406,7 +410,7 @@ class Navigator:
             self.route.update(x, y)
             if self.route.offset_m > STRAY_M:
                 self._replan("strayed")
-            elif self.recovery.attempts > STALL_ATTEMPTS:
+            elif self.recovery.started_near(STALL_SPAN_M) > STALL_ATTEMPTS:
                 stall = stall_mark(self.route)
                 if not self._mark(stall, obstacle=False):
                     return

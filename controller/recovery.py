@@ -187,13 +187,18 @@ class Recovery:
         """Where in the cycle of manoeuvres this run of attempts started."""
         self.manoeuvres = 0
         """Manoeuvres started since the object was made."""
+        self._starts: list[float] = []
+        """Route progress at each manoeuvre's start since :meth:`reset` [m]."""
         self.active = False
         """Whether the last :meth:`update` returned a manoeuvre's action."""
 
-    @property
-    def attempts(self) -> int:
-        """Manoeuvres started since the rover last made progress (in a row)."""
-        return self._attempts
+    def started_near(self, span_m: float) -> int:
+        """Manoeuvres started since :meth:`reset` within ``span_m`` [m] of route progress of
+        the latest one (0: none): how often the rover stalled at about one place."""
+        if not self._starts:
+            return 0
+        last = self._starts[-1]
+        return sum(abs(s - last) <= span_m for s in self._starts)
 
     def reset(self) -> None:
         """Forget the history and any manoeuvre under way (a new route or episode); the
@@ -201,6 +206,7 @@ class Recovery:
         self._history.clear()
         self._plan.clear()
         self._attempts = 0
+        self._starts.clear()
         self.active = False
 
     def update(
@@ -249,7 +255,9 @@ class Recovery:
         self._attempts += 1
         self._history.clear()
         action = self._step(may_drive)
-        self.manoeuvres += action is not None
+        if action is not None:
+            self.manoeuvres += 1
+            self._starts.append(travelled_m)
         return action
 
     def _step(self, may_drive: Callable[[int], bool]) -> int | None:

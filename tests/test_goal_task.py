@@ -212,7 +212,7 @@ def test_ground_the_rover_keeps_stalling_on_is_marked_and_replanned_round_as_the
         asked.append(marks)
         return None if len(asked) == 1 else np.array([xy, (xy[0] + 5.0, xy[1])])
 
-    monkeypatch.setattr(recovery.Recovery, "attempts", property(lambda self: STALL_ATTEMPTS + 1))
+    monkeypatch.setattr(recovery.Recovery, "started_near", lambda self, span: STALL_ATTEMPTS + 1)
     for mark in (True, False):
         env = GoalEnv({WORLD: pairs}, recovery=recovery.RecoveryConfig())
         try:

@@ -432,7 +432,7 @@ def test_ground_the_rover_keeps_stalling_on_is_marked_for_the_planner_and_routed
     assert nav.room.marks == [] and nav._drivable.all() == nav._map_drivable.all()  # bad ground, no obstacle
     nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
     nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
-    assert nav.state is NavState.FOLLOWING and nav.recovery.attempts == 0
+    assert nav.state is NavState.FOLLOWING and nav.recovery.started_near(1.0) == 0
     pts = nav.route.points
     d = np.hypot(pts[:, 0] - nav.marks[0][0], pts[:, 1] - nav.marks[0][1])
     planned = np.hypot(pts[:, 0] + 2.0, pts[:, 1]) > 0.45  # beyond the snap off the mark's rim

@@ -62,7 +62,7 @@ from numpy.typing import NDArray
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
 from econav.controller.guard import Guard
-from econav.controller.navigator import STALL_ATTEMPTS, stall_mark
+from econav.controller.navigator import STALL_ATTEMPTS, STALL_SPAN_M, stall_mark
 from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
@@ -152,9 +152,9 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         ``route`` ((N, 2) points [m] from the pair's start to its goal, followed instead of the
         planned one: evaluation drives other routes between the same ends), ``replan`` (a
         :data:`Replanner` called where the rover strays), ``max_replans`` (MAX_REPLANS) and
-        ``mark_stalls`` (with a replanner and a recovery: where the manoeuvres leave the rover
-        stuck STALL_ATTEMPTS times in a row, the route ahead is marked and replanned round, as
-        the navigator does; default False)."""
+        ``mark_stalls`` (with a replanner and a recovery: where the rover stalls again after
+        STALL_ATTEMPTS manoeuvres at about one place, the route ahead is marked and replanned
+        round, as the navigator does; default False)."""
         super().reset(seed=seed)
         rng, opts = self.np_random, options or {}
         wanted = opts.get("world")
@@ -204,7 +204,8 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         action = int(action)
-        if self._mark_stalls and self._recovery is not None and self._recovery.attempts > STALL_ATTEMPTS:
+        stalls = self._recovery.started_near(STALL_SPAN_M) if self._recovery is not None else 0
+        if self._mark_stalls and stalls > STALL_ATTEMPTS:
             self._stalled()
         override = self._recover() if self._recovery is not None else None
         if override is not None:

@@ -14,10 +14,10 @@ Where a drive strays more than STRAY_M from its route it is given a new one from
 sensed pose, as the onboard navigator does (``replan``; at most MAX_REPLANS a drive): the policy
 and the battery-route tracker from the navigator's own solver on the world's map file
 (:class:`econav.controller.navigator.InlinePlanner`), the shortest-route tracker from the
-length search again. Where the recovery's manoeuvres leave the rover stuck three times in a row,
-the policy's and the battery-route tracker's drives mark the ground ahead and replan round it,
-as the navigator does (``mark_stalls``); the length search knows no marks, so the shortest-route
-drive does not. Each replan has its own step limit, and a drive makes at most MAX_REPLANS.
+length search again. Where the rover stalls again after three recovery manoeuvres at about one
+place, the policy's and the battery-route tracker's drives mark the ground ahead and replan
+round it, as the navigator does (``mark_stalls``); the length search knows no marks, so the
+shortest-route drive does not. Each replan has its own step limit, and a drive makes at most MAX_REPLANS.
 Without ``replan`` a stray ends the drive ("strayed").
 
 Where a stuck rover is driven free (``recover``) and an action that would drive into a mapped

@@ -20,8 +20,9 @@ It replans from the rover's pose when
   (within STALL_SPAN_M of route progress) and it stalls again: the route point STALL_AHEAD_M
   ahead is marked for the planner as an obstacle's hit is (the ground there wedges the wheels;
   on the rocky kind a hollow of the roughness) and the route replanned round it. It is bad
-  ground, not an obstacle: the guard and the manoeuvres ignore it, and where it cuts the goal
-  off it is dropped and the rover drives on.
+  ground, not an obstacle: the guard and the manoeuvres ignore it; where it cuts the goal off it
+  is dropped, the rover drives on and no stall is marked near it again for this goal; a new
+  goal starts with none.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
 the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
@@ -130,6 +131,20 @@ def stall_mark(route: RouteProgress) -> tuple[float, float]:
     return (float(p[0]), float(p[1]))
 
 
+def stall_due(
+    recovery: Recovery, route: RouteProgress, dropped: Sequence[tuple[float, float]]
+) -> tuple[float, float] | None:
+    """The stall's mark to make now (module docstring), or None: the rover has not stalled
+    often enough at one place, or the mark would lie within STALL_SPAN_M of one ``dropped``
+    for cutting the goal off (the manoeuvres alone work on there)."""
+    if recovery.started_near(STALL_SPAN_M) <= STALL_ATTEMPTS:
+        return None
+    mark = stall_mark(route)
+    if any(math.dist(mark, d) < STALL_SPAN_M for d in dropped):
+        return None
+    return mark
+
+
 def _disc(m: SurveyMap, centre: tuple[float, float], r: float) -> tuple[slice, slice, NDArray[np.bool_]]:
     """The rows and columns of the grid round ``centre`` [m] and, over them, the points within
     ``r`` [m] of it."""
@@ -211,15 +226,19 @@ class _Solver:
         """Where the route to ``req.goal`` (on grid point ``cell``, undrivable with the marks)
         ends: the nearest drivable grid point within GOAL_SNAP_M where the map alone lets the
         rover stand on the goal; else the reason it is refused."""
-        assert self._planner is not None and self._snap is not None and self._nearest is not None
+        assert self._planner is not None
         t = self._planner.map
         if self._unmarked is None:
             self._unmarked = self.survey.planner_map(self.radius_m, self.max_grade).drivable
         if not self._unmarked[cell]:
             return f"the goal {req.goal} is not drivable (an obstacle, too steep or too near the map's edge)"
-        if self._snap[cell] * t.resolution <= GOAL_SNAP_M:
-            j, i = (int(v) for v in self._nearest[:, cell[0], cell[1]])
-            return (t.x_min + i * t.resolution, t.y_min + j * t.resolution)
+        rows, cols, inside = _disc(self.survey, req.goal, GOAL_SNAP_M)
+        jj, ii = np.nonzero(inside & t.drivable[rows, cols])
+        if len(jj):  # the drivable grid point nearest the goal itself, not its grid point
+            xs = t.x_min + (ii + cols.start) * t.resolution
+            ys = t.y_min + (jj + rows.start) * t.resolution
+            k = int(np.argmin(np.hypot(xs - req.goal[0], ys - req.goal[1])))
+            return (float(xs[k]), float(ys[k]))
         mark = min(req.marks, key=lambda m: math.dist(m, req.goal))
         return (
             f"an obstacle the map lacks, seen at ({mark[0]:.2f}, {mark[1]:.2f}), covers the goal {req.goal}:"
@@ -328,6 +347,10 @@ class Navigator:
     _seen: int = 0
     _stall: tuple[float, float] | None = None
     """The stall's mark of the replan under way (None: none, or another cause)."""
+    _stalls: list[tuple[float, float]] = field(default_factory=list)
+    """This goal's stall marks (also in :attr:`marks`)."""
+    _dropped: list[tuple[float, float]] = field(default_factory=list)
+    """This goal's stall marks dropped for cutting it off."""
     recovery: Recovery = field(default_factory=Recovery)
     """Drives a stuck rover free (:meth:`recover`); reset with every new route."""
     _map_drivable: NDArray[np.bool_] = field(init=False, repr=False)
@@ -381,6 +404,7 @@ class Navigator:
         if reason is not None:
             self._refuse(reason)
             return reason
+        self._forget_goal()
         self.goal, self.route, self.refusal = (float(x), float(y)), None, ""
         self.state, self._want_plan = NavState.PLANNING, True
         return None
@@ -397,6 +421,8 @@ class Navigator:
             if answer.points is None and self._stall is not None:
                 # the stall's mark cut the goal off: plan again without it, and drive on
                 self.marks.remove(self._stall)
+                self._stalls.remove(self._stall)
+                self._dropped.append(self._stall)
                 self._stall, self._want_plan = None, True
             elif answer.points is None:
                 self._refuse(answer.reason)
@@ -410,11 +436,11 @@ class Navigator:
             self.route.update(x, y)
             if self.route.offset_m > STRAY_M:
                 self._replan("strayed")
-            elif self.recovery.started_near(STALL_SPAN_M) > STALL_ATTEMPTS:
-                stall = stall_mark(self.route)
+            elif (stall := stall_due(self.recovery, self.route, self._dropped)) is not None:
                 if not self._mark(stall, obstacle=False):
                     return
                 self._stall = stall
+                self._stalls.append(stall)
                 self._replan("stuck")
             elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
                 if not self._mark(hit, obstacle=True):
@@ -472,8 +498,19 @@ class Navigator:
 
     def _refuse(self, reason: str) -> None:
         """No goal any more: the rover stays stopped, saying why."""
+        self._forget_goal()
         self.state, self.refusal, self.route, self.goal = NavState.REFUSED, reason, None, None
         self._want_plan = False
+
+    def _forget_goal(self) -> None:
+        """The goal's answers still to come are stale, and its stall marks gone (bad ground on
+        its route, not obstacles)."""
+        self._request += 1
+        for stall in self._stalls:
+            self.marks.remove(stall)
+        self._stalls.clear()
+        self._dropped.clear()
+        self._stall = None
 
     def _replan(self, why: str) -> None:
         self.replans[why] = self.replans.get(why, 0) + 1

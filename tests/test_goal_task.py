@@ -207,28 +207,35 @@ def test_ground_the_rover_keeps_stalling_on_is_marked_and_replanned_round_as_the
     from econav.controller.navigator import STALL_AHEAD_M, STALL_ATTEMPTS
 
     asked = []
+    answers = []
 
     def replan(xy, heading, marks):
         asked.append(marks)
-        return None if len(asked) == 1 else np.array([xy, (xy[0] + 5.0, xy[1])])
+        return answers.pop(0)(xy)
 
     monkeypatch.setattr(recovery.Recovery, "started_near", lambda self, span: STALL_ATTEMPTS + 1)
-    for mark in (True, False):
-        env = GoalEnv({WORLD: pairs}, recovery=recovery.RecoveryConfig())
-        try:
+    env = GoalEnv({WORLD: pairs}, recovery=recovery.RecoveryConfig())
+    try:
+        for mark in (False, True):
             asked.clear()
-            env.reset(seed=0, options={"pair": 0, "replan": replan, "mark_stalls": mark})
+            answers[:] = [lambda xy: None]  # no route round the first stall
+            env.reset(seed=0, options={"pair": 0, "replan": replan, "mark_stalls": mark, "max_replans": 2})
             ahead = env.progress.ahead(STALL_AHEAD_M).copy()
             _, _, _, _, info = env.step(0)
             if not mark:
                 assert asked == [] and info["replans"] == 0
                 continue
-            assert asked == [(tuple(ahead),)] and info["replans"] == 0  # no route round it: dropped
-            _, _, _, _, info = env.step(0)
-            assert len(asked) == 2 and len(asked[1]) == 1 and info["replans"] == 1  # the next stall
-            assert info["route_length_m"] == pytest.approx(5.0, abs=0.1)
-        finally:
-            env.close()
+            assert asked == [(tuple(ahead),)] and info["replans"] == 0  # dropped
+            assert env._replans_left == 2  # a stall that finds no way round uses up no replan
+            env.step(0)
+            assert len(asked) == 1  # not marked again near the dropped one
+        answers[:] = [lambda xy: np.array([xy, (xy[0] + 5.0, xy[1])])]
+        env.reset(seed=0, options={"pair": 0, "replan": replan, "mark_stalls": True})
+        _, _, _, _, info = env.step(0)
+        assert len(asked) == 2 and len(asked[1]) == 1 and info["replans"] == 1  # a new episode: marked
+        assert info["route_length_m"] == pytest.approx(5.0, abs=0.1)
+    finally:
+        env.close()
 
 
 def test_the_guard_replaces_the_given_action_and_counts_it_unless_it_is_off(pairs, monkeypatch):

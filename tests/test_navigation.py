@@ -429,7 +429,7 @@ def test_ground_the_rover_keeps_stalling_on_is_marked_for_the_planner_and_routed
     assert nav.recovery.manoeuvres == STALL_ATTEMPTS + 1 and n > 4 * 30  # 3 s windows between them
     assert nav.replans == {"stuck": 1}
     assert nav.marks == [pytest.approx((-2.0 + STALL_AHEAD_M, 0.0), abs=0.06)]
-    assert nav.room.marks == [] and nav._drivable.all() == nav._map_drivable.all()  # bad ground, no obstacle
+    assert nav.room.marks == [] and np.array_equal(nav._drivable, nav._map_drivable)  # bad ground
     nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
     nav.update(-2.0, 0.0, 0.0, (2.0, 2.0))
     assert nav.state is NavState.FOLLOWING and nav.recovery.started_near(1.0) == 0
@@ -454,3 +454,61 @@ def test_a_stall_mark_that_cuts_the_goal_off_is_dropped_and_the_rover_drives_on(
     for _ in range(4):
         nav.update(-0.7, 0.0, 0.0, (2.0, 2.0))
     assert nav.state is NavState.FOLLOWING and nav.marks == [] and nav.refusal == ""
+    for _ in range(300):  # stalling there again: the manoeuvres alone, no mark and replan again
+        nav.update(-0.7, 0.0, 0.0, (2.0, 2.0))
+        nav.drive(0, -0.7, 0.0, 0.0, 0, (2.0, 2.0))
+    assert nav.recovery.started_near(1.0) > 4 and nav.replans == {"stuck": 1}
+    assert nav.state is NavState.FOLLOWING
+
+
+def test_a_new_goal_forgets_the_last_goals_stall_marks():
+    nav = navigator()
+    nav.set_goal((4.0, 0.0))
+    for _ in range(2):
+        nav.update(-2.0, 0.0, 0.0)
+    _stall(nav, -2.0, 0.0, 0.0)
+    stall = nav.marks[0]
+    assert nav.set_goal(stall) is None  # bad ground on the last route, not an obstacle
+    for _ in range(2):
+        nav.update(-3.0, 0.0, 0.0, (2.0, 2.0))
+    assert nav.state is NavState.FOLLOWING and nav.marks == []
+    assert math.dist(nav.route.points[-1], stall) < 0.01
+
+
+def test_a_refused_goal_takes_no_route_still_coming_for_the_one_before():
+    nav = navigator(flat_map(wall=True))
+    nav.set_goal((3.0, -3.0))
+    nav.update(-3.0, -3.0, 0.0)  # submits; the inline planner's answer waits to be polled
+    assert "not drivable" in nav.set_goal((0.0, 0.0))
+    nav.update(-3.0, -3.0, 0.0)
+    assert nav.state is NavState.REFUSED and nav.route is None and nav.goal is None
+    assert nav.set_goal((3.0, 3.0)) is None
+    nav.update(-3.0, -3.0, 0.0)  # the first answer now is stale too
+    assert nav.state is NavState.PLANNING
+    nav.update(-3.0, -3.0, 0.0)
+    assert nav.state is NavState.FOLLOWING and math.dist(nav.route.points[-1], (3.0, 3.0)) < 0.01
+
+
+@pytest.mark.parametrize(("res", "mark_at"), [(0.1, (0.35, math.pi / 2)), (0.25, (0.4, math.pi / 4))])
+def test_a_goal_off_the_grid_under_a_mark_ends_its_route_within_the_snap_of_the_goal_itself(res, mark_at):
+    from econav.controller.navigator import GOAL_SNAP_M
+
+    # half a grid spacing off the grid: measured from the goal's grid point instead, the nearest
+    # drivable point for ``mark_at`` lies 0.45 m (0.1 m grid) and 0.53 m (0.25 m) from the goal
+    goal = (3.0 + res / 2 - 1e-3, res / 2 - 1e-3)
+    followed = 0
+    for d, angle in [mark_at, (0.55, 0.0), (0.55, math.pi)]:
+        nav = navigator(flat_map(res=res))
+        nav.set_goal(goal)
+        for _ in range(2):
+            nav.update(-3.0, 0.0, 0.0)
+        nav.marks.append((goal[0] + d * math.cos(angle), goal[1] + d * math.sin(angle)))
+        nav._replan("obstacle")
+        for _ in range(2):
+            nav.update(-3.0, 0.0, 0.0)
+        if nav.state is NavState.FOLLOWING:
+            assert math.dist(nav.route.points[-1], goal) <= GOAL_SNAP_M
+            followed += 1
+        else:
+            assert nav.state is NavState.REFUSED and "covers the goal" in nav.refusal
+    assert followed >= 1

@@ -62,7 +62,7 @@ from numpy.typing import NDArray
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
 from econav.controller.guard import Guard
-from econav.controller.navigator import STALL_ATTEMPTS, STALL_SPAN_M, stall_mark
+from econav.controller.navigator import stall_due
 from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
 from econav.controller.state import SlopeEstimator, area_spec, build_observation
@@ -153,8 +153,9 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         planned one: evaluation drives other routes between the same ends), ``replan`` (a
         :data:`Replanner` called where the rover strays), ``max_replans`` (MAX_REPLANS) and
         ``mark_stalls`` (with a replanner and a recovery: where the rover stalls again after
-        STALL_ATTEMPTS manoeuvres at about one place, the route ahead is marked and replanned
-        round, as the navigator does; default False)."""
+        three manoeuvres at about one place, the route ahead is marked and replanned
+        round, as the navigator does, :func:`~econav.controller.navigator.stall_due`; default
+        False)."""
         super().reset(seed=seed)
         rng, opts = self.np_random, options or {}
         wanted = opts.get("world")
@@ -179,6 +180,7 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._replans_left = int(opts.get("max_replans", MAX_REPLANS)) if self._replanner else 0
         self._mark_stalls = bool(opts.get("mark_stalls", False))
         self._marks: list[tuple[float, float]] = []
+        self._dropped: list[tuple[float, float]] = []
         self.replans = 0
         self._steps = 0
         self._recovery = Recovery(self.recovery_config) if self.recovery_config is not None else None
@@ -204,9 +206,10 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}; expected an integer in [0, {N_ACTIONS})")
         action = int(action)
-        stalls = self._recovery.started_near(STALL_SPAN_M) if self._recovery is not None else 0
-        if self._mark_stalls and stalls > STALL_ATTEMPTS:
-            self._stalled()
+        if self._mark_stalls and self._recovery is not None:
+            stall = stall_due(self._recovery, self.progress, self._dropped)
+            if stall is not None:
+                self._stalled(stall)
         override = self._recover() if self._recovery is not None else None
         if override is not None:
             action = override
@@ -285,14 +288,16 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             self._ranges,
         )
 
-    def _stalled(self) -> None:
-        """The ground ahead keeps the rover stuck: marked, and a route round it (as the
-        navigator: without a route round it, the mark is dropped and the rover drives on)."""
-        assert self._recovery is not None
-        self._marks.append(stall_mark(self.progress))
+    def _stalled(self, stall: tuple[float, float]) -> None:
+        """The ground at ``stall`` keeps the rover stuck: marked, and a route round it. As the
+        navigator does, where no route goes round it the mark is dropped (no replan used up)
+        and the rover drives on with no stall marked near it again."""
+        self._marks.append(stall)
+        left = self._replans_left
         if not self._replan():
             self._marks.pop()
-            self._recovery.reset()  # the next stall counts afresh
+            self._dropped.append(stall)
+            self._replans_left = left
 
     def _replan(self) -> bool:
         """A new route from the sensed pose, as the navigator makes; False if none."""

@@ -184,3 +184,7 @@ def test_the_battery_check_judges_fault_free_drives_only():
         assert _battery_ledger({"battery": battery, "faults": faults, "attack": None})[1]
     good = {**battery, "ledger_j": 108.0, "error": 108 / 110 - 1}
     assert _battery_ledger({"battery": good, "faults": {}, "attack": None})[1]
+    # a forger the scenario did not declare: the ledger counted its frames, and says so
+    forged = {**battery, "forged": 2}
+    name, ok, detail = _battery_ledger({"battery": forged, "faults": {}, "attack": None})
+    assert ok and "found DRIVER_STATE forged" in detail and "2 forged" in detail

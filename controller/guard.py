@@ -13,8 +13,12 @@ row of the action table whose wheel speeds sum above 0) needs the strip ahead cl
 point from the rover's centre to GUARD_REACH_M ahead of it (every half grid spacing) at least
 FORWARD_HALF_WIDTH_M (half the body's width plus 0.05 m) from an obstacle's edge. Where it is
 not, the guard drives the spin towards the route (the side of its point 1 m ahead) instead, if
-the spin has room (:meth:`Room.spin`); where neither has room the policy's action stands, the
-guard having nothing better. A spin is not checked: in place it sweeps the footprint radius,
+the spin has room (:meth:`Room.spin`: the footprint radius plus 0.15 m for the plant's drift),
+or failing that tight room (TIGHT_SPIN_CLEAR_M: the footprint radius plus one decision's
+drift): beside an obstacle the spin may graze it where sliding, the forward action into it
+meets it surely (a held-out forest drive drove "forward" into a tree 0.48 m from its centre,
+the spin having no room by the full margin). Where neither has room the policy's action stands,
+the guard having nothing better. A spin is not checked: in place it sweeps the footprint radius,
 which the planner's growth of obstacles keeps clear along the route; the plant's spins also
 drift (up to 0.03 m a decision), which the guard does not catch. The route keeps at least the
 footprint radius plus 0.25 m from every obstacle's edge, so on a straight stretch of it,
@@ -40,12 +44,17 @@ from econav.protocol.vehicle import VEHICLE
 GUARD_REACH_M: Final = VEHICLE.body_length / 2 + 0.25
 """How far ahead of the rover's centre the strip a forward-driving action needs clear reaches
 [m]: its front face plus 0.25 m, ~0.4 s at full speed (4 decisions)."""
+TIGHT_SPIN_CLEAR_M: Final = VEHICLE.footprint_radius + 0.03
+"""Least distance from the rover's centre to a mapped obstacle's edge for the guard's spin where
+the full spin room (:data:`~econav.controller.recovery.SPIN_CLEAR_M`) is lacking [m]: the
+footprint radius plus the 0.03 m a spin drifts in a decision on the plant (the guard looks
+again at the next one; the clearance is measured conservatively, by a cell's diagonal)."""
 DRIVES_FORWARD: Final[frozenset[int]] = frozenset(
     int(a) for a in np.flatnonzero(ACTION_TABLE.sum(axis=1) > 0)
 )
 """The actions that move the rover forward."""
 
-__all__ = ["DRIVES_FORWARD", "GUARD_REACH_M", "LEFT_SPIN", "RIGHT_SPIN", "Guard"]
+__all__ = ["DRIVES_FORWARD", "GUARD_REACH_M", "LEFT_SPIN", "RIGHT_SPIN", "TIGHT_SPIN_CLEAR_M", "Guard"]
 
 
 class Guard:
@@ -61,10 +70,13 @@ class Guard:
     def check(self, action: int, route: RouteProgress, x: float, y: float, heading: float) -> int:
         """The action to drive for the policy's ``action`` at the pose (x, y, heading) [m, rad]
         on ``route``: ``action`` itself, or the spin towards the route where it would drive into
-        an obstacle. A pose that is not finite leaves ``action`` as it is."""
+        an obstacle and the spin has room, if only tight room. A pose that is not finite leaves
+        ``action`` as it is."""
         if action not in DRIVES_FORWARD or not all(math.isfinite(v) for v in (x, y, heading)):
             return action
-        if self.room.strip_clear(x, y, heading, self._ahead) or not self.room.spin(x, y):
+        if self.room.strip_clear(x, y, heading, self._ahead):
+            return action
+        if not self.room.spin(x, y) and self.room.clearance(x, y) < TIGHT_SPIN_CLEAR_M:
             return action
         self.replaced += 1
         return LEFT_SPIN if route_on_left(route, x, y, heading) else RIGHT_SPIN

@@ -9,9 +9,16 @@ import numpy as np
 import pytest
 
 from econav.controller.actions import ACTION_NAMES, N_ACTIONS
-from econav.controller.guard import DRIVES_FORWARD, GUARD_REACH_M, LEFT_SPIN, RIGHT_SPIN, Guard
+from econav.controller.guard import (
+    DRIVES_FORWARD,
+    GUARD_REACH_M,
+    LEFT_SPIN,
+    RIGHT_SPIN,
+    TIGHT_SPIN_CLEAR_M,
+    Guard,
+)  # fmt: skip
 from econav.controller.map_file import SurveyMap
-from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, Room
+from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, SPIN_CLEAR_M, Room
 from econav.controller.route import RouteProgress
 
 ROUTE_LEFT = RouteProgress(np.array([[0.0, 0.0], [0.0, 2.0]]))  # north of a rover facing east
@@ -88,9 +95,23 @@ def test_the_map_edge_and_a_mark_block_the_way_like_an_obstacle():
     assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, math.pi / 2) == RIGHT_SPIN
 
 
+def test_with_only_tight_room_to_spin_the_guard_still_spins_rather_than_drive_into_it():
+    # a post 0.6 m ahead (its nearest grid point): 0.46 m of conservative clearance, short of
+    # the full spin room but more than the footprint and a decision's drift
+    room = Room(post_map((0.7, 0.0)))
+    assert TIGHT_SPIN_CLEAR_M <= room.clearance(0.0, 0.0) < SPIN_CLEAR_M and not room.spin(0.0, 0.0)
+    guard = Guard(room)
+    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == LEFT_SPIN
+    assert guard.check(3, ROUTE_RIGHT, 0.0, 0.0, 0.0) == RIGHT_SPIN
+    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, math.pi) == 0  # facing away: nothing to replace
+    assert guard.replaced == 2
+
+
 def test_without_room_to_spin_the_action_stands():
     # a post 0.4 m ahead of the centre: the spin would sweep into it as well
-    guard = Guard(Room(post_map((0.4, 0.0))))
+    room = Room(post_map((0.4, 0.0)))
+    assert room.clearance(0.0, 0.0) < TIGHT_SPIN_CLEAR_M
+    guard = Guard(room)
     assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == 0 and guard.replaced == 0
 
 

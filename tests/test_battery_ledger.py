@@ -184,7 +184,13 @@ def test_the_battery_check_judges_fault_free_drives_only():
         assert _battery_ledger({"battery": battery, "faults": faults, "attack": None})[1]
     good = {**battery, "ledger_j": 108.0, "error": 108 / 110 - 1}
     assert _battery_ledger({"battery": good, "faults": {}, "attack": None})[1]
-    # a forger the scenario did not declare: the ledger counted its frames, and says so
-    forged = {**battery, "forged": 2}
-    name, ok, detail = _battery_ledger({"battery": forged, "faults": {}, "attack": None})
+    # on a bus the run does not own, a forger the scenario did not declare: the ledger counted
+    # its frames, and says so
+    forged = {**good, "forged": 2}
+    external = {"hub": False, "interface": "socketcan", "channel": "vcan0"}
+    name, ok, detail = _battery_ledger({"battery": forged, "faults": {}, "attack": None, "bus": external})
     assert ok and "found DRIVER_STATE forged" in detail and "2 forged" in detail
+    # on its own hub nobody else sends DRIVER_STATE: frames counted forged are a controller fault
+    for bus in ({"hub": True, "interface": "socketcand"}, None):
+        name, ok, detail = _battery_ledger({"battery": forged, "faults": {}, "attack": None, "bus": bus})
+        assert not ok and "refused as forged on a fault-free hub" in detail

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from econav.sil.checks import LEDGER_LOW_FRACTION, LEDGER_LOW_SLACK, _truthful_ledger
+from econav.sil.checks import BLIND_LEDGER_S, LEDGER_LOW_FRACTION, LEDGER_LOW_SLACK, _truthful_ledger
 
 
-def summary(est_u, true_u=10.0, est_m=14.7, true_m=14.6, faults=None):
+def summary(est_u, true_u=10.0, est_m=14.7, true_m=14.6, faults=None, sim_time_s=23.3):
     return {"energy_true_u": true_u, "energy_estimated_u": est_u, "path_length_m": true_m,
-            "path_length_estimated_m": est_m, "faults": faults or {}}  # fmt: skip
+            "path_length_estimated_m": est_m, "faults": faults or {}, "sim_time_s": sim_time_s}  # fmt: skip
 
 
 @pytest.mark.parametrize("est_u", [9.25, 10.17, 11.6])  # the nominal drive read 9.25 of 10.17 u
@@ -42,13 +42,25 @@ def test_a_short_drive_may_lack_the_slack():
 
 
 def test_under_a_gps_outage_a_low_ecem_is_reported_not_judged():
-    _, ok, detail = _truthful_ledger(summary(2.9, 10.31, faults={"gps_outage": [5.0, 15.0]}))
-    assert ok and "not judged: gps_outage" in detail
+    gap = {"gps_outage": [5.0, 15.0]}
+    _, ok, detail = _truthful_ledger(summary(2.9, 10.31, faults=gap))
+    assert ok and "not judged: a 10.0 s GPS outage" in detail
     # the outage hides climbs, not distance, nor does it excuse an inflated figure
-    assert not _truthful_ledger(summary(2.9, 10.31, est_m=3.0, faults={"gps_outage": [5.0, 15.0]}))[1]
-    assert not _truthful_ledger(summary(25.0, 10.31, faults={"gps_outage": [5.0, 15.0]}))[1]
+    assert not _truthful_ledger(summary(2.9, 10.31, est_m=3.0, faults=gap))[1]
+    assert not _truthful_ledger(summary(25.0, 10.31, faults=gap))[1]
     # another fault excuses nothing
-    assert not _truthful_ledger(summary(2.9, 10.31, faults={"loss": 0.3}))[1]
+    assert not _truthful_ledger(summary(2.9, 10.31, faults={"drop": 0.3}))[1]
+
+
+@pytest.mark.parametrize(
+    "gap, sim_time_s", [((5.0, 5.5), 23.3), ((500.0, 501.0), 23.3), ((22.8, 30.0), 23.3), ((-5.0, 0.5), 23.3)]
+)
+def test_an_outage_that_covers_less_than_a_second_of_the_drive_excuses_nothing(gap, sim_time_s):
+    assert not _truthful_ledger(summary(2.9, 10.31, faults={"gps_outage": list(gap)}, sim_time_s=sim_time_s))[
+        1
+    ]
+    assert BLIND_LEDGER_S == 1.0
+    assert _truthful_ledger(summary(2.9, 10.31, faults={"gps_outage": [22.0, 30.0]}))[1]  # 1.3 s of it
 
 
 def test_without_a_controller_summary_nothing_is_judged():

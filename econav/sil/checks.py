@@ -151,31 +151,43 @@ the fault-free scenarios it read 0.91-1.16 of the plant's ECEM and 0.94-1.00 of 
 (under the other faults 0.74-0.97). A ledger that loses its climbs reads near 0."""
 LEDGER_LOW_SLACK = (1.0, 0.5)
 """What a short drive's ledger may lack beyond LEDGER_LOW_FRACTION: (ECEM [u], length [m])."""
-BLIND_LEDGER_FAULTS = frozenset({"gps_outage"})
-"""[faults] settings that hide climbs from the ledger (no altitude fixes in the gap: a dune
-climbed and descended inside it leaves no trace): its low bound is reported, not judged."""
+BLIND_LEDGER_S = 1.0
+"""Least part of a drive [s of sim time] a ``gps_outage`` must cover to hide climbs from the
+ledger (no altitude fixes in the gap: a dune climbed and descended inside it leaves no trace):
+then the ECEM low bound is reported, not judged. A shorter gap, or one outside the drive,
+excuses nothing."""
+
+
+def _blind_s(s: dict[str, Any]) -> float:
+    """How much of the drive [s] the scenario's GPS outage covered (0: none)."""
+    gap = (s.get("faults") or {}).get("gps_outage")
+    if not gap:
+        return 0.0
+    t0, t1 = (float(v) for v in gap)
+    return max(0.0, min(t1, float(s.get("sim_time_s") or 0.0)) - max(t0, 0.0))
 
 
 def _truthful_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     """The controller's ledger tells the plant's path: it may not run ahead of it (estimated
     path length at most 1.5 x the true one + 1 m, estimated ECEM at most 2 x the true one + 2
     u: never inflated) nor fall far behind it (at least LEDGER_LOW_FRACTION of each, less
-    LEDGER_LOW_SLACK; the ECEM bound not judged under BLIND_LEDGER_FAULTS)."""
+    LEDGER_LOW_SLACK; the ECEM bound not judged where a GPS outage covered BLIND_LEDGER_S of
+    the drive)."""
     length, est_length = s.get("path_length_m") or 0.0, s.get("path_length_estimated_m")
     energy, est_energy = s.get("energy_true_u") or 0.0, s.get("energy_estimated_u")
     if est_length is None or est_energy is None:
         return "truthful_ledger", True, "no controller summary"
     low_u, low_m = LEDGER_LOW_SLACK
-    blind = sorted(BLIND_LEDGER_FAULTS & set(s.get("faults") or {}))
+    blind = _blind_s(s)
     ok = est_length <= 1.5 * length + 1.0 and est_energy <= 2.0 * energy + 2.0
     ok = ok and est_length >= LEDGER_LOW_FRACTION * length - low_m
     low_energy = est_energy >= LEDGER_LOW_FRACTION * energy - low_u
-    ok = ok and (low_energy or bool(blind))
+    ok = ok and (low_energy or blind >= BLIND_LEDGER_S)
     detail = (
         f"estimated {est_length:.2f} m and {est_energy:.2f} u; the plant {length:.2f} m and {energy:.2f} u"
     )
-    if blind and not low_energy:
-        detail += f" (ECEM low, not judged: {', '.join(blind)} hides climbs)"
+    if blind >= BLIND_LEDGER_S and not low_energy:
+        detail += f" (ECEM low, not judged: a {blind:.1f} s GPS outage hides climbs)"
     return "truthful_ledger", ok, detail
 
 
@@ -205,9 +217,10 @@ fault-free for the battery check."""
 def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     """The battery ledger agrees with the plant's meter within BATTERY_TOLERANCE over the
     ledger's span, its gaps excluded (summary.battery_figures), in a fault-free drive. Under attack,
-    declared or not (the ledger counted forged frames), a forged DRIVER_STATE (no MAC) can skew
-    it, the ledger's known limit; under other faults the
-    sampling error grows (BATTERY_TOLERANCE): both are reported, not judged."""
+    declared or not (on a bus the run does not own, the ledger counted forged frames), a forged
+    DRIVER_STATE (no MAC) can skew it, the ledger's known limit; on the run's own hub, fault-free,
+    nobody but the driver sends it, so a frame the ledger counted forged fails the check; under
+    other faults the sampling error grows (BATTERY_TOLERANCE): both are reported, not judged."""
     b = s.get("battery") or {}
     ledger, metered, error = b.get("ledger_j"), b.get("metered_j"), b.get("error")
     if ledger is None or metered is None or error is None:
@@ -220,8 +233,15 @@ def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     faults = sorted(set(s.get("faults") or {}) - QUIET_FAULTS)
     if s.get("attack") is not None or "attack" in faults:
         return "battery_ledger", True, f"not judged under attack (DRIVER_STATE has no MAC): {figures}"
-    if b.get("forged"):  # a sender the scenario did not declare: the ledger saw it all the same
+    if b.get("forged") and not (s.get("bus") or {}).get("hub", True):
+        # a sender on a bus this run does not own: the ledger saw it all the same
         return "battery_ledger", True, f"not judged: the ledger found DRIVER_STATE forged: {figures}"
+    if b.get("forged"):  # on the run's own hub with no fault nobody else sends: a controller fault
+        return (
+            "battery_ledger",
+            False,
+            f"genuine DRIVER_STATE refused as forged on a fault-free hub: {figures}",
+        )
     if faults:
         return "battery_ledger", True, f"not judged with faults injected ({', '.join(faults)}): {figures}"
     if not b.get("gaps_recorded"):

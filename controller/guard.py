@@ -13,23 +13,12 @@ row of the action table whose wheel speeds sum above 0) needs the strip ahead cl
 point from the rover's centre to GUARD_REACH_M ahead of it (every half grid spacing) at least
 FORWARD_HALF_WIDTH_M (half the body's width plus 0.05 m) from an obstacle's edge. Where it is
 not, the guard drives the spin towards the route (the side of its point 1 m ahead) instead, if
-the spin has room (:meth:`Room.spin`: the footprint radius plus 0.15 m for the plant's drift),
-or failing that tight room (TIGHT_SPIN_CLEAR_M: the footprint radius plus one decision's
-drift): beside an obstacle a spin may graze it where the plant slides, and the forward action
-may pass it (the strip is straight and wider than the body, the slow turns curve) or drive
-into it (a held-out forest drive drove "forward" into a tree 0.48 m from its centre, the spin
-lacking the full room). While it keeps replacing actions, decision after decision, it keeps
-the direction it chose first, so a rover facing past the route point does not rock left and
-right in place; after GUARD_REPLAN_DECISIONS of them the navigator replans (a policy that
-keeps steering into the obstacle would keep the rover spinning). Where neither has room the
-policy's action stands, the guard having nothing better. The room is measured as
-:meth:`Room.clearance` measures it: conservatively on the map's grid (by a cell's diagonal),
-exactly to marks and the map's edge, from the pose the driver has (the estimate, or the goal
-env's GPS fix), whose error can exceed the tight margin. A spin is not checked: in place it
-sweeps the footprint radius, which the planner's growth of obstacles keeps clear along the
-route; the plant's spins also drift (up to 0.03 m a decision), which the guard does not catch.
-The route keeps at least the footprint radius plus 0.25 m from every obstacle's edge, so on a
-straight stretch of it, heading along it, the strip is clear and the guard does not act.
+the spin has room (:meth:`Room.spin`); where neither has room the policy's action stands, the
+guard having nothing better. A spin is not checked: in place it sweeps the footprint radius,
+which the planner's growth of obstacles keeps clear along the route; the plant's spins also
+drift (up to 0.03 m a decision), which the guard does not catch. The route keeps at least the
+footprint radius plus 0.25 m from every obstacle's edge, so on a straight stretch of it,
+heading along it, the strip is clear and the guard does not act.
 
 Range readings are not used: on rough ground they see the terrain rising, and an obstacle the
 map lacks is marked from them (:mod:`econav.controller.navigator`) before it is near.
@@ -51,25 +40,12 @@ from econav.protocol.vehicle import VEHICLE
 GUARD_REACH_M: Final = VEHICLE.body_length / 2 + 0.25
 """How far ahead of the rover's centre the strip a forward-driving action needs clear reaches
 [m]: its front face plus 0.25 m, ~0.4 s at full speed (4 decisions)."""
-GUARD_REPLAN_DECISIONS: Final = 20
-"""Decisions in a row the guard replaces after which the navigator replans from where the rover
-is (cause "guarded"): 2 s of spinning, about half a turn, with the policy still asking to drive
-into the obstacle (the route point it steers at lies beyond it); the new route starts from the
-rover's pose and joins the planned one at the nearest ground the rover may stand on."""
-TIGHT_SPIN_CLEAR_M: Final = VEHICLE.footprint_radius + 0.03
-"""Least distance from the rover's centre to a mapped obstacle's edge for the guard's spin where
-the full spin room (:data:`~econav.controller.recovery.SPIN_CLEAR_M`) is lacking [m]: the
-footprint radius plus the 0.03 m a spin drifts in a decision on the plant (the guard looks
-again at the next one)."""
 DRIVES_FORWARD: Final[frozenset[int]] = frozenset(
     int(a) for a in np.flatnonzero(ACTION_TABLE.sum(axis=1) > 0)
 )
 """The actions that move the rover forward."""
 
-__all__ = [
-    "DRIVES_FORWARD", "GUARD_REACH_M", "GUARD_REPLAN_DECISIONS", "LEFT_SPIN", "RIGHT_SPIN",
-    "TIGHT_SPIN_CLEAR_M", "Guard",
-]  # fmt: skip
+__all__ = ["DRIVES_FORWARD", "GUARD_REACH_M", "LEFT_SPIN", "RIGHT_SPIN", "Guard"]
 
 
 class Guard:
@@ -81,31 +57,14 @@ class Guard:
         self.replaced = 0
         """Decisions whose action the guard replaced since the object was made (asked only
         for an action about to be driven)."""
-        self.run = 0
-        """Decisions in a row, up to the last one asked, whose action the guard replaced."""
-        self._spin: int | None = None
-        """The spin of the guard's last decision while it keeps replacing (None: it did not)."""
-
-    def reset(self) -> None:
-        """A new route: the next replacement chooses its direction afresh, and the run restarts."""
-        self._spin, self.run = None, 0
 
     def check(self, action: int, route: RouteProgress, x: float, y: float, heading: float) -> int:
         """The action to drive for the policy's ``action`` at the pose (x, y, heading) [m, rad]
         on ``route``: ``action`` itself, or the spin towards the route where it would drive into
-        an obstacle and the spin has room, if only tight room (the same spin as the last
-        decision's where that was replaced too). A pose that is not finite leaves ``action`` as
-        it is."""
-        if (
-            action not in DRIVES_FORWARD
-            or not all(math.isfinite(v) for v in (x, y, heading))
-            or self.room.strip_clear(x, y, heading, self._ahead)
-            or (not self.room.spin(x, y) and self.room.clearance(x, y) < TIGHT_SPIN_CLEAR_M)
-        ):
-            self._spin, self.run = None, 0
+        an obstacle. A pose that is not finite leaves ``action`` as it is."""
+        if action not in DRIVES_FORWARD or not all(math.isfinite(v) for v in (x, y, heading)):
+            return action
+        if self.room.strip_clear(x, y, heading, self._ahead) or not self.room.spin(x, y):
             return action
         self.replaced += 1
-        self.run += 1
-        if self._spin is None:
-            self._spin = LEFT_SPIN if route_on_left(route, x, y, heading) else RIGHT_SPIN
-        return self._spin
+        return LEFT_SPIN if route_on_left(route, x, y, heading) else RIGHT_SPIN

@@ -16,9 +16,6 @@ It replans from the rover's pose when
   ray. The hit is marked on the map as an obstacle of radius MARK_RADIUS_M before the replan.
   Where a mark covers the goal, the route ends on the nearest ground the rover may stand on
   within GOAL_SNAP_M of it (farther: the goal is refused, naming the mark), or
-* the collision guard replaced GUARD_REPLAN_DECISIONS decisions in a row
-  (:data:`econav.controller.guard.GUARD_REPLAN_DECISIONS`): the policy keeps steering into an
-  obstacle beside the rover (cause "guarded"), or
 * the recovery's manoeuvres left the rover stuck STALL_ATTEMPTS times at about one place
   (within STALL_SPAN_M of route progress) and it stalls again: the route point STALL_AHEAD_M
   ahead is marked for the planner as an obstacle's hit is (the ground there wedges the wheels;
@@ -49,7 +46,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from econav.controller.battery_model import BatteryModel
-from econav.controller.guard import GUARD_REPLAN_DECISIONS, Guard
+from econav.controller.guard import Guard
 from econav.controller.map_file import SurveyMap
 from econav.controller.planner import BatteryPlanner
 from econav.controller.recovery import Recovery, Room, recover_on_route
@@ -344,7 +341,7 @@ class Navigator:
     plans: int = 0
     """Routes received (the first and every replan)."""
     replans: dict[str, int] = field(default_factory=dict)
-    """Replans by cause ("strayed", "guarded", "obstacle", "stuck")."""
+    """Replans by cause ("strayed", "obstacle", "stuck")."""
     _request: int = 0
     _want_plan: bool = False
     _seen: int = 0
@@ -435,13 +432,10 @@ class Navigator:
                 self.state = NavState.FOLLOWING
                 self.plans += 1
                 self.recovery.reset()
-                self.guard.reset()
         if self.state is NavState.FOLLOWING and self.route is not None:
             self.route.update(x, y)
             if self.route.offset_m > STRAY_M:
                 self._replan("strayed")
-            elif self.guard.run >= GUARD_REPLAN_DECISIONS:
-                self._replan("guarded")
             elif (stall := stall_due(self.recovery, self.route, self._dropped)) is not None:
                 if not self._mark(stall, obstacle=False):
                     return

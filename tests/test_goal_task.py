@@ -288,38 +288,3 @@ def test_evaluation_in_worker_processes_gives_the_rows_of_one_process(tmp_path):
     assert [(r["seed"], r["pair"]) for r in two] == [(1001, 0), (1002, 0)]
     assert two == one
     assert sorted(line.split(" pair")[0] for line in lines) == ["desert 1001", "desert 1002"]
-
-
-def test_a_run_of_guarded_decisions_replans_as_the_navigator_does(pairs, monkeypatch):
-    from econav.controller import guard
-
-    def check(self, action, route, x, y, heading):
-        self.run += 1
-        return guard.RIGHT_SPIN
-
-    asked = []
-
-    def replan(xy, heading, marks):
-        asked.append(xy)
-        return None if len(asked) == 1 else np.array([xy, (xy[0] + 5.0, xy[1])])
-
-    monkeypatch.setattr(guard.Guard, "check", check)
-    env = GoalEnv({WORLD: pairs})
-    try:
-        env.reset(seed=0, options={"pair": 0, "replan": replan, "max_replans": 3})
-        for _ in range(guard.GUARD_REPLAN_DECISIONS):
-            _, _, _, _, info = env.step(0)
-        assert asked == [] and env._guard.run == guard.GUARD_REPLAN_DECISIONS
-        _, _, _, _, info = env.step(0)  # no route: the run restarts, and the rover drives on
-        assert len(asked) == 1 and info["replans"] == 0 and env._guard.run == 1
-        for _ in range(guard.GUARD_REPLAN_DECISIONS):
-            _, _, _, _, info = env.step(0)
-        assert len(asked) == 2 and info["replans"] == 1
-        assert info["route_length_m"] == pytest.approx(5.0, abs=0.1)
-        # without a replanner a run replans nothing
-        env.reset(seed=0, options={"pair": 0})
-        for _ in range(guard.GUARD_REPLAN_DECISIONS + 2):
-            _, _, _, _, info = env.step(0)
-        assert len(asked) == 2 and info["replans"] == 0
-    finally:
-        env.close()

@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 
 from econav.controller.actions import ACTION_NAMES, N_ACTIONS
-from econav.controller.guard import (
-    DRIVES_FORWARD,
-    GUARD_REACH_M,
-    LEFT_SPIN,
-    RIGHT_SPIN,
-    TIGHT_SPIN_CLEAR_M,
-    Guard,
-)  # fmt: skip
+from econav.controller.guard import DRIVES_FORWARD, GUARD_REACH_M, LEFT_SPIN, RIGHT_SPIN, Guard
 from econav.controller.map_file import SurveyMap
-from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, SPIN_CLEAR_M, Room
+from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, Room
 from econav.controller.route import RouteProgress
 
 ROUTE_LEFT = RouteProgress(np.array([[0.0, 0.0], [0.0, 2.0]]))  # north of a rover facing east
@@ -41,10 +34,8 @@ def test_forward_driving_actions_are_the_forward_and_the_slow_turns():
 def test_into_a_post_ahead_every_forward_action_becomes_the_spin_towards_the_route():
     guard = Guard(Room(post_map((0.8, 0.0))))  # its edge 0.7 m ahead: 0.45 m beyond the front face
     for a in range(N_ACTIONS):
-        guard.reset()  # each a new route: the side is chosen afresh
         want = LEFT_SPIN if a in DRIVES_FORWARD else a
         assert guard.check(a, ROUTE_LEFT, 0.0, 0.0, 0.0) == want
-        guard.reset()
         want = RIGHT_SPIN if a in DRIVES_FORWARD else a
         assert guard.check(a, ROUTE_RIGHT, 0.0, 0.0, 0.0) == want
     assert guard.replaced == 2 * len(DRIVES_FORWARD)
@@ -97,52 +88,9 @@ def test_the_map_edge_and_a_mark_block_the_way_like_an_obstacle():
     assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, math.pi / 2) == RIGHT_SPIN
 
 
-def test_with_only_tight_room_to_spin_the_guard_still_spins_rather_than_drive_into_it():
-    # a post 0.6 m ahead (its nearest grid point): 0.46 m of conservative clearance, short of
-    # the full spin room but more than the footprint and a decision's drift
-    room = Room(post_map((0.7, 0.0)))
-    assert TIGHT_SPIN_CLEAR_M <= room.clearance(0.0, 0.0) < SPIN_CLEAR_M and not room.spin(0.0, 0.0)
-    guard = Guard(room)
-    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == LEFT_SPIN
-    guard.reset()
-    assert guard.check(3, ROUTE_RIGHT, 0.0, 0.0, 0.0) == RIGHT_SPIN
-    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, math.pi) == 0  # facing away: nothing to replace
-    assert guard.replaced == 2
-
-
-@pytest.mark.parametrize("off, spins", [(-0.005, False), (0.005, True)])
-def test_the_tight_room_is_the_footprint_and_a_decisions_drift(off, spins):
-    # a mark's clearance is exact: its edge TIGHT_SPIN_CLEAR_M +- 5 mm from the centre, ahead
-    room = Room(post_map(radius=-1.0))  # no obstacle on the grid
-    room.marks.append((TIGHT_SPIN_CLEAR_M + off + 0.1, 0.0, 0.1))
-    assert room.clearance(0.0, 0.0) == pytest.approx(TIGHT_SPIN_CLEAR_M + off)
-    assert Guard(room).check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == (LEFT_SPIN if spins else 0)
-
-
-def test_while_it_keeps_replacing_the_guard_keeps_its_spin_direction():
-    guard = Guard(Room(post_map((0.8, 0.0))))
-    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == LEFT_SPIN
-    # the route now lies on the right (the rover turned past its point): the spin goes on
-    assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, 0.1) == LEFT_SPIN
-    assert guard.check(3, ROUTE_RIGHT, 0.0, 0.0, 0.2) == LEFT_SPIN
-    # an action it lets pass ends the run; the next replacement chooses afresh
-    assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, math.pi) == 0
-    assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, 0.0) == RIGHT_SPIN
-    guard.check(2, ROUTE_LEFT, 0.0, 0.0, 0.0)  # a spin of the policy's own passes, and ends it too
-    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == LEFT_SPIN
-    assert guard.run == 1
-    guard.reset()  # a new route
-    assert guard.run == 0
-    assert guard.check(0, ROUTE_RIGHT, 0.0, 0.0, 0.0) == RIGHT_SPIN
-    assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == RIGHT_SPIN and guard.run == 2
-    assert guard.replaced == 7
-
-
 def test_without_room_to_spin_the_action_stands():
     # a post 0.4 m ahead of the centre: the spin would sweep into it as well
-    room = Room(post_map((0.4, 0.0)))
-    assert room.clearance(0.0, 0.0) < TIGHT_SPIN_CLEAR_M
-    guard = Guard(room)
+    guard = Guard(Room(post_map((0.4, 0.0))))
     assert guard.check(0, ROUTE_LEFT, 0.0, 0.0, 0.0) == 0 and guard.replaced == 0
 
 

@@ -147,32 +147,6 @@ def test_the_guard_acts_only_while_following_and_turns_a_drive_into_the_wall_int
     assert nav.drive(0, -0.9, -2.0, 0.0, 0, (2.0, 2.0)) == RIGHT_SPIN and nav.guard.replaced == 1
 
 
-def test_a_policy_that_keeps_steering_into_the_wall_gets_a_new_route_from_where_the_rover_is():
-    from econav.controller.guard import GUARD_REPLAN_DECISIONS, LEFT_SPIN
-
-    nav = navigator(flat_map(wall=True))
-    nav.set_goal((3.0, -2.0))
-    nav.update(-3.0, -2.0, 0.0)
-    nav.update(-3.0, -2.0, 0.0)
-    assert nav.state is NavState.FOLLOWING and nav.plans == 1
-    for k in range(GUARD_REPLAN_DECISIONS):
-        nav.update(-0.9, -2.0, 0.0)
-        assert nav.state is NavState.FOLLOWING, k  # not yet
-        assert nav.guarded(0, -0.9, -2.0, 0.0) == LEFT_SPIN
-    assert nav.guard.run == GUARD_REPLAN_DECISIONS
-    nav.update(-0.9, -2.0, 0.0)
-    assert nav.replans == {"guarded": 1} and nav.state is NavState.PLANNING
-    nav.update(-0.9, -2.0, 0.0)  # takes the answer: a new route, and the run starts afresh
-    assert nav.state is NavState.FOLLOWING and nav.plans == 2 and nav.guard.run == 0
-    assert np.allclose(nav.route.points[0], (-0.9, -2.0))
-    # a run the policy breaks (an action the guard lets pass) replans nothing
-    for _ in range(GUARD_REPLAN_DECISIONS - 1):
-        nav.guarded(0, -0.9, -2.0, 0.0)
-    nav.guarded(0, -0.9, -2.0, math.pi / 2)
-    nav.update(-0.9, -2.0, math.pi / 2)
-    assert nav.replans == {"guarded": 1} and nav.guard.run == 0
-
-
 def test_an_unreachable_goal_is_refused_by_the_planner():
     nav = navigator(flat_map(ring=True))
     assert nav.set_goal((3.0, 3.0)) is None and nav.state is NavState.PLANNING

@@ -13,9 +13,7 @@ at most ``max_replans`` times an episode, each with its own step limit. Given a
 controller does (:mod:`econav.controller.recovery`): the env drives the manoeuvre's action in
 place of the one it is given, and says so in ``info["action"]``. With ``guard`` (the default),
 an action that would drive the rover into an obstacle on the world's map is replaced by a spin
-towards the route first, as the controller's collision guard does (:mod:`econav.controller.guard`),
-and with a replanner, GUARD_REPLAN_DECISIONS such replacements in a row replan as the navigator
-does.
+towards the route first, as the controller's collision guard does (:mod:`econav.controller.guard`).
 
 ## Observation space
 ``Box(0, 1, (17,), float32)``: the Eq 11 state, then the goal and the route points ahead in the
@@ -63,7 +61,7 @@ from numpy.typing import NDArray
 
 from econav.controller.actions import N_ACTIONS, wheel_speeds
 from econav.controller.energy import segment_energy
-from econav.controller.guard import GUARD_REPLAN_DECISIONS, Guard
+from econav.controller.guard import Guard
 from econav.controller.navigator import stall_due
 from econav.controller.recovery import Recovery, RecoveryConfig, Room, recover_on_route
 from econav.controller.route import GOAL_OBS_SIZE, STRAY_M, RouteProgress, goal_observation
@@ -212,8 +210,6 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
             stall = stall_due(self._recovery, self.progress, self._dropped)
             if stall is not None:
                 self._stalled(stall)
-        if self.guard and self._guard.run >= GUARD_REPLAN_DECISIONS and not self._replan():
-            self._guard.run = 0  # no replan (none left, or no route): try again after as many
         override = self._recover() if self._recovery is not None else None
         if override is not None:
             action = override
@@ -275,7 +271,6 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         self._expert = RouteTracker(route)
         if self._recovery is not None:
             self._recovery.reset()  # progress counts along the new route
-        self._guard.reset()
 
     def _recover(self) -> int | None:
         """The recovery's action where the rover is stuck (None: none), from what the last

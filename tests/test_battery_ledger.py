@@ -194,3 +194,6 @@ def test_the_battery_check_judges_fault_free_drives_only():
     for bus in ({"hub": True, "interface": "socketcand"}, None):
         name, ok, detail = _battery_ledger({"battery": forged, "faults": {}, "attack": None, "bus": bus})
         assert not ok and "refused as forged on a fault-free hub" in detail
+    # with a fault injected (bit flips make frames that look forged) it is reported, not judged
+    bus = {"hub": True, "interface": "socketcand"}
+    assert _battery_ledger({"battery": forged, "faults": {"corrupt": 0.01}, "attack": None, "bus": bus})[1]

@@ -236,14 +236,14 @@ def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     if b.get("forged") and not (s.get("bus") or {}).get("hub", True):
         # a sender on a bus this run does not own: the ledger saw it all the same
         return "battery_ledger", True, f"not judged: the ledger found DRIVER_STATE forged: {figures}"
+    if faults:
+        return "battery_ledger", True, f"not judged with faults injected ({', '.join(faults)}): {figures}"
     if b.get("forged"):  # on the run's own hub with no fault nobody else sends: a controller fault
         return (
             "battery_ledger",
             False,
             f"genuine DRIVER_STATE refused as forged on a fault-free hub: {figures}",
         )
-    if faults:
-        return "battery_ledger", True, f"not judged with faults injected ({', '.join(faults)}): {figures}"
     if not b.get("gaps_recorded"):
         return "battery_ledger", True, f"not judged: more gaps than the ledger recorded: {figures}"
     return "battery_ledger", abs(error) <= BATTERY_TOLERANCE, f"{figures}; limit {BATTERY_TOLERANCE:.0%}"

@@ -76,6 +76,9 @@ STALL_AHEAD_M: Final = 0.5
 """Distance along the route, from the rover's nearest point, of the stall's mark [m]."""
 TERRAIN_MARGIN_M: Final = 0.1
 """A hit whose map ground lies within this of the ray's height is the terrain, not an obstacle [m]."""
+PLAN_WAIT_S: Final = 30.0
+"""How long a waiting planner (``econav run --plan-wait``) may take for one route [s]: longer
+than planning a MAX_CELLS map (~4 s); past it the route is taken when it comes, as without."""
 SNAP_M: Final = 1.0
 """Farthest a start on undrivable ground moves to the nearest drivable grid point [m]."""
 GOAL_SNAP_M: Final = 0.4
@@ -278,9 +281,22 @@ def _serve(conn: Connection, args: tuple[Any, ...]) -> None:
 
 
 class PlannerProcess:
-    """Plans in a child process (spawned: it shares no state or threads with the loop)."""
+    """Plans in a child process (spawned: it shares no state or threads with the loop).
 
-    def __init__(self, survey: SurveyMap, model: BatteryModel, radius_m: float, max_grade: float) -> None:
+    With ``wait_s`` > 0, :meth:`poll` waits up to that long [s] for the answer to the oldest
+    request still out, so each route arrives at the first decision after its request, however
+    long the planning takes: a lockstep simulation then repeats, decision for decision (the
+    cycle blocks meanwhile; the rover is stopped, waiting for the route). 0 (on the robot): an
+    answer is taken at the first decision after it is ready."""
+
+    def __init__(
+        self, survey: SurveyMap, model: BatteryModel, radius_m: float, max_grade: float, wait_s: float = 0.0
+    ) -> None:
+        if not (math.isfinite(wait_s) and wait_s >= 0):
+            raise ValueError(f"wait_s must be finite and >= 0, got {wait_s}")
+        self.wait_s = wait_s
+        self._pending = 0
+        """Requests submitted and not yet answered."""
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
@@ -300,13 +316,15 @@ class PlannerProcess:
 
     def submit(self, req: PlanRequest) -> None:
         self._conn.send(req)
+        self._pending += 1
 
     def poll(self) -> PlanAnswer | None:
-        if not self._conn.poll():
+        if not self._conn.poll(self.wait_s if self._pending else 0.0):
             if not self._proc.is_alive():
                 raise RuntimeError(f"the planner process died (exit code {self._proc.exitcode})")
             return None
         answer: PlanAnswer = self._conn.recv()
+        self._pending = max(0, self._pending - 1)
         return answer
 
     def close(self) -> None:

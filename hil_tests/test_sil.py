@@ -67,8 +67,9 @@ def traffic(log: Path) -> list[str]:
     return frames[: last + 1]
 
 
-def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path):
-    scn = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("nominal")])
+@pytest.mark.parametrize("name", ["nominal", "goal_obstacle"])  # a route policy; planning and a replan
+def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path, name):
+    scn = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)])
     runs = []
     for name in ("a", "b"):
         summary = run_scenario(scn, tmp_path / name, progress=None)

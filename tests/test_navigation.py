@@ -245,6 +245,32 @@ def test_the_planner_process_answers_without_blocking():
         nav.close()
 
 
+def test_a_waiting_planner_process_answers_at_the_first_poll_after_the_request():
+    m = flat_map()
+    with pytest.raises(ValueError, match="wait_s"):
+        PlannerProcess(m, load_model(), RADIUS, 0.35, wait_s=-1.0)
+    planner = PlannerProcess(m, load_model(), RADIUS, 0.35, wait_s=30.0)
+    nav = Navigator(m, planner, RADIUS, 0.35)
+    try:
+        assert planner.poll() is None  # nothing asked: no wait
+        nav.set_goal((4.0, 0.0))
+        nav.update(-4.0, 0.0, 0.0)  # submits (the child process is still starting)
+        assert nav.state is NavState.PLANNING
+        nav.update(-4.0, 0.0, 0.0)  # waits for the answer
+        assert nav.state is NavState.FOLLOWING and nav.plans == 1
+        # a request superseded by another: both answers come at the next decision, the last one used
+        nav.set_goal((4.0, 2.0))
+        nav.update(-4.0, 0.0, 0.0)
+        nav.set_goal((4.0, -2.0))
+        nav.update(-4.0, 0.0, 0.0)  # takes the first answer (stale), then submits the second
+        nav.update(-4.0, 0.0, 0.0)
+        assert nav.state is NavState.FOLLOWING and nav.plans == 2
+        assert np.allclose(nav.route.points[-1], (4.0, -2.0), atol=0.15)
+        assert planner.poll() is None
+    finally:
+        nav.close()
+
+
 # ---- the loop --------------------------------------------------------------------------------
 def test_the_loop_waits_for_a_goal_and_a_route_then_drives_with_the_goal_state():
     m = flat_map()

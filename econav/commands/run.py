@@ -32,6 +32,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="terrain map (econav map) a goal-conditioned policy plans its routes on; required for one",
     )
     p.add_argument(
+        "--plan-wait",
+        action="store_true",
+        help="goal-conditioned policy: take each route at the decision after its request, the cycle "
+        "waiting for the planner (a lockstep simulation then repeats decision for decision; on a robot "
+        "leave it off: a route is taken when it is ready)",
+    )
+    p.add_argument(
         "--mode", choices=("sync", "timer"), default="sync", help="cycle on SYNC frames or own timer"
     )
     p.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="timer mode loop rate")
@@ -209,7 +216,7 @@ def _navigation(
     from econav.controller.battery_model import load as load_model
     from econav.controller.loop import LoopConfig
     from econav.controller.map_file import PLANNING_CLEARANCE_M, load_map
-    from econav.controller.navigator import Navigator, PlannerProcess
+    from econav.controller.navigator import PLAN_WAIT_S, Navigator, PlannerProcess
     from econav.controller.state import area_spec
     from econav.errors import CommandError, MapError
     from econav.protocol.vehicle import VEHICLE
@@ -222,7 +229,8 @@ def _navigation(
         raise CommandError(f"--map: {e}") from e
     x0, x1, y0, y1 = survey.bounds
     radius = VEHICLE.footprint_radius + PLANNING_CLEARANCE_M
-    planner = PlannerProcess(survey, load_model(), radius, VEHICLE.max_grade)
+    wait_s = PLAN_WAIT_S if args.plan_wait else 0.0
+    planner = PlannerProcess(survey, load_model(), radius, VEHICLE.max_grade, wait_s=wait_s)
     navigator = Navigator(survey, planner, radius, VEHICLE.max_grade)
     config = LoopConfig(goal=None, obs_spec=area_spec(x0, y0, x1 - x0, y1 - y0, spec), period_s=period)
     return navigator, config

@@ -198,7 +198,9 @@ but sampled once a cycle (the last of the cycle's 4-5 physics steps, while the v
 torque transient after each setpoint step falls in the first ones), reported at 10 Hz in phase
 with the policy's decisions, and quantised to 0.1 V and 0.01 A. So it reads a little low, the
 more the wheel speeds change: over the fault-free shipped drives it was -0.7 % (desert), -2.7 %
-(forest), -2.4 % (rocky), +1.5 % (desert in real time), and 5 % is about twice the worst. A
+(forest), -2.4 % (rocky), +1.5 % (desert in real time), and on the goal policy's drives, which
+change their wheel speeds more often, -4.2 % (the demo) and -4.6 % (goal_obstacle): 5 % is
+just above the worst. A
 ledger integrating the wrong thing is off by far more: the idle draw alone is ~43 % of a desert
 drive's energy, and dropping the hold between readings loses 80 %. Stop-and-go driving (a
 scenario's faults: frame loss, delays, a driver outage) widens the sampling error (-9.7 % under

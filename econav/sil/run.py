@@ -260,6 +260,8 @@ def _goal_run(scn: Scenario, goal_conditioned: bool, out: Path) -> list[str]:
 
     save_map(out / "map.npz", survey(make_world(scn.world, scn.world_seed)))
     args = ["--map", str(out / "map.npz")]
+    if not scn.realtime:  # lockstep: each route at the decision after its request, so runs repeat
+        args.append("--plan-wait")
     if scn.goal is not None:
         args += ["--goal", *(str(v) for v in scn.goal)]
     return args

@@ -87,3 +87,9 @@ def test_a_route_policy_takes_no_map(tmp_path, capsys):
     args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--map", str(tmp_path / "m.npz")]
     assert main(args) == 2
     assert "only a goal-conditioned policy plans on a map" in capsys.readouterr().err
+
+
+def test_a_route_policy_has_no_routes_to_wait_for(capsys):
+    args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--plan-wait", "--no-telemetry"]
+    assert main([*args, "--can-port", "1"]) == 2
+    assert "--plan-wait: this policy drives the one route of the desert world" in capsys.readouterr().err

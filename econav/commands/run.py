@@ -109,6 +109,11 @@ def run(args: argparse.Namespace) -> int:
                 f"--map: this policy drives the one route of the {meta.world.kind} world (seed "
                 f"{meta.world.seed}); only a goal-conditioned policy plans on a map"
             )
+        if args.plan_wait:
+            raise CommandError(
+                f"--plan-wait: this policy drives the one route of the {meta.world.kind} world; only a "
+                "goal-conditioned policy plans routes to wait for"
+            )
         goal = meta.world.goal
         if args.goal is not None:
             wanted = (args.goal[0], args.goal[1])

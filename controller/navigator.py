@@ -25,7 +25,9 @@ It replans from the rover's pose when
   goal starts with none.
 
 While it has no route (no goal yet, planning, refused) :attr:`Navigator.waiting` says why, and
-the controller keeps the rover stopped. While it follows one, :meth:`Navigator.guarded` keeps the
+the controller keeps the rover stopped. A planner that dies, or that a waiting
+:class:`PlannerProcess` finds hung, refuses the goal and every later one with the fault
+(:attr:`Navigator.failure`). While it follows one, :meth:`Navigator.guarded` keeps the
 policy from driving into an obstacle it knows of (:mod:`econav.controller.guard`) and
 :meth:`Navigator.recover` drives a stuck rover free (:mod:`econav.controller.recovery`), where
 the map, the marks and the range sensors leave room. numpy/scipy only.
@@ -52,7 +54,7 @@ from econav.controller.planner import BatteryPlanner
 from econav.controller.recovery import Recovery, Room, recover_on_route
 from econav.controller.route import STRAY_M, RouteProgress, goal_features
 from econav.controller.terrain_map import bilinear
-from econav.errors import NoRouteError
+from econav.errors import NoRouteError, PlannerError
 from econav.protocol.vehicle import RANGE_SENSORS
 
 SEEN_M: Final = 1.2
@@ -76,9 +78,10 @@ STALL_AHEAD_M: Final = 0.5
 """Distance along the route, from the rover's nearest point, of the stall's mark [m]."""
 TERRAIN_MARGIN_M: Final = 0.1
 """A hit whose map ground lies within this of the ray's height is the terrain, not an obstacle [m]."""
-PLAN_WAIT_S: Final = 30.0
+PLAN_WAIT_S: Final = 10.0
 """How long a waiting planner (``econav run --plan-wait``) may take for one route [s]: longer
-than planning a MAX_CELLS map (~4 s); past it the route is taken when it comes, as without."""
+than planning a MAX_CELLS map (~4 s). Past it the planner counts as hung: the navigator refuses
+every goal from then on, naming it, and the rover stays stopped."""
 SNAP_M: Final = 1.0
 """Farthest a start on undrivable ground moves to the nearest drivable grid point [m]."""
 GOAL_SNAP_M: Final = 0.4
@@ -315,23 +318,42 @@ class PlannerProcess:
         return self._proc.pid
 
     def submit(self, req: PlanRequest) -> None:
-        self._conn.send(req)
+        """Send ``req`` (PlannerError: the process is gone)."""
+        try:
+            self._conn.send(req)
+        except OSError:  # BrokenPipeError: nobody reads the pipe any more
+            self._proc.join(timeout=1.0)
+            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
         self._pending += 1
 
     def poll(self) -> PlanAnswer | None:
-        if not self._conn.poll(self.wait_s if self._pending else 0.0):
+        """The next answer, or None.
+
+        Raises:
+            PlannerError: the process died, or (waiting) gave no answer within ``wait_s``.
+        """
+        wait = self.wait_s if self._pending else 0.0
+        if not self._conn.poll(wait):
             if not self._proc.is_alive():
-                raise RuntimeError(f"the planner process died (exit code {self._proc.exitcode})")
+                raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})")
+            if wait > 0:
+                raise PlannerError(f"the planner process gave no route within {wait:g} s")
             return None
-        answer: PlanAnswer = self._conn.recv()
+        try:
+            answer: PlanAnswer = self._conn.recv()
+        except EOFError:  # the pipe closed: the process is gone, or going
+            self._proc.join(timeout=1.0)
+            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
         self._pending = max(0, self._pending - 1)
         return answer
 
     def close(self) -> None:
         self._conn.close()
         self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
+        for stop in (self._proc.terminate, self._proc.kill):  # a stopped (SIGSTOP) child ignores TERM
+            if not self._proc.is_alive():
+                break
+            stop()
             self._proc.join(timeout=2.0)
 
 
@@ -354,6 +376,8 @@ class Navigator:
     """The planner's prediction for the current route [J]."""
     refusal: str = ""
     """Why the last goal was refused ("" when it was not)."""
+    failure: str = ""
+    """Why the planner is out of service ("" while it is not): every goal is refused with it."""
     marks: list[tuple[float, float]] = field(default_factory=list)
     """Obstacles the rover saw that the map lacked, and ground it stalled on [m]."""
     plans: int = 0
@@ -406,7 +430,9 @@ class Navigator:
         x, y = goal
         self.requested = (float(x), float(y))
         reason = None
-        if not (math.isfinite(x) and math.isfinite(y)):
+        if self.failure:
+            reason = self.failure
+        elif not (math.isfinite(x) and math.isfinite(y)):
             reason = f"the goal {goal} is not finite"
         elif not self.survey.contains(x, y):
             x0, x1, y0, y1 = self.survey.bounds
@@ -433,6 +459,37 @@ class Navigator:
         pose that is not finite changes nothing (the estimator never gives one)."""
         if not all(math.isfinite(v) for v in (x, y, heading)):
             return
+        try:
+            self._take_answers()
+        except PlannerError as e:  # no planner any more: no goal, now or later
+            self.failure = str(e)
+            self._refuse(self.failure)
+            return
+        if self.state is NavState.FOLLOWING and self.route is not None:
+            self.route.update(x, y)
+            if self.route.offset_m > STRAY_M:
+                self._replan("strayed")
+            elif (stall := stall_due(self.recovery, self.route, self._dropped)) is not None:
+                if not self._mark(stall, obstacle=False):
+                    return
+                self._stall = stall
+                self._stalls.append(stall)
+                self._replan("stuck")
+            elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
+                if not self._mark(hit, obstacle=True):
+                    return
+                self._replan("obstacle")
+        if self._want_plan and self.goal is not None:
+            self._request += 1
+            try:
+                self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
+            except PlannerError as e:
+                self.failure = str(e)
+                self._refuse(self.failure)
+            self._want_plan = False
+
+    def _take_answers(self) -> None:
+        """The planner's answers since the last decision (PlannerError: it failed)."""
         while (answer := self.planner.poll()) is not None:
             if answer.request != self._request:
                 continue  # an answer to a request since superseded
@@ -450,24 +507,6 @@ class Navigator:
                 self.state = NavState.FOLLOWING
                 self.plans += 1
                 self.recovery.reset()
-        if self.state is NavState.FOLLOWING and self.route is not None:
-            self.route.update(x, y)
-            if self.route.offset_m > STRAY_M:
-                self._replan("strayed")
-            elif (stall := stall_due(self.recovery, self.route, self._dropped)) is not None:
-                if not self._mark(stall, obstacle=False):
-                    return
-                self._stall = stall
-                self._stalls.append(stall)
-                self._replan("stuck")
-            elif ranges is not None and (hit := self._unmapped_hit(x, y, heading, ranges)) is not None:
-                if not self._mark(hit, obstacle=True):
-                    return
-                self._replan("obstacle")
-        if self._want_plan and self.goal is not None:
-            self._request += 1
-            self.planner.submit(PlanRequest(self._request, (x, y), heading, self.goal, tuple(self.marks)))
-            self._want_plan = False
 
     def drive(
         self,

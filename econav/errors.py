@@ -71,6 +71,11 @@ class NoRouteError(EconavError, RuntimeError):
     :mod:`econav.controller.planner`)."""
 
 
+class PlannerError(EconavError, RuntimeError):
+    """The onboard planner process died or did not answer in time
+    (:mod:`econav.controller.navigator`)."""
+
+
 class MapError(EconavError, ValueError):
     """A terrain map file is unreadable or not a map (:mod:`econav.controller.map_file`)."""
 

@@ -271,6 +271,39 @@ def test_a_waiting_planner_process_answers_at_the_first_poll_after_the_request()
         nav.close()
 
 
+def test_a_planner_that_dies_or_hangs_leaves_the_rover_stopped_saying_so():
+    import os
+    import signal
+
+    m = flat_map()
+    for how in ("dies", "hangs"):
+        planner = PlannerProcess(m, load_model(), RADIUS, 0.35, wait_s=0.5)
+        nav = Navigator(m, planner, RADIUS, 0.35)
+        try:
+            nav.set_goal((4.0, 0.0))
+            nav.update(-4.0, 0.0, 0.0)
+            nav.update(-4.0, 0.0, 0.0)
+            assert nav.state is NavState.FOLLOWING  # it worked
+            if how == "dies":
+                planner._proc.kill()
+                planner._proc.join(timeout=5.0)
+                want = "the planner process died"
+            else:
+                os.kill(planner.pid, signal.SIGSTOP)
+                want = "the planner process gave no route within 0.5 s"
+            nav.set_goal((4.0, 2.0))
+            for _ in range(3):
+                nav.update(-4.0, 0.0, 0.0)
+            assert nav.state is NavState.REFUSED and want in nav.refusal, (how, nav.refusal)
+            assert nav.waiting is not None and want in nav.waiting
+            assert nav.set_goal((4.0, -2.0)) == nav.failure  # no planner: every later goal refused
+            nav.update(-4.0, 0.0, 0.0)
+            assert nav.state is NavState.REFUSED
+        finally:
+            nav.close()  # a stopped child is killed
+            assert not planner._proc.is_alive()
+
+
 # ---- the loop --------------------------------------------------------------------------------
 def test_the_loop_waits_for_a_goal_and_a_route_then_drives_with_the_goal_state():
     m = flat_map()

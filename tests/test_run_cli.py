@@ -93,3 +93,14 @@ def test_a_route_policy_has_no_routes_to_wait_for(capsys):
     args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--plan-wait", "--no-telemetry"]
     assert main([*args, "--can-port", "1"]) == 2
     assert "--plan-wait: this policy drives the one route of the desert world" in capsys.readouterr().err
+
+
+def test_plan_wait_is_for_lockstep_on_sync_not_for_a_timer(tmp_path, capsys):
+    from econav.controller.map_file import save_map
+    from econav.firmware_sim.maps import survey
+    from econav.firmware_sim.worldgen import make_world
+
+    save_map(tmp_path / "m.npz", survey(make_world("desert", 5002)))
+    args = ["run", "--policy", str(ROOT / "policies/goal.onnx"), "--map", str(tmp_path / "m.npz")]
+    assert main([*args, "--plan-wait", "--mode", "timer", "--no-telemetry", "--can-port", "1"]) == 2
+    assert "--plan-wait holds the cycle" in capsys.readouterr().err

@@ -228,6 +228,11 @@ def _navigation(
 
     if args.map is None:
         raise CommandError("--map: a goal-conditioned policy plans its routes on a terrain map (econav map)")
+    if args.plan_wait and args.mode == "timer":
+        raise CommandError(
+            "--plan-wait holds the cycle while the route is planned (0.3-0.6 s on a 20 m map): it is "
+            "for lockstep simulation on SYNC, not for --mode timer"
+        )
     try:
         survey = load_map(args.map)
     except MapError as e:

@@ -133,7 +133,10 @@ def run_scenario(
             sim_args += ["--seed", str(scn.world_seed)]
         sim_args += ["--noise-seed", str(scn.noise_seed), "--max-seconds", str(scn.max_seconds + 30)]
         sim_args += ["--status-every", "0", "--realtime" if scn.realtime else "--lockstep", *can_args]
-        sim_args += ["--lockstep-timeout", str(scn.lockstep_timeout_s)]
+        lockstep_s = scn.lockstep_timeout_s
+        if "--plan-wait" in goal_run:  # the sim waits out the planning the controller waits for
+            lockstep_s = max(lockstep_s, PLAN_WAIT_LOCKSTEP_S)
+        sim_args += ["--lockstep-timeout", str(lockstep_s)]
         if f.gps_outage:
             sim_args += ["--gps-outage", str(f.gps_outage[0]), str(f.gps_outage[1])]
         if f.driver_outage:
@@ -267,6 +270,11 @@ def _goal_run(scn: Scenario, goal_conditioned: bool, out: Path) -> list[str]:
     return args
 
 
+PLAN_WAIT_LOCKSTEP_S = 3.0
+"""The sim's lockstep timeout in a goal drive whose controller waits for its routes [s]: a route
+on a 20 m map takes 0.3-0.6 s to plan (the first with the planner process's start), longer on a
+loaded machine; a shorter timeout lets the sim run on without the controller, and two runs
+differ."""
 PATROL_SWITCH_M = 1.5
 """A patrolling drive sends its next goal once the rover is this close to the current one [m]."""
 

@@ -457,8 +457,8 @@ class Navigator:
         """Once a decision, with the estimated pose (x, y [m], heading [rad]) and the range
         readings [m]: take the planner's answers, follow the route, and replan when needed. A
         pose that is not finite changes nothing (the estimator never gives one)."""
-        if not all(math.isfinite(v) for v in (x, y, heading)):
-            return
+        if self.failure or not all(math.isfinite(v) for v in (x, y, heading)):
+            return  # no planner to ask (the goal refused), or no pose
         try:
             self._take_answers()
         except PlannerError as e:  # no planner any more: no goal, now or later

@@ -297,8 +297,15 @@ def test_a_planner_that_dies_or_hangs_leaves_the_rover_stopped_saying_so():
             assert nav.state is NavState.REFUSED and want in nav.refusal, (how, nav.refusal)
             assert nav.waiting is not None and want in nav.waiting
             assert nav.set_goal((4.0, -2.0)) == nav.failure  # no planner: every later goal refused
+            asked: list[int] = []
+
+            def ask(asked: list[int] = asked) -> None:
+                asked.append(1)
+
+            real_poll, planner.poll = planner.poll, ask  # type: ignore[method-assign,assignment]
             nav.update(-4.0, 0.0, 0.0)
-            assert nav.state is NavState.REFUSED
+            assert nav.state is NavState.REFUSED and asked == []  # the planner is not waited for again
+            planner.poll = real_poll  # type: ignore[method-assign]
         finally:
             nav.close()  # a stopped child is killed
             assert not planner._proc.is_alive()

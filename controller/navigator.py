@@ -278,7 +278,11 @@ def _serve(conn: Connection, args: tuple[Any, ...]) -> None:
                 req = conn.recv()
             except EOFError:
                 return
-            conn.send(solver.answer(req))
+            try:
+                answer = solver.answer(req)
+            except Exception as e:  # a fault in one request refuses that goal, not every later one
+                answer = PlanAnswer(req.request, None, math.nan, f"the planner failed: {e!r}")
+            conn.send(answer)
     except (BrokenPipeError, KeyboardInterrupt):
         return
 
@@ -333,17 +337,18 @@ class PlannerProcess:
             PlannerError: the process died, or (waiting) gave no answer within ``wait_s``.
         """
         wait = self.wait_s if self._pending else 0.0
-        if not self._conn.poll(wait):
+        try:
+            ready = self._conn.poll(wait)
+            answer: PlanAnswer | None = self._conn.recv() if ready else None
+        except (EOFError, OSError):  # the pipe closed or reset: the process is gone, or going
+            self._proc.join(timeout=1.0)
+            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
+        if answer is None:
             if not self._proc.is_alive():
                 raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})")
             if wait > 0:
                 raise PlannerError(f"the planner process gave no route within {wait:g} s")
             return None
-        try:
-            answer: PlanAnswer = self._conn.recv()
-        except EOFError:  # the pipe closed: the process is gone, or going
-            self._proc.join(timeout=1.0)
-            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
         self._pending = max(0, self._pending - 1)
         return answer
 

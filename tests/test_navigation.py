@@ -311,6 +311,53 @@ def test_a_planner_that_dies_or_hangs_leaves_the_rover_stopped_saying_so():
             assert not planner._proc.is_alive()
 
 
+def test_a_fault_in_one_request_refuses_that_goal_and_the_planner_serves_on(monkeypatch):
+    import multiprocessing
+    import threading
+
+    from econav.controller import navigator as navmod
+
+    def broken(self, req):
+        raise ValueError("a lattice it cannot handle")
+
+    monkeypatch.setattr(navmod._Solver, "answer", broken)
+    ours, theirs = multiprocessing.Pipe()
+    server = threading.Thread(target=navmod._serve, args=(theirs, (flat_map(), load_model(), RADIUS, 0.35)))
+    server.start()
+    for request in (1, 2):
+        ours.send(navmod.PlanRequest(request, (-4.0, 0.0), 0.0, (4.0, 0.0), ()))
+        answer = ours.recv()
+        assert answer.request == request and answer.points is None
+        assert "the planner failed: ValueError('a lattice it cannot handle')" in answer.reason
+    ours.close()
+    server.join(timeout=5.0)
+    assert not server.is_alive()
+
+
+def test_a_reset_or_closed_planner_pipe_is_a_planner_error():
+    from econav.errors import PlannerError
+
+    planner = PlannerProcess(flat_map(), load_model(), RADIUS, 0.35)
+    real = planner._conn
+    try:
+
+        class Reset:
+            def poll(self, timeout=0.0):
+                return True
+
+            def recv(self):
+                raise ConnectionResetError(104, "Connection reset by peer")
+
+        planner._conn = Reset()  # type: ignore[assignment]
+        with pytest.raises(PlannerError, match="the planner process died"):
+            planner.poll()
+    finally:
+        planner._conn = real
+        planner.close()
+    with pytest.raises(PlannerError):  # after close: the handle is closed
+        planner.poll()
+
+
 # ---- the loop --------------------------------------------------------------------------------
 def test_the_loop_waits_for_a_goal_and_a_route_then_drives_with_the_goal_state():
     m = flat_map()

@@ -326,8 +326,7 @@ class PlannerProcess:
         try:
             self._conn.send(req)
         except OSError:  # BrokenPipeError: nobody reads the pipe any more
-            self._proc.join(timeout=1.0)
-            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
+            raise self._died() from None
         self._pending += 1
 
     def poll(self) -> PlanAnswer | None:
@@ -341,16 +340,20 @@ class PlannerProcess:
             ready = self._conn.poll(wait)
             answer: PlanAnswer | None = self._conn.recv() if ready else None
         except (EOFError, OSError):  # the pipe closed or reset: the process is gone, or going
-            self._proc.join(timeout=1.0)
-            raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})") from None
+            raise self._died() from None
         if answer is None:
             if not self._proc.is_alive():
-                raise PlannerError(f"the planner process died (exit code {self._proc.exitcode})")
+                raise self._died()
             if wait > 0:
                 raise PlannerError(f"the planner process gave no route within {wait:g} s")
             return None
         self._pending = max(0, self._pending - 1)
         return answer
+
+    def _died(self) -> PlannerError:
+        """The error for a planner process that is gone (waited for up to 1 s to be reaped)."""
+        self._proc.join(timeout=1.0)
+        return PlannerError(f"the planner process died (exit code {self._proc.exitcode})")
 
     def close(self) -> None:
         self._conn.close()

@@ -58,6 +58,7 @@ from econav.controller.angles import wrap
 from econav.controller.battery_ledger import BatteryLedger
 from econav.controller.estimator import EstimatorParams, PoseEstimator
 from econav.controller.navigator import Navigator
+from econav.controller.progress import ProgressCheck, ProgressConfig
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
 from econav.errors import DecodeError
 from econav.protocol.codec import (
@@ -173,6 +174,9 @@ class LoopConfig:
     """Loop period [s]: the time of one cycle index step (CONTROL_DT under SYNC; 1 / rate on the
     controller's own timer). Decisions stay every DECISION_DT whatever the rate."""
     obs_spec: ObservationSpec = field(default_factory=ObservationSpec)
+    progress: ProgressConfig | None = field(default_factory=ProgressConfig)
+    """A fixed goal is given up when the rover stops getting nearer to it
+    (:mod:`econav.controller.progress`); None: never. Goal drives (a navigator) ignore it."""
     sensor_timeout_s: float = SENSOR_TIMEOUT_S
     """Compass, encoders, range or driver state older than this -> stop [s]."""
     gps_timeout_s: float = GPS_TIMEOUT_S
@@ -313,6 +317,10 @@ class OnboardController:
         """Cycles at which the driver raised an authentication fault (within the window)."""
         self.attacked = False
         """Latched: the bus is under attack; the rover stays stopped."""
+        fixed_goal = config.progress is not None and navigator is None
+        self.progress = ProgressCheck(config.progress) if fixed_goal else None
+        self.gave_up: str | None = None
+        """Latched: why the fixed goal was given up (:mod:`econav.controller.progress`)."""
         self._route_sent = -1
         """The navigator's plan count when telemetry last carried the route."""
         if not config.period_s > 0:
@@ -335,8 +343,8 @@ class OnboardController:
 
     @property
     def halted(self) -> bool:
-        """The run is over: goal, collision, or a latched stop under attack."""
-        return self.attacked or self.status in (Status.GOAL, Status.COLLISION)
+        """The run is over: goal, collision, a fixed goal given up, or a latched stop under attack."""
+        return self.attacked or self.gave_up is not None or self.status in (Status.GOAL, Status.COLLISION)
 
     # ---- input -----------------------------------------------------------------------------
     def on_sync(self, data: bytes, t: float) -> int | None:
@@ -655,6 +663,8 @@ class OnboardController:
         else:  # commanding enable; not driving until the driver says it is
             self.reason = f"waiting for the motor driver to enable ({_name(s.driver_state)})"
         if self.action is None or k % self._decision_every == 0:
+            if self._no_progress(goal):
+                return DriveMode.STOP, 0.0, 0.0
             self._decide_action()
         assert self.action is not None
         left, right = SIDE_SPEEDS[self.action]
@@ -678,6 +688,19 @@ class OnboardController:
             self.action = None
             self._set_status(Status.STOPPED, "bus under attack")
         return self.attacked
+
+    def _no_progress(self, goal: tuple[float, float] | None) -> bool:
+        """At a decision while driving: whether the fixed goal is given up now, for want of
+        progress toward it (the stop is then latched, with the reason)."""
+        if self.progress is None or goal is None or self.status is not Status.DRIVING:
+            return False  # not driving (the motor driver not enabled yet): no time to judge
+        x, y = float(self.estimator.x[0]), float(self.estimator.x[1])
+        if not self.progress.update(math.hypot(goal[0] - x, goal[1] - y)):
+            return False
+        self.gave_up = self.progress.config.reason()
+        self.action = None
+        self._set_status(Status.STOPPED, self.gave_up)
+        return True
 
     def _may_reset_fault(self, k: int) -> bool:
         """A watchdog fault alone (the driver missed our commands: a restart, a bus outage) is

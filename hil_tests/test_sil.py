@@ -4,6 +4,7 @@ timing checks are reported as warnings, not asserted: a shared CI machine is no 
 two lockstep runs of one scenario put the same frames on the bus in the same order."""
 
 import hashlib
+import json
 import warnings
 from pathlib import Path
 
@@ -38,12 +39,11 @@ def test_scenario(path, tmp_path):
     for c in summary["checks"]:
         if c["timing"] and not c["ok"]:  # a wall-clock figure: reported, not asserted (see above)
             warnings.warn(f"{path.stem}: {c['name']} missed on this machine: {c['detail']}", stacklevel=1)
-    assert not failed, (
-        failed,
-        summary["outcome"],
-        summary["reason"],
-        {k: summary[k] for k in ("controller_stops", "controller_rejected_frames", "driver", "rogue_sent")},
-    )
+    # a string, so that pytest prints it whole (a tuple's repr is cut to a line)
+    context = ("outcome", "reason", "sim_time_s", "true_goal_distance_m", "path_length_m", "controller_stops",
+               "controller_rejected_frames", "driver", "rogue_sent", "loop", "navigation")  # fmt: skip
+    report = {"failed": failed, **{k: summary.get(k) for k in context}}
+    assert not failed, json.dumps(report, indent=1, default=str)
     if scn.realtime:  # the figures were measured, whatever they are
         assert summary["loop"]["sync_to_command"]["p99_ms"] is not None and summary["loop"]["cycles"] > 500
     recorded = ("can.log", "truth.csv", "sim.json" if scn.faults.kill_controller_at else "controller.json")

@@ -7,6 +7,8 @@ import pytest
 
 from econav.controller.actions import V_MAX
 from econav.controller.loop import LoopConfig, OnboardController, Status
+from econav.controller.progress import ProgressCheck, ProgressConfig
+from econav.errors import ConfigError
 from econav.protocol.codec import (
     DriveMode,
     DriverState,
@@ -258,3 +260,56 @@ def test_the_battery_ledger_integrates_the_driver_state_and_counts_a_silence():
     rover.silent.clear()
     [rover.step(0.0) for _ in range(10)]
     assert c.battery.gap_cycles == [(121, 150)] and c.battery.unmetered_s == pytest.approx(29 * 0.02)
+
+
+def test_a_rover_that_gets_no_nearer_gives_the_fixed_goal_up_for_good():
+    # spinning on the spot (the shipped desert policy's limit cycle near its goal): stopped after
+    # the progress window of driving, with the reason, and the stop is latched
+    c, policy, rover = make(action=2, progress=ProgressConfig(window_s=5.0, min_m=0.25))
+    outs = [rover.step(0.0) for _ in range(240)]  # 4.8 s
+    assert c.status is Status.DRIVING and c.gave_up is None
+    outs = [rover.step(0.0) for _ in range(30)]
+    assert c.status is Status.STOPPED and c.halted
+    assert c.reason == "no progress toward the goal: not 0.25 m nearer in 5 s of driving" == c.gave_up
+    assert command(outs[-1])[0] is DriveMode.STOP
+    decided = len(policy.states)
+    outs = [rover.step(0.3) for _ in range(100)]  # moving again changes nothing
+    assert command(outs[-1])[0] is DriveMode.STOP and len(policy.states) == decided
+    assert c.counters.stops == {c.gave_up: 1}
+
+
+def test_slow_progress_and_time_stopped_by_a_fault_do_not_give_the_goal_up():
+    c, _, rover = make(progress=ProgressConfig(window_s=5.0, min_m=0.25))
+    [rover.step(0.06) for _ in range(500)]  # 0.3 m in 5 s: nearer by min_m within every window
+    assert c.status is Status.DRIVING and c.gave_up is None
+    rover.driver_state, rover.faults = DriverState.FAULT, {"Overcurrent": 1}
+    [rover.step(0.0) for _ in range(500)]  # 10 s stopped by the fault: not driving, not judged
+    assert c.status is Status.STOPPED and c.gave_up is None
+    rover.driver_state, rover.faults = DriverState.ENABLED, {}
+    [rover.step(0.06) for _ in range(500)]
+    assert c.status is Status.DRIVING and c.gave_up is None
+
+
+def test_a_progress_config_of_none_never_gives_up():
+    c, _, rover = make(action=2, progress=None)
+    [rover.step(0.0) for _ in range(1000)]
+    assert c.status is Status.DRIVING and c.progress is None
+
+
+@pytest.mark.parametrize(
+    "bad", [{"window_s": 0.0}, {"min_m": -1.0}, {"window_s": float("nan")}, {"min_m": True}]
+)
+def test_a_bad_progress_config_is_refused(bad):
+    with pytest.raises(ConfigError, match="progress check"):
+        ProgressConfig(**bad)
+
+
+def test_the_progress_check_resets_its_reference_on_progress_only():
+    p = ProgressCheck(ProgressConfig(window_s=0.5, min_m=0.25))  # 5 decisions
+    assert not p.update(10.0) and p.reference_m == 10.0
+    assert not any(p.update(d) for d in (9.9, 9.8, 10.5, 9.85))  # no 0.25 m below 10.0
+    assert p.update(9.8)  # the fifth decision without progress
+    p = ProgressCheck(ProgressConfig(window_s=0.5, min_m=0.25))
+    assert not any(p.update(d) for d in (10.0, 9.9, 9.8, 9.75, 9.6, 9.5, 9.4, 9.3))
+    assert p.reference_m == 9.5 and p.since == 2
+    assert not p.update(float("nan")) and p.since == 2

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from econav.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,3 +106,16 @@ def test_plan_wait_is_for_lockstep_on_sync_not_for_a_timer(tmp_path, capsys):
     args = ["run", "--policy", str(ROOT / "policies/goal.onnx"), "--map", str(tmp_path / "m.npz")]
     assert main([*args, "--plan-wait", "--mode", "timer", "--no-telemetry", "--can-port", "1"]) == 2
     assert "--plan-wait holds the cycle" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_a_bad_give_up_time_is_refused(capsys, value):
+    args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--give-up-after", value, "--no-telemetry"]
+    assert main([*args, "--can-port", "1"]) == 2
+    assert f"--give-up-after must be a finite number >= 0, got {float(value)}" in capsys.readouterr().err
+
+
+def test_a_goal_conditioned_policy_does_not_give_up_on_progress(capsys):
+    args = ["run", "--policy", str(ROOT / "policies/goal.onnx"), "--give-up-after", "20", "--no-telemetry"]
+    assert main([*args, "--can-port", "1"]) == 2
+    assert "--give-up-after: a goal-conditioned policy follows a planned route" in capsys.readouterr().err

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 from econav.commands.canbus import add_can_arguments, open_bus
 from econav.commands.realtime import add_realtime_arguments, realtime_request
+from econav.controller.progress import ProgressConfig
 
 if TYPE_CHECKING:
     from econav.controller.loop import LoopConfig
@@ -42,6 +43,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--mode", choices=("sync", "timer"), default="sync", help="cycle on SYNC frames or own timer"
     )
     p.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="timer mode loop rate")
+    p.add_argument(
+        "--give-up-after",
+        type=float,
+        metavar="S",
+        help="fixed-goal policy: stop for good when the rover has not come "
+        f"{ProgressConfig.min_m:g} m nearer the goal in S s of driving "
+        f"(default {ProgressConfig.window_s:g}; 0: never)",
+    )
     p.add_argument("--max-seconds", type=float, help="stop after this much wall time")
     p.add_argument("--max-cycles", type=int, help="stop after this many cycles")
     p.add_argument(
@@ -100,6 +109,11 @@ def run(args: argparse.Namespace) -> int:
     period = 1.0 / args.rate if args.mode == "timer" else CONTROL_DT
     navigator = None
     if meta.world is None:  # goal-conditioned
+        if args.give_up_after is not None:
+            raise CommandError(
+                "--give-up-after: a goal-conditioned policy follows a planned route, which may lead away "
+                "from the goal for long; its recovery handles a stall (only a fixed-goal policy gives up)"
+            )
         navigator, config = _navigation(args, meta.obs_spec, period)
         goal: tuple[float, float] | None = None if args.goal is None else (args.goal[0], args.goal[1])
         label = "goal-conditioned"
@@ -125,9 +139,14 @@ def run(args: argparse.Namespace) -> int:
                     f"the {meta.world.kind} world (seed {meta.world.seed}); the paper's state holds no goal "
                     "position, so it cannot drive anywhere else (omit --goal)"
                 )
+        after = ProgressConfig.window_s if args.give_up_after is None else args.give_up_after
+        if not (math.isfinite(after) and after >= 0):
+            raise CommandError(f"--give-up-after must be a finite number >= 0, got {after}")
+        progress = ProgressConfig(window_s=after) if after > 0 else None
         config = LoopConfig(
-            goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period
-        )
+            goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period,
+            progress=progress,
+        )  # fmt: skip
         label = f"{meta.world.kind} policy"
     try:
         key = key_from_env()

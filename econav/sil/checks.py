@@ -34,6 +34,13 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             s["outcome"] in allowed,
             f"{s['outcome']} ({s['reason']}); expected {' or '.join(allowed)}",
         )
+    failed = {n: e for n, e in (s.get("processes") or {}).items() if e["by_itself"] and e["rc"]}
+    add(
+        "processes",
+        not failed,
+        "; ".join(f"{n} exited by itself with rc {e['rc']}: {e.get('last_line')}" for n, e in failed.items())
+        or "no process failed",
+    )
     if expect.max_wheel_speed is not None:
         add(
             "wheel_speed",

@@ -50,11 +50,13 @@ def wait_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout: flo
 
 
 class Processes:
-    """Child processes that are all stopped (TERM, then KILL) when the block ends."""
+    """Child processes that are all stopped (TERM, then KILL) when the block ends; each one's
+    exit is recorded: its code and whether it ended by itself or was ended by the run."""
 
     def __init__(self, out: Path) -> None:
         self.out = out
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._ended_by_run: set[str] = set()
         self._files: list[Any] = []
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
@@ -67,10 +69,18 @@ class Processes:
         self.procs[name] = p
         return p
 
+    def kill(self, name: str) -> None:
+        """SIGKILL ``name`` now (a fault the scenario injects)."""
+        p = self.procs[name]
+        if p.poll() is None:
+            self._ended_by_run.add(name)
+            p.kill()
+
     def stop(self, name: str, timeout: float = 10.0) -> None:
         p = self.procs.get(name)
         if p is None or p.poll() is not None:
             return
+        self._ended_by_run.add(name)
         p.send_signal(signal.SIGTERM)
         try:
             p.wait(timeout)
@@ -83,3 +93,19 @@ class Processes:
             self.stop(name)
         for f in self._files:
             f.close()
+
+    def exits(self) -> dict[str, dict[str, Any]]:
+        """Each process's exit: ``rc`` (negative: the signal), ``by_itself`` (it ended before the
+        run ended it) and, for one that ended by itself with an error, ``last_line``: the last
+        line of its output (the error it died with). Call after :meth:`stop_all`."""
+        report: dict[str, dict[str, Any]] = {}
+        for name, p in self.procs.items():
+            by_itself = name not in self._ended_by_run
+            entry: dict[str, Any] = {"rc": p.poll(), "by_itself": by_itself}
+            if by_itself and p.returncode:
+                path = self.out / f"{name}.out"
+                text = path.read_text(errors="replace") if path.exists() else ""
+                lines = [x.strip() for x in text.splitlines() if x.strip()]
+                entry["last_line"] = lines[-1] if lines else "it wrote nothing"
+            report[name] = entry
+        return report

@@ -176,7 +176,7 @@ def run_scenario(
             at = round(f.kill_controller_at / CONTROL_DT)
             k_kill = await_cycle(at, scn.max_seconds * 10, lambda: ctl.poll() is None and sim.poll() is None)
             if k_kill is not None:
-                ctl.kill()
+                procs.kill("controller")
         while ctl.poll() is None and k_kill is None:
             if sim.poll() is not None:
                 break
@@ -207,8 +207,9 @@ def run_scenario(
         if recorder is not None:
             recorder.close()
     summary = summarise(
-        scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused, bus
-    )
+        scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused, bus,
+        procs.exits(),
+    )  # fmt: skip
     if scn.patrol:
         summary["patrol_legs"] = len(patrol_legs)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")

@@ -42,10 +42,12 @@ def summarise(
     attack: AttackReport | None = None,
     rt_refused: str | None = None,
     bus: dict[str, Any] | None = None,
+    processes: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect. ``rt_refused``:
     why the OS refused the scenario's real-time settings (the drive ran without them). ``bus``:
-    the bus the run joined (python-can's keyword arguments); None: the SIL's own hub."""
+    the bus the run joined (python-can's keyword arguments); None: the SIL's own hub.
+    ``processes``: how each process ended (:meth:`econav.sil.processes.Processes.exits`)."""
     from econav.controller.energy import path_energy
     from econav.errors import NoRouteError
     from econav.firmware_sim.plot import Overlay, draw_world
@@ -81,6 +83,8 @@ def summarise(
         "controller_killed": controller_killed,
         "outcome": ctl.get("status", NO_CONTROLLER_SUMMARY),
         "reason": ctl.get("reason"),
+        "controller_interrupted_by": ctl.get("interrupted_by"),
+        "processes": processes,
         "goal": goal,
         "navigation": ctl.get("navigation"),
         "true_goal_distance_m": goal_dist,

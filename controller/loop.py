@@ -57,6 +57,7 @@ from econav.controller.altitude import AltitudeLedger, AltitudeParams
 from econav.controller.angles import wrap
 from econav.controller.battery_ledger import BatteryLedger
 from econav.controller.estimator import EstimatorParams, PoseEstimator
+from econav.controller.hold import HOLD_MARGIN, ActionHold
 from econav.controller.navigator import Navigator
 from econav.controller.progress import ProgressCheck, ProgressConfig
 from econav.controller.state import ObservationSpec, SlopeEstimator, build_observation, proximity
@@ -177,6 +178,9 @@ class LoopConfig:
     progress: ProgressConfig | None = field(default_factory=ProgressConfig)
     """A fixed goal is given up when the rover stops getting nearer to it
     (:mod:`econav.controller.progress`); None: never. Goal drives (a navigator) ignore it."""
+    hold_margin: float = HOLD_MARGIN
+    """Goal drives keep their last action while its Q-value is within this of the greedy one's
+    (:mod:`econav.controller.hold`); 0: greedy. Fixed-goal policies are driven greedily."""
     sensor_timeout_s: float = SENSOR_TIMEOUT_S
     """Compass, encoders, range or driver state older than this -> stop [s]."""
     gps_timeout_s: float = GPS_TIMEOUT_S
@@ -319,6 +323,7 @@ class OnboardController:
         """Latched: the bus is under attack; the rover stays stopped."""
         fixed_goal = config.progress is not None and navigator is None
         self.progress = ProgressCheck(config.progress) if fixed_goal else None
+        self.hold = None if navigator is None else ActionHold(config.hold_margin)
         self.gave_up: str | None = None
         """Latched: why the fixed goal was given up (:mod:`econav.controller.progress`)."""
         self._route_sent = -1
@@ -328,6 +333,8 @@ class OnboardController:
         self.battery = BatteryLedger(config.period_s, config.sensor_timeout_s)
         """The battery ledger: DRIVER_STATE's BusVoltage x Current over the cycles (energy_j)."""
         self._decision_every = max(1, round(DECISION_DT / config.period_s))
+        self._decision_s = self._decision_every * config.period_s
+        """The time between decisions while driving [s]."""
         self._heartbeat_every = max(1, round(1.0 / (HEARTBEAT_HZ * config.period_s)))
         self._fault_reset_every = max(1, round(1.0 / (FAULT_RESET_HZ * config.period_s)))
 
@@ -695,7 +702,7 @@ class OnboardController:
         if self.progress is None or goal is None or self.status is not Status.DRIVING:
             return False  # not driving (the motor driver not enabled yet): no time to judge
         x, y = float(self.estimator.x[0]), float(self.estimator.x[1])
-        if not self.progress.update(math.hypot(goal[0] - x, goal[1] - y)):
+        if not self.progress.update(math.hypot(goal[0] - x, goal[1] - y), self._decision_s):
             return False
         self.gave_up = self.progress.config.reason()
         self.action = None
@@ -719,8 +726,12 @@ class OnboardController:
         action, q = self.policy.act(obs)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"policy returned action {action}, outside [0, {N_ACTIONS})")
+        if np.shape(q) != (N_ACTIONS,):
+            raise ValueError(f"policy returned Q-values of shape {np.shape(q)}, not ({N_ACTIONS},)")
+        driving = self.action if s.driver_state == DriverState.ENABLED else None
+        if self.hold is not None:  # the last action kept against a near-equal one
+            action = self.hold.choose(action, q, obs, driving)
         if self.navigator is not None:  # a stuck rover is driven free; none into a known obstacle
-            driving = self.action if s.driver_state == DriverState.ENABLED else None
             action = self.navigator.drive(action, x, y, heading, driving, s.ranges)
         self.observation, self.action, self.q_values = obs, action, q
         self.counters.decisions += 1

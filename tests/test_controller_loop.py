@@ -296,20 +296,43 @@ def test_a_progress_config_of_none_never_gives_up():
     assert c.status is Status.DRIVING and c.progress is None
 
 
+def test_waiting_for_the_motor_driver_does_not_count_as_driving():
+    c, _, rover = make(action=2, progress=ProgressConfig(window_s=5.0, min_m=0.25))
+    rover.driver_state = DriverState.DISABLED
+    [rover.step(0.0) for _ in range(500)]  # 10 s deciding while the driver is not enabled
+    assert c.status is not Status.DRIVING and c.gave_up is None and not c.halted
+    rover.driver_state = DriverState.ENABLED
+    [rover.step(0.0) for _ in range(200)]  # 4 s driving on the spot: inside the window
+    assert c.status is Status.DRIVING and c.gave_up is None
+
+
+@pytest.mark.parametrize(("period_s", "cycles"), [(0.02, 250), (0.2, 25)])
+def test_the_window_is_driving_time_whatever_the_loop_rate(period_s, cycles):
+    # at 5 Hz every cycle decides (0.2 s apart): the 5 s window is 25 decisions, not 50
+    c, _, rover = make(action=2, period_s=period_s, progress=ProgressConfig(window_s=5.0, min_m=0.25))
+    rover.hb_every = 1  # the driver's state each cycle, fresh at 5 Hz too
+    [rover.step(0.0) for _ in range(cycles - 5)]
+    assert c.gave_up is None
+    [rover.step(0.0) for _ in range(10)]
+    assert c.gave_up is not None
+
+
 @pytest.mark.parametrize(
-    "bad", [{"window_s": 0.0}, {"min_m": -1.0}, {"window_s": float("nan")}, {"min_m": True}]
-)
+    "bad",
+    [{"window_s": 0.0}, {"window_s": 0.5}, {"window_s": True}, {"min_m": -1.0}, {"window_s": float("nan")},
+     {"min_m": True}],
+)  # fmt: skip
 def test_a_bad_progress_config_is_refused(bad):
     with pytest.raises(ConfigError, match="progress check"):
         ProgressConfig(**bad)
 
 
 def test_the_progress_check_resets_its_reference_on_progress_only():
-    p = ProgressCheck(ProgressConfig(window_s=0.5, min_m=0.25))  # 5 decisions
-    assert not p.update(10.0) and p.reference_m == 10.0
-    assert not any(p.update(d) for d in (9.9, 9.8, 10.5, 9.85))  # no 0.25 m below 10.0
-    assert p.update(9.8)  # the fifth decision without progress
-    p = ProgressCheck(ProgressConfig(window_s=0.5, min_m=0.25))
-    assert not any(p.update(d) for d in (10.0, 9.9, 9.8, 9.75, 9.6, 9.5, 9.4, 9.3))
-    assert p.reference_m == 9.5 and p.since == 2
-    assert not p.update(float("nan")) and p.since == 2
+    p = ProgressCheck(ProgressConfig(window_s=1.0, min_m=0.25))  # 5 decisions 0.2 s apart
+    assert not p.update(10.0, 0.2) and p.reference_m == 10.0
+    assert not any(p.update(d, 0.2) for d in (9.9, 9.8, 10.5, 9.85))  # no 0.25 m below 10.0
+    assert p.update(9.8, 0.2)  # the fifth decision without progress
+    p = ProgressCheck(ProgressConfig(window_s=1.0, min_m=0.25))
+    assert not any(p.update(d, 0.2) for d in (10.0, 9.9, 9.8, 9.75, 9.6, 9.5, 9.4, 9.3))
+    assert p.reference_m == 9.5 and p.since_s == pytest.approx(0.4)
+    assert not p.update(float("nan"), 0.2) and p.since_s == pytest.approx(0.4)

@@ -274,7 +274,7 @@ def test_the_guard_replaces_the_given_action_and_counts_it_unless_it_is_off(pair
 
 
 def forward_loader():
-    return lambda obs: 0
+    return lambda obs: (0, np.zeros(6, np.float32))
 
 
 def test_evaluation_in_worker_processes_gives_the_rows_of_one_process(tmp_path):

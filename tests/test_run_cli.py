@@ -108,14 +108,35 @@ def test_plan_wait_is_for_lockstep_on_sync_not_for_a_timer(tmp_path, capsys):
     assert "--plan-wait holds the cycle" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "0.5"])
 def test_a_bad_give_up_time_is_refused(capsys, value):
     args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--give-up-after", value, "--no-telemetry"]
     assert main([*args, "--can-port", "1"]) == 2
-    assert f"--give-up-after must be a finite number >= 0, got {float(value)}" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"--give-up-after must be 0 (never) or a finite number of seconds >= 1, got {float(value)}" in err
 
 
 def test_a_goal_conditioned_policy_does_not_give_up_on_progress(capsys):
     args = ["run", "--policy", str(ROOT / "policies/goal.onnx"), "--give-up-after", "20", "--no-telemetry"]
     assert main([*args, "--can-port", "1"]) == 2
     assert "--give-up-after: a goal-conditioned policy follows a planned route" in capsys.readouterr().err
+
+
+def test_a_fixed_goal_policy_is_driven_greedily(capsys):
+    args = ["run", "--policy", str(ROOT / "policies/desert.onnx"), "--hold-margin", "0.2", "--no-telemetry"]
+    assert main([*args, "--can-port", "1"]) == 2
+    assert (
+        "--hold-margin: this policy drives the one route of the desert world, greedily"
+        in capsys.readouterr().err
+    )
+    assert main(["evaluate", "--policy", str(ROOT / "policies/desert.onnx"), "--hold-margin", "0.2"]) == 2
+    assert "--hold-margin: a fixed-goal policy is driven greedily" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-0.1", "nan"])
+def test_a_bad_hold_margin_is_refused(tmp_path, capsys, value):
+    args = ["run", "--policy", str(ROOT / "policies/goal.onnx"), "--map", str(tmp_path / "m.npz")]
+    assert main([*args, "--hold-margin", value, "--no-telemetry", "--can-port", "1"]) == 2
+    assert f"--hold-margin must be a finite number >= 0, got {float(value)}" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", str(ROOT / "policies/goal.onnx"), "--hold-margin", value]) == 2
+    assert "--hold-margin" in capsys.readouterr().err

@@ -178,5 +178,11 @@ def build(cfg: DQNConfig, obs_size: int = OBS_SIZE) -> tuple[nn.Module, nn.Modul
 
 def greedy_action(net: nn.Module, obs: np.ndarray) -> int:
     """argmax_a Q(obs, a) of ``net``."""
+    return greedy_with_q(net, obs)[0]
+
+
+def greedy_with_q(net: nn.Module, obs: np.ndarray) -> tuple[int, np.ndarray]:
+    """(argmax_a Q(obs, a), Q(obs, .)) of ``net``."""
     with torch.no_grad():
-        return int(net(torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(0)).argmax(dim=1))
+        q = net(torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(0))[0].numpy()
+    return int(q.argmax()), q

@@ -200,6 +200,12 @@ class GoalEnv(gym.Env[NDArray[np.float32], int]):
         obs = self._observe()
         return obs, self._info(0.0, 0.0, "running")
 
+    @property
+    def last_action(self) -> int | None:
+        """The action driven at the last step (the recovery's or the guard's where either took
+        over; None before the first step of the episode)."""
+        return self._last_action
+
     def step(self, action: int) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         if self._sensors is None:
             raise RuntimeError("call reset() before step()")

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from econav.controller.battery_model import load as load_model
+from econav.controller.hold import HOLD_MARGIN, ActionHold
 from econav.controller.map_file import PLANNING_CLEARANCE_M
 from econav.controller.navigator import InlinePlanner, PlanRequest
 from econav.controller.recovery import RecoveryConfig
@@ -55,7 +56,8 @@ from econav.training.goal_pairs import bank
 from econav.training.oracle import build_graph, plan
 
 DRIVERS = ("policy", "battery_route", "shortest_route")
-Policy = Callable[[NDArray[np.float32]], int]
+Policy = Callable[[NDArray[np.float32]], tuple[int, NDArray[np.float32]]]
+"""act(obs) -> (greedy action, Q-values), as :meth:`econav.controller.policy.OnnxPolicy.act`."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,17 @@ def _drive(
         info["outcome"], info["battery_total_j"], info["energy_total"], info["path_length"], info["steps"],
         info["replans"], info["recoveries"], info["guarded"], np.array(path),
     )  # fmt: skip
+
+
+def _held(policy: Policy, margin: float) -> Callable[[GoalEnv, NDArray[np.float32]], int]:
+    """One drive's actions of ``policy``, its last action kept within ``margin`` as the onboard
+    controller keeps it (:mod:`econav.controller.hold`)."""
+    hold = ActionHold(margin)
+
+    def act(env: GoalEnv, obs: NDArray[np.float32]) -> int:
+        return hold.choose(*policy(obs), obs, env.last_action)
+
+    return act
 
 
 def _tracked(env: GoalEnv, _obs: NDArray[np.float32]) -> int:
@@ -135,9 +148,11 @@ def evaluate_goal(
     replan: bool = True,
     recover: bool = True,
     guard: bool = True,
+    hold_margin: float = HOLD_MARGIN,
 ) -> list[dict[str, Any]]:
     """One row per (world, pair): the pair, its routes and the three drives (module docstring);
-    with ``figures``, a PNG per world there of its first pair's routes and drives."""
+    with ``figures``, a PNG per world there of its first pair's routes and drives. The policy
+    keeps its last action within ``hold_margin`` of the greedy one's Q-value (0: greedy)."""
     banks = bank(worlds, pairs, cache, jobs=1)
     rows: list[dict[str, Any]] = []
     for world in worlds:
@@ -152,7 +167,7 @@ def evaluate_goal(
                 if replan:
                     opts.update(replan=battery_replanner(w, pair.goal), mark_stalls=True)
                 drives = {
-                    "policy": _drive(env, opts, lambda _e, obs: policy(obs)),
+                    "policy": _drive(env, opts, _held(policy, hold_margin)),
                     "battery_route": _drive(env, opts, _tracked),
                 }
                 shortest = None

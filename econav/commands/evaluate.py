@@ -61,6 +61,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "controller does)",
     )
     p.add_argument(
+        "--hold-margin",
+        type=float,
+        metavar="Q",
+        help="goal-conditioned policy: keep the last action while its Q-value is within Q of the greedy "
+        "one's, as the onboard controller does (default: the controller's, econav.controller.hold; "
+        "0: greedy)",
+    )
+    p.add_argument(
         "--rows", metavar="FILE.json", help="goal-conditioned policy: write every pair's drives here"
     )
     p.add_argument(
@@ -87,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
         return _evaluate_goal(args, *goal_policy)
     if args.world_seeds is not None:
         raise CommandError("--world-seeds: only a goal-conditioned policy is judged on other worlds")
+    if args.hold_margin is not None:
+        raise CommandError("--hold-margin: a fixed-goal policy is driven greedily, as the paper drives it")
     if args.policy.endswith(".onnx"):
         from econav.controller.policy import OnnxPolicy
         from econav.errors import PolicyError
@@ -126,14 +136,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def load_goal_policy(path: str) -> Any:
-    """act(obs) -> action of the goal-conditioned policy file ``path`` (a worker's loader)."""
+    """act(obs) -> (action, Q-values) of the goal-conditioned policy file ``path`` (a worker's loader)."""
     loaded = _goal_policy(path)
     assert loaded is not None, f"{path} was a goal-conditioned policy in the parent process"
     return loaded[0]
 
 
 def _goal_policy(path: str) -> tuple[Any, str] | None:
-    """(act(obs) -> action, label) of a goal-conditioned policy file (.onnx or network .pt);
+    """(act(obs) -> (action, Q-values), label) of a goal-conditioned policy file (.onnx or network .pt);
     None for a fixed-goal one."""
     from econav.errors import CommandError
 
@@ -148,15 +158,15 @@ def _goal_policy(path: str) -> tuple[Any, str] | None:
         if not onnx_policy.metadata.goal_conditioned:
             return None
         algo = onnx_policy.metadata.training.get("config", {}).get("agent", {}).get("algo", "?")
-        return (lambda obs: onnx_policy.act(obs)[0]), f"{algo}, goal-conditioned, ONNX"
-    from econav.training.agent import greedy_action
+        return onnx_policy.act, f"{algo}, goal-conditioned, ONNX"
+    from econav.training.agent import greedy_with_q
     from econav.training.checkpoint import load_checkpoint, policy_from_checkpoint
     from econav.training.goal_dqn import GOAL_CONFIG
 
     if GOAL_CONFIG not in load_checkpoint(path):
         return None
     cfg, net = policy_from_checkpoint(path)
-    return (lambda obs: greedy_action(net, obs)), f"{cfg.algo}, goal-conditioned"
+    return (lambda obs: greedy_with_q(net, obs)), f"{cfg.algo}, goal-conditioned"
 
 
 def _seed_range(text: str | None) -> range:
@@ -200,8 +210,13 @@ def _evaluate_goal(args: argparse.Namespace, policy: Any, label: str) -> int:
 
     figures = None if args.png_dir is None else Path(args.png_dir)
     cache, replan = "runs/goal-pairs", not args.no_replan
+    from econav.controller.hold import HOLD_MARGIN
+
+    margin = HOLD_MARGIN if args.hold_margin is None else args.hold_margin
+    check_range(margin, "--hold-margin", 0.0, error=CommandError)
     options = {"pairs": args.pairs, "cache": cache, "figures": figures, "replan": replan,
-               "recover": not args.no_recovery, "guard": not args.no_guard}  # fmt: skip
+               "recover": not args.no_recovery, "guard": not args.no_guard,
+               "hold_margin": margin}  # fmt: skip
     if args.jobs > 1:
         rows = evaluate_goal_parallel(functools.partial(load_goal_policy, args.policy), worlds, args.jobs,
                                       progress=show, **options)  # fmt: skip

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 from econav.commands.canbus import add_can_arguments, open_bus
 from econav.commands.realtime import add_realtime_arguments, realtime_request
-from econav.controller.progress import ProgressConfig
+from econav.controller.progress import MIN_WINDOW_S, ProgressConfig
 
 if TYPE_CHECKING:
     from econav.controller.loop import LoopConfig
@@ -50,6 +50,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fixed-goal policy: stop for good when the rover has not come "
         f"{ProgressConfig.min_m:g} m nearer the goal in S s of driving "
         f"(default {ProgressConfig.window_s:g}; 0: never)",
+    )
+    p.add_argument(
+        "--hold-margin",
+        type=float,
+        metavar="Q",
+        help="goal-conditioned policy: keep the last action while its Q-value is within Q of the greedy "
+        "one's (default: econav.controller.hold's, 0: greedy)",
     )
     p.add_argument("--max-seconds", type=float, help="stop after this much wall time")
     p.add_argument("--max-cycles", type=int, help="stop after this many cycles")
@@ -123,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
                 f"--map: this policy drives the one route of the {meta.world.kind} world (seed "
                 f"{meta.world.seed}); only a goal-conditioned policy plans on a map"
             )
+        if args.hold_margin is not None:
+            raise CommandError(
+                f"--hold-margin: this policy drives the one route of the {meta.world.kind} world, greedily "
+                "as the paper drives it; only a goal-conditioned policy's actions are held"
+            )
         if args.plan_wait:
             raise CommandError(
                 f"--plan-wait: this policy drives the one route of the {meta.world.kind} world; only a "
@@ -140,8 +152,11 @@ def run(args: argparse.Namespace) -> int:
                     "position, so it cannot drive anywhere else (omit --goal)"
                 )
         after = ProgressConfig.window_s if args.give_up_after is None else args.give_up_after
-        if not (math.isfinite(after) and after >= 0):
-            raise CommandError(f"--give-up-after must be a finite number >= 0, got {after}")
+        if not (math.isfinite(after) and (after == 0 or after >= MIN_WINDOW_S)):
+            raise CommandError(
+                f"--give-up-after must be 0 (never) or a finite number of seconds >= {MIN_WINDOW_S:g}, "
+                f"got {after}"
+            )
         progress = ProgressConfig(window_s=after) if after > 0 else None
         config = LoopConfig(
             goal=goal, goal_radius=meta.world.goal_radius, obs_spec=meta.obs_spec, period_s=period,
@@ -237,7 +252,10 @@ def _navigation(
     args: argparse.Namespace, spec: ObservationSpec, period: float
 ) -> tuple[Navigator, LoopConfig]:
     """The navigator and loop config of a goal-conditioned policy on ``args.map``."""
+    import math
+
     from econav.controller.battery_model import load as load_model
+    from econav.controller.hold import HOLD_MARGIN
     from econav.controller.loop import LoopConfig
     from econav.controller.map_file import PLANNING_CLEARANCE_M, load_map
     from econav.controller.navigator import PLAN_WAIT_S, Navigator, PlannerProcess
@@ -247,6 +265,9 @@ def _navigation(
 
     if args.map is None:
         raise CommandError("--map: a goal-conditioned policy plans its routes on a terrain map (econav map)")
+    margin = HOLD_MARGIN if args.hold_margin is None else args.hold_margin
+    if not (math.isfinite(margin) and margin >= 0):
+        raise CommandError(f"--hold-margin must be a finite number >= 0, got {margin}")
     if args.plan_wait and args.mode == "timer":
         raise CommandError(
             "--plan-wait holds the cycle while the route is planned (0.3-0.6 s on a 20 m map): it is "
@@ -261,7 +282,8 @@ def _navigation(
     wait_s = PLAN_WAIT_S if args.plan_wait else 0.0
     planner = PlannerProcess(survey, load_model(), radius, VEHICLE.max_grade, wait_s=wait_s)
     navigator = Navigator(survey, planner, radius, VEHICLE.max_grade)
-    config = LoopConfig(goal=None, obs_spec=area_spec(x0, y0, x1 - x0, y1 - y0, spec), period_s=period)
+    area = area_spec(x0, y0, x1 - x0, y1 - y0, spec)
+    config = LoopConfig(goal=None, obs_spec=area, period_s=period, hold_margin=margin)
     return navigator, config
 
 

@@ -36,9 +36,12 @@ def test_a_signal_to_the_whole_group_ends_the_drive_on_a_stop(tmp_path, sig):
             os.killpg(demo.pid, signal.SIGKILL)
     summary = json.loads((out / "controller.json").read_text())
     assert summary["interrupted_by"] == sig.name
-    commands = [m for m in can.LogReader(str(out / "can.log")) if m.arbitration_id == FrameId.WHEEL_COMMAND]
-    assert len(commands) > 20
-    assert int(decode(FrameId.WHEEL_COMMAND, bytes(commands[-1].data))["Mode"]) == DriveMode.STOP
+    frames = [m for m in can.LogReader(str(out / "can.log")) if m.arbitration_id == FrameId.WHEEL_COMMAND]
+    commands = [decode(FrameId.WHEEL_COMMAND, bytes(m.data)) for m in frames]
+    # the signal came while the rover drove (how far it got in 2.5 s follows the machine's load)
+    driving = [c for c in commands if int(c["Mode"]) == DriveMode.ENABLE and abs(c["LeftSpeed"]) > 0]
+    assert driving, commands
+    assert int(commands[-1]["Mode"]) == DriveMode.STOP
     assert (out / "summary.json").exists() and (out / "sim.json").exists()
 
 

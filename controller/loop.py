@@ -381,7 +381,7 @@ class OnboardController:
         # genuine frames are judged by.
         protected = frame_id in PROTECTED
         if protected and (broken := self.checker.integrity(frame_id, data)) is not None:
-            self._reject(broken.value, frame_id)
+            self._reject(broken.value)  # never used, and no sign of a second sender: moves nothing
             return
         if frame_id not in INPUT_FRAMES:
             return
@@ -501,8 +501,8 @@ class OnboardController:
 
     def _reject(self, reason: str, frame_id: int | None = None) -> None:
         self.counters.rejected[reason] = self.counters.rejected.get(reason, 0) + 1
-        if frame_id == FrameId.RANGE:  # contact must come in RANGE frames accepted in a row
-            self.sensors.bumper_run = 0
+        if frame_id == FrameId.RANGE:  # contact must come in RANGE frames accepted in a row, no
+            self.sensors.bumper_run = 0  # frame of a second sender between (a corrupt one moves nothing)
 
     # ---- one cycle -------------------------------------------------------------------------
     def cycle(self, k: int, freshness: int | None) -> CycleOutput:

@@ -272,6 +272,19 @@ def test_a_forger_who_wins_the_counter_race_stops_the_rover_saying_why(frame_id,
     assert c.energy < 1.0
 
 
+@pytest.mark.parametrize("corrupt", [bytes(6), bytes(3)], ids=["bad_crc", "bad_length"])
+def test_corrupt_range_frames_every_cycle_do_not_blind_the_bumper(corrupt):
+    # a frame refused for its CRC or its length is never used: it cannot reset the contact count
+    c, _, rover = make_loop(action=0)
+    [rover.step(0.3) for _ in range(20)]
+    rover.bumper = 1
+    for _ in range(5):
+        c.receive(FrameId.RANGE, corrupt, rover.k)
+        rover.step(0.0)
+    assert c.status is Status.COLLISION and c.reason == "bumper contact"
+    assert sum(c.counters.rejected.values()) >= 5
+
+
 def test_heartbeats_that_contradict_the_drivers_state_are_forged():
     c, rover = make()
     [rover.step(0.3) for _ in range(20)]

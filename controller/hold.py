@@ -28,7 +28,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from econav.controller.state import OBS_NAMES
+from econav.controller.state import OBS_NAMES, proximity
 from econav.errors import ConfigError
 from econav.protocol.vehicle import RANGE_SENSORS
 
@@ -40,9 +40,7 @@ CLEAR_RANGE_M: Final[float] = RANGE_SENSORS.range_max - 0.1
 """A reading at or beyond this counts as nothing in sight [m]: the sensor's reach less 0.1 m, ten
 times the simulated sensors' noise (σ 0.01 m), which puts half of the readings of open ground
 just inside the reach."""
-CLEAR_PROXIMITY: Final[float] = (RANGE_SENSORS.range_max - CLEAR_RANGE_M) / (
-    RANGE_SENSORS.range_max - RANGE_SENSORS.range_min
-)
+CLEAR_PROXIMITY: Final[float] = float(proximity([CLEAR_RANGE_M])[0])
 """:data:`CLEAR_RANGE_M` as the state's proximity (:func:`econav.controller.state.proximity`)."""
 
 

@@ -10,7 +10,7 @@ Needs vcan0 (a Linux host with vcan, or the VM: under software emulation the abs
 say nothing about a board, so the result is the ratio vcan0 / hub):
 
     python3 hil_tests/vcan/vm.py run -- .venv/bin/python benchmarks/vcan_latency.py
-    python benchmarks/vcan_latency.py --logs HUB/can.log VCAN/can.log   # figures of two runs
+    python benchmarks/vcan_latency.py --logs HUB/can.log VCAN/can.log   # two runs' first cycles
 """
 
 from __future__ import annotations
@@ -100,8 +100,10 @@ def main() -> None:
     args = p.parse_args()
     results: dict[str, list[np.ndarray]] = {"hub": [], "vcan0": []}
     if args.logs:
-        results = {"hub": [sync_to_command_ms(args.logs[0])], "vcan0": [sync_to_command_ms(args.logs[1])]}
-        print(f"SYNC -> wheel command, from {args.logs[0]} (hub) and {args.logs[1]} (vcan0):")
+        hub, vc = sync_to_command_ms(args.logs[0]), sync_to_command_ms(args.logs[1])
+        n = min(len(hub), len(vc))  # the same cycles of both (a drive cut short, another not)
+        results = {"hub": [hub[:n]], "vcan0": [vc[:n]]}
+        print(f"SYNC -> wheel command, the first {n} cycles of {args.logs[0]} (hub), {args.logs[1]} (vcan0):")
     else:
         started = time.monotonic()
         with tempfile.TemporaryDirectory() as tmp:

@@ -24,10 +24,9 @@ On a slope the plant slides downhill while it spins or turns slowly (~0.03 m a d
 the policy turned away from its route and slid sideways into the obstacle below it within 27
 decisions). So first, where the ground falls at SLIDE_GRADE or more and the point SLIDE_REACH_M
 downhill of the rover has no spin room (an obstacle's edge within the footprint radius plus
-0.15 m of it), a spin or a slow turn of the policy (SLIDES) is replaced by the action that
-steers towards the route's point LOOKAHEAD_M ahead (:mod:`econav.controller.steer`, the
-tracker's pursuit), which leads along the planner's clearance; forward and half-speed forward
-stand. The action is then checked as the policy's would be.
+0.15 m of it), every action of the policy is replaced by the action that steers towards the
+route's point 1 m ahead (:mod:`econav.controller.steer`, the tracker's table), which leads
+along the planner's clearance. The action is then checked as the policy's would be.
 
 Range readings are not used: on rough ground they see the terrain rising, and an obstacle the
 map lacks is marked from them (:mod:`econav.controller.navigator`) before it is near.
@@ -45,13 +44,14 @@ from econav.controller.actions import ACTION_TABLE
 from econav.controller.recovery import (
     LEFT_SPIN,
     RIGHT_SPIN,
+    ROUTE_SIDE_M,
     SPIN_CLEAR_M,
     Room,
     reach_points,
     route_on_left,
 )
 from econav.controller.route import RouteProgress, body_frame
-from econav.controller.steer import LOOKAHEAD_M, steer
+from econav.controller.steer import steer
 from econav.protocol.vehicle import VEHICLE
 
 GUARD_REACH_M: Final = VEHICLE.body_length / 2 + 0.25
@@ -65,11 +65,6 @@ SLIDE_GRADE: Final = 0.10
 """Grade (rise over run) from which the guard counts on the rover sliding downhill [-]: from
 rest a second's spin slides it 0.07 m on a 2 % plane, 0.27 m on 10 % and 0.40 m on 20 % (`python
 benchmarks/slope_hold.py --spin`)."""
-SLIDES: Final[frozenset[int]] = frozenset(
-    a for a in range(len(ACTION_TABLE)) if a not in DRIVES_FORWARD or len(set(ACTION_TABLE[a])) > 1
-)
-"""The actions the guard takes for sliding ones: the spins and the slow turns (not forward or
-half-speed forward, which drive on at the policy's heading)."""
 SLIDE_REACH_M: Final = 0.3
 """How far downhill of the rover the guard looks for an obstacle [m]: ten decisions of the
 ~0.03 m a decision the rover slid on the two held-out starts of the module docstring."""
@@ -105,8 +100,8 @@ class Guard:
         if not all(math.isfinite(v) for v in (x, y, heading)):
             return action
         driven = action
-        if action in SLIDES and self.slides_onto_obstacle(x, y):
-            aim = route.ahead(LOOKAHEAD_M)  # 1 m cut the corners of routes near trees
+        if self.slides_onto_obstacle(x, y):
+            aim = route.ahead(ROUTE_SIDE_M)
             forward, left = body_frame(x, y, heading, float(aim[0]), float(aim[1]))
             driven = steer(math.atan2(left, forward))
             self.downhill += driven != action

@@ -17,7 +17,6 @@ from econav.controller.guard import (
     RIGHT_SPIN,
     SLIDE_GRADE,
     SLIDE_REACH_M,
-    SLIDES,
     Guard,
 )
 from econav.controller.map_file import SurveyMap
@@ -159,17 +158,12 @@ def test_the_fall_line_is_downhill_with_the_grade():
     assert room.fall_line(9.0, 0.0) == (0.0, 0.0, 0.0)  # off the map
 
 
-def test_the_actions_that_slide_are_the_spins_and_the_slow_turns():
-    assert {ACTION_NAMES[a] for a in SLIDES} == {"left_spin", "right_spin", "slow_left", "slow_right"}
-
-
-def test_sliding_towards_a_post_downhill_a_spin_or_slow_turn_becomes_the_routes_steering():
+def test_sliding_towards_a_post_downhill_every_action_becomes_the_routes_steering():
     # facing north along the route on a 22 % slope that falls west, a post 0.8 m to the west
     guard = Guard(Room(post_map((-0.8, 0.0), rise=(0.22, 0.0))))
     assert guard.slides_onto_obstacle(0.0, 0.0)
-    want = [FORWARD if a in SLIDES else a for a in range(N_ACTIONS)]  # forward, half-speed stand
-    assert [guard.check(a, NORTH, 0.0, 0.0, math.pi / 2) for a in range(N_ACTIONS)] == want
-    assert guard.downhill == guard.replaced == len(SLIDES)
+    assert [guard.check(a, NORTH, 0.0, 0.0, math.pi / 2) for a in range(N_ACTIONS)] == [FORWARD] * N_ACTIONS
+    assert guard.downhill == guard.replaced == N_ACTIONS - 1
     # the route ahead a little to the left, or behind on the right: a slow turn, a spin
     assert guard.check(RIGHT_SPIN, NORTH, 0.0, 0.0, math.pi / 2 - 0.3) == SLOW_LEFT
     assert guard.check(LEFT_SPIN, NORTH, 0.0, 0.0, math.pi / 2 + 0.3) == SLOW_RIGHT

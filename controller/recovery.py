@@ -85,9 +85,6 @@ class Room:
         """Obstacles marked since (x, y, radius) [m]."""
         self._reach = reach_points(FORWARD_REACH_M, res / 2)
         """Distances ahead of the centre the forward strip is checked at [m]."""
-        gy, gx = np.gradient(survey.heights, res)
-        self._rise = (np.asarray(gx, np.float64), np.asarray(gy, np.float64))
-        """The terrain's gradient (dz/dx, dz/dy) [-] at each grid point."""
 
     def clearance(self, x: float, y: float) -> float:
         """Distance from (x, y) [m] to the nearest obstacle's edge, at least (-inf off the map)."""
@@ -100,19 +97,6 @@ class Room:
         for mx, my, r in self.marks:
             d = min(d, math.hypot(mx - x, my - y) - r)
         return d
-
-    def fall_line(self, x: float, y: float) -> tuple[float, float, float]:
-        """(ux, uy, grade) at (x, y) [m]: the unit vector downhill and the grade (rise over
-        run) at the nearest grid point; (0, 0, 0) on level ground or off the map."""
-        s = self.survey
-        if not (math.isfinite(x) and math.isfinite(y) and s.contains(x, y)):
-            return 0.0, 0.0, 0.0
-        j, i = round((y - s.y_min) / s.resolution), round((x - s.x_min) / s.resolution)
-        gx, gy = float(self._rise[0][j, i]), float(self._rise[1][j, i])
-        grade = math.hypot(gx, gy)
-        if grade == 0.0:
-            return 0.0, 0.0, 0.0
-        return -gx / grade, -gy / grade, grade
 
     def spin(self, x: float, y: float) -> bool:
         """Whether the rover may spin at (x, y)."""

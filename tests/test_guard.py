@@ -1,6 +1,5 @@
-"""The collision guard (controller/guard.py): above an obstacle downhill the route's steering
-is driven; a forward-driving action into a known obstacle becomes the spin towards the route;
-everything else passes as it is."""
+"""The collision guard (controller/guard.py): a forward-driving action into a known obstacle
+becomes the spin towards the route; everything else passes as it is."""
 
 from __future__ import annotations
 
@@ -10,31 +9,21 @@ import numpy as np
 import pytest
 
 from econav.controller.actions import ACTION_NAMES, N_ACTIONS
-from econav.controller.guard import (
-    DRIVES_FORWARD,
-    GUARD_REACH_M,
-    LEFT_SPIN,
-    RIGHT_SPIN,
-    SLIDE_GRADE,
-    SLIDE_REACH_M,
-    Guard,
-)
+from econav.controller.guard import DRIVES_FORWARD, GUARD_REACH_M, LEFT_SPIN, RIGHT_SPIN, Guard
 from econav.controller.map_file import SurveyMap
-from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, SPIN_CLEAR_M, Room
+from econav.controller.recovery import FORWARD_HALF_WIDTH_M, FORWARD_REACH_M, Room
 from econav.controller.route import RouteProgress
-from econav.controller.steer import FORWARD, SLOW_LEFT, SLOW_RIGHT, steer
 
 ROUTE_LEFT = RouteProgress(np.array([[0.0, 0.0], [0.0, 2.0]]))  # north of a rover facing east
 ROUTE_RIGHT = RouteProgress(np.array([[0.0, 0.0], [0.0, -2.0]]))
 
 
-def post_map(post=(1.0, 0.0), radius=0.1, size=5.0, res=0.1, rise=(0.0, 0.0)):
-    """A post on a plane whose height rises ``rise`` = (dz/dx, dz/dy) [-]."""
+def post_map(post=(1.0, 0.0), radius=0.1, size=5.0, res=0.1):
     n = round(size / res) + 1
     xs = -size / 2 + np.arange(n) * res
     gx, gy = np.meshgrid(xs, xs)
     ob = np.hypot(gx - post[0], gy - post[1]) <= radius
-    return SurveyMap(rise[0] * gx + rise[1] * gy, ob, -size / 2, -size / 2, res, 0.05)
+    return SurveyMap(np.zeros((n, n)), ob, -size / 2, -size / 2, res, 0.05)
 
 
 def test_forward_driving_actions_are_the_forward_and_the_slow_turns():
@@ -143,55 +132,3 @@ def test_a_mark_beside_the_strip_blocks_it_within_the_half_width():
     ):
         room.marks[:] = [(0.27, lateral, 0.3)]  # between two of the strip's points, beside it
         assert room.strip_clear(0.0, 0.0, 0.0, ahead) is clear
-
-
-# ---- above an obstacle downhill ------------------------------------------------------------
-
-NORTH = RouteProgress(np.array([[0.0, 0.0], [0.0, 2.0]]))  # ahead of a rover facing north
-
-
-def test_the_fall_line_is_downhill_with_the_grade():
-    room = Room(post_map(rise=(0.2, 0.0)))  # rises to the east: falls to the west
-    ux, uy, grade = room.fall_line(0.3, -0.4)
-    assert (ux, uy) == pytest.approx((-1.0, 0.0)) and grade == pytest.approx(0.2)
-    assert Room(post_map()).fall_line(0.0, 0.0) == (0.0, 0.0, 0.0)
-    assert room.fall_line(9.0, 0.0) == (0.0, 0.0, 0.0)  # off the map
-
-
-def test_sliding_towards_a_post_downhill_every_action_becomes_the_routes_steering():
-    # facing north along the route on a 22 % slope that falls west, a post 0.8 m to the west
-    guard = Guard(Room(post_map((-0.8, 0.0), rise=(0.22, 0.0))))
-    assert guard.slides_onto_obstacle(0.0, 0.0)
-    assert [guard.check(a, NORTH, 0.0, 0.0, math.pi / 2) for a in range(N_ACTIONS)] == [FORWARD] * N_ACTIONS
-    assert guard.downhill == guard.replaced == N_ACTIONS - 1
-    # the route ahead a little to the left, or behind on the right: a slow turn, a spin
-    assert guard.check(RIGHT_SPIN, NORTH, 0.0, 0.0, math.pi / 2 - 0.3) == SLOW_LEFT
-    assert guard.check(LEFT_SPIN, NORTH, 0.0, 0.0, math.pi / 2 + 0.3) == SLOW_RIGHT
-    assert guard.check(SLOW_LEFT, NORTH, 0.0, 0.0, -math.pi / 2 - 0.3) == RIGHT_SPIN
-
-
-@pytest.mark.parametrize(
-    "post, rise",
-    [((-0.8, 0.0), (0.0, 0.0)),  # level ground
-     ((-0.8, 0.0), (SLIDE_GRADE - 0.01, 0.0)),  # a slope under SLIDE_GRADE
-     ((0.8, 0.0), (0.22, 0.0)),  # the post uphill
-     ((-2.0, 0.0), (0.22, 0.0))],  # the post downhill, beyond the reach
-)  # fmt: skip
-def test_no_obstacle_downhill_within_reach_lets_every_action_pass(post, rise):
-    guard = Guard(Room(post_map(post, rise=rise)))
-    assert [guard.check(a, NORTH, 0.0, 0.0, math.pi / 2) for a in range(N_ACTIONS)] == list(range(N_ACTIONS))
-    assert guard.replaced == guard.downhill == 0
-
-
-def test_the_downhill_look_is_spin_room_at_the_reach_down_the_fall_line():
-    room = Room(post_map((-2.0, 0.0), radius=0.0, rise=(0.22, 0.0)))
-    guard = Guard(room)
-    for x in np.arange(-1.5, 0.0, 0.01):
-        want = room.clearance(x - SLIDE_REACH_M, 0.0) < SPIN_CLEAR_M
-        assert guard.slides_onto_obstacle(float(x), 0.0) == want, x
-    assert guard.slides_onto_obstacle(-1.2, 0.0) and not guard.slides_onto_obstacle(-0.8, 0.0)
-
-
-def test_the_routes_steering_is_the_trackers_table():
-    assert [steer(e) for e in (0.0, 0.1, -0.1, 0.2, -0.2, 0.6, -0.6, math.pi)] == [
-        FORWARD, FORWARD, FORWARD, SLOW_LEFT, SLOW_RIGHT, LEFT_SPIN, RIGHT_SPIN, LEFT_SPIN]  # fmt: skip

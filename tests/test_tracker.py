@@ -6,10 +6,18 @@ import numpy as np
 import pytest
 
 from econav.controller.route import resample
-from econav.controller.steer import FORWARD, LEFT_SPIN, RIGHT_SPIN, SLOW_LEFT, SLOW_RIGHT
 from econav.training.env import EconavEnv
 from econav.training.oracle import plan
-from econav.training.tracker import RouteTracker, TrackerParams, drive
+from econav.training.tracker import (
+    FORWARD,
+    LEFT_SPIN,
+    RIGHT_SPIN,
+    SLOW_LEFT,
+    SLOW_RIGHT,
+    RouteTracker,
+    TrackerParams,
+    drive,
+)
 
 STRAIGHT = np.array([[0.0, 0.0], [5.0, 0.0]])
 

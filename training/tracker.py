@@ -11,8 +11,13 @@ minimum-energy route is 17.6 m long against the route's 24.8 m).
 
 The controller per decision: take the route point ``lookahead_m`` ahead of the nearest one
 (searched forward from the last, so a route that doubles back is followed in order), steer
-towards it by the heading error (wrapped to [-pi, pi)) with :func:`econav.controller.steer.steer`'s
-table (a spin above ``spin_above_rad``, a slow turn above ``turn_above_rad``, else forward).
+towards it by the heading error e (wrapped to [-pi, pi)):
+
+| error |e|                      | action                           |
+|--------------------------------|----------------------------------|
+| > spin_above_rad               | left_spin / right_spin (2 / 4)   |
+| > turn_above_rad               | slow_left / slow_right (3 / 5)   |
+| otherwise                      | forward (0)                      |
 
 Not a baseline of the paper and never used for training: it reads the simulator's ground truth.
 """
@@ -29,11 +34,14 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
+from econav.controller.actions import ACTION_NAMES
 from econav.controller.angles import wrap
 from econav.controller.route import resample
-from econav.controller.steer import LOOKAHEAD_M, SPIN_ABOVE_RAD, TURN_ABOVE_RAD, steer
 from econav.training.env import EconavEnv
 
+FORWARD, LEFT_SPIN, SLOW_LEFT, RIGHT_SPIN, SLOW_RIGHT = (
+    ACTION_NAMES.index(n) for n in ("forward", "left_spin", "slow_left", "right_spin", "slow_right")
+)
 SEARCH_M = 1.0
 """How far ahead of the last nearest point the next nearest point is searched [m] (the window
 holds round(SEARCH_M / spacing_m) points, the last nearest included)."""
@@ -43,11 +51,11 @@ holds round(SEARCH_M / spacing_m) points, the last nearest included)."""
 class TrackerParams:
     """Pure-pursuit settings."""
 
-    lookahead_m: float = LOOKAHEAD_M
+    lookahead_m: float = 0.6
     """Distance along the route from the nearest point to the aim point [m]."""
-    spin_above_rad: float = SPIN_ABOVE_RAD
+    spin_above_rad: float = 0.5
     """Heading error above which the rover spins in place [rad]."""
-    turn_above_rad: float = TURN_ABOVE_RAD
+    turn_above_rad: float = 0.12
     """Heading error above which it drives a slow turn [rad]."""
     smoothing_m: float = 0.0
     """Gaussian smoothing of the route along its length, sigma [m] (0: the grid route as is)."""
@@ -80,7 +88,12 @@ class RouteTracker:
         self._nearest += int(np.argmin(np.hypot(window[:, 0] - x, window[:, 1] - y)))
         aim = self.points[min(self._nearest + self._ahead, len(self.points) - 1)]
         error = wrap(math.atan2(aim[1] - y, aim[0] - x) - yaw)
-        return steer(error, self.params.spin_above_rad, self.params.turn_above_rad)
+        p = self.params
+        if abs(error) > p.spin_above_rad:
+            return LEFT_SPIN if error > 0 else RIGHT_SPIN
+        if abs(error) > p.turn_above_rad:
+            return SLOW_LEFT if error > 0 else SLOW_RIGHT
+        return FORWARD
 
 
 @dataclass(frozen=True)

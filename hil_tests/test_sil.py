@@ -22,6 +22,11 @@ KNOWN_FAILURES = {
 """Scenarios that fail for a known, documented reason: strict, so a fix shows as XPASS."""
 
 
+RUNS: dict[str, tuple[Path, dict]] = {}
+"""Run folders and summaries of the scenarios test_scenario drove in this session: the
+determinism test compares its one run with the first (two lockstep drives fewer in CI)."""
+
+
 @pytest.mark.parametrize(
     "path",
     [
@@ -35,6 +40,7 @@ KNOWN_FAILURES = {
 def test_scenario(path, tmp_path):
     scn = load_scenario(path)
     summary = run_scenario(scn, tmp_path, progress=None)
+    RUNS[path.stem] = (tmp_path, summary)
     failed = [c for c in summary["checks"] if not c["ok"] and not c["timing"]]
     for c in summary["checks"]:
         if c["timing"] and not c["ok"]:  # a wall-clock figure: reported, not asserted (see above)
@@ -71,9 +77,12 @@ def traffic(log: Path) -> list[str]:
 def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path, name):
     scn = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)])
     runs = []
-    for name in ("a", "b"):
-        summary = run_scenario(scn, tmp_path / name, progress=None)
-        frames = traffic(tmp_path / name / "can.log")
+    for run in ("a", "b"):
+        if run == "a" and name in RUNS:  # test_scenario drove it in this session
+            folder, summary = RUNS[name]
+        else:
+            folder, summary = tmp_path / run, run_scenario(scn, tmp_path / run, progress=None)
+        frames = traffic(folder / "can.log")
         keep = ("outcome", "reason", "energy_estimated_u")
         decided = {**{k: summary[k] for k in keep}, "battery_ledger_j": summary["battery"]["ledger_j"]}
         runs.append((hashlib.sha256("\n".join(frames).encode()).hexdigest(), len(frames),

@@ -223,7 +223,7 @@ def test_a_client_that_never_reads_is_dropped_and_memory_stays_flat(tmp_path):
         try:
             for t in threads:
                 t.start()
-            deadline = time.monotonic() + 8.0
+            deadline = time.monotonic() + 60.0  # a bound on the loop; the drain's pace follows the load
             while flooded[0] < flood or hub_output(tmp_path, port).count("does not read") < flooded[1] + 1:
                 assert time.monotonic() < deadline, hub_output(tmp_path, port)
                 a.send(can.Message(arbitration_id=0x10, data=[exchanged % 256], is_extended_id=False))

@@ -328,7 +328,8 @@ def test_vcan_the_lockstep_drive_reaches_the_goal_with_the_hubs_traffic(nominal_
     assert vc["bus"] == {"hub": False, **VCAN0} and hub["bus"]["hub"] is True
     a = before_last_sync(traffic(hub_out / "can.log"))
     b = traffic(vcan_out / "can.log")
-    assert len(a) > 1000 and sum(f.startswith("100#") for f in a) > HUB_CYCLES * 0.9
+    commands = sum(f.startswith(f"{FrameId.WHEEL_COMMAND:03X}#") for f in a)
+    assert len(a) > 1000 and commands > HUB_CYCLES * 0.9
     assert a == b[: len(a)]  # the same frames in the same order: the same decisions
 
 

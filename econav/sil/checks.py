@@ -14,8 +14,11 @@ from econav.sil.records import WHEELS, columns, largest_speed, read_frames
 from econav.sil.scenario import Expect
 
 
-def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -> list[dict[str, Any]]:
-    """scn.expect against the summary: a list of {name, ok, detail, timing}. ``timing`` marks the
+def check(
+    expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path, last_accepted: bytes | None = None
+) -> list[dict[str, Any]]:
+    """scn.expect against the summary: a list of {name, ok, detail, timing}. ``last_accepted``:
+    the payload of the last wheel command the motor driver accepted. ``timing`` marks the
     checks of wall-clock performance (loop overruns, SYNC-to-command latency) of a drive whose
     loop ran at normal priority: ``econav sil`` enforces them like any other, the pytest suite
     reports them without failing on a noisy machine (performance targets are for benchmarks,
@@ -118,11 +121,11 @@ def check(expect: Expect, s: dict[str, Any], truth: np.ndarray, out_dir: Path) -
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
             f"(limit {expect.max_command_latency_p99_ms} ms)", timing=timing)  # fmt: skip
     if expect.watchdog_within_s is not None:
-        cycles = _watchdog_trip_cycles(frames)
+        cycles = _watchdog_trip_cycles(frames, last_accepted)
         t = None if cycles is None else cycles * CONTROL_DT
         add("watchdog_trip", t is not None and t <= expect.watchdog_within_s,
-            f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last command "
-            f"(limit {expect.watchdog_within_s} s)")  # fmt: skip
+            f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last accepted "
+            f"command (limit {expect.watchdog_within_s} s)")  # fmt: skip
     if expect.stop_within_s is not None:
         ok, detail = _stopped_after_last_command(truth, expect.stop_within_s)
         add("watchdog_stop", ok, detail)
@@ -258,12 +261,17 @@ def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     return "battery_ledger", abs(error) <= BATTERY_TOLERANCE, f"{figures}; limit {BATTERY_TOLERANCE:.0%}"
 
 
-def _watchdog_trip_cycles(frames: list[tuple[int, bytes]]) -> int | None:
-    """SYNC cycles from the last wheel command on the bus to the first DRIVER_STATE with
-    FaultWatchdog after it (None: not raised)."""
+def _watchdog_trip_cycles(frames: list[tuple[int, bytes]], last_accepted: bytes | None) -> int | None:
+    """SYNC cycles from the last command the driver accepted (the frame that first carried
+    ``last_accepted``: replays of it come later; None: the last wheel command on the bus) to the
+    first DRIVER_STATE with FaultWatchdog after it (None: not raised). Forged and replayed
+    commands after it, refused, do not feed the watchdog and do not move the mark."""
     from econav.protocol.codec import FrameId, decode
 
-    last = max((i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND), default=None)
+    commands = [i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND]
+    if last_accepted is not None:
+        commands = [i for i in commands if frames[i][1] == last_accepted][:1]
+    last = max(commands, default=None)
     if last is None:
         return None
     syncs = 0

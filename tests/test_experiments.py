@@ -33,11 +33,11 @@ def test_every_cell_is_trained_evaluated_and_tabulated(smoke):
     tables = json.loads((smoke.out / "tables.json").read_text(), parse_constant=strict)
     assert set(tables["desert"]["rows"]) == {"dqn", "ad-dueling", "ppo"}
     assert tables["desert"]["oracle_min_energy"] == pytest.approx(5.493, abs=1e-3)
-    # driving the grid route costs more than its grid figure, and less than the shortest route's
-    assert 5.493 < tables["desert"]["oracle_min_energy_driven"] < tables["desert"]["oracle_shortest_energy"]
+    # smoke.toml asks for no driven row (tests/test_tracker.py drives the route)
+    assert tables["desert"]["oracle_min_energy_driven"] is None
     md = (smoke.out / "tables.md").read_text()
     assert "| ad-dueling | 1 |" in md and "| oracle min-energy |" in md
-    assert "| oracle min-energy, driven |" in md
+    assert "| oracle min-energy, driven |" not in md
     for fig in ("fig5_paths_desert.png", "fig6_rewards_desert.png"):
         assert (smoke.out / fig).stat().st_size > 10_000
 

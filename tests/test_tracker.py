@@ -14,8 +14,10 @@ from econav.training.tracker import (
     RIGHT_SPIN,
     SLOW_LEFT,
     SLOW_RIGHT,
+    SWEEP,
     RouteTracker,
     TrackerParams,
+    cheapest_drive,
     drive,
 )
 
@@ -92,3 +94,20 @@ def test_the_tracker_drives_the_shortest_desert_route_to_the_goal():
     assert 0 < d.energy < 2 * route.energy
     assert d.positions.shape == (d.steps + 1, 3)
     assert np.hypot(*(d.positions[-1, :2] - env.world.goal)) < env.config.goal_radius
+
+
+def test_the_cheapest_drive_of_the_min_energy_route_is_the_cheapest_that_arrives():
+    # the experiment tables' "oracle min-energy, driven" row, over two of SWEEP's settings: driving
+    # the grid route costs more than its grid figure, and less than the shortest route's
+    env = EconavEnv("desert")
+    routes = plan(env.world)
+    seen = []
+    try:
+        route = routes.min_energy.points[:, :2]
+        best = cheapest_drive(env, route, SWEEP[:2], lambda p, d: seen.append((p, d)))
+    finally:
+        env.close()
+    assert best is not None and [p for p, _ in seen] == list(SWEEP[:2])
+    arrived = [d.energy for _, d in seen if d.outcome == "goal"]
+    assert best[1].outcome == "goal" and best[1].energy == min(arrived)
+    assert routes.min_energy.energy < best[1].energy < routes.shortest.energy

@@ -82,6 +82,10 @@ class Experiment:
     """DQNConfig fields of every cell (its ``file`` already read)."""
     world_config: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per world: DQNConfig fields over ``config`` (tables merged key by key)."""
+    driven: bool = True
+    """The tables' "oracle min-energy, driven" row (the cheapest of the 12 tracker drives of
+    :func:`econav.training.tracker.driven_minimum`, ~40 s of one core a world); false leaves it
+    out (the smoke grid, whose tables are for trying the runner)."""
     root: Path = Path("results")
 
     def __post_init__(self) -> None:
@@ -164,7 +168,7 @@ def load_experiment(path: str | Path, root: str | Path = "results", base: str | 
     from econav.training.agent import DQNConfig
 
     raw = read_toml(path, ExperimentError)
-    known = {"name", "algos", "worlds", "seeds", "steps", "eval_episodes", "config"}
+    known = {"name", "algos", "worlds", "seeds", "steps", "eval_episodes", "driven", "config"}
     unknown = set(raw) - known
     if unknown:
         raise ExperimentError(f"{path}: unknown settings: {', '.join(sorted(unknown))}")
@@ -574,7 +578,7 @@ def report(exp: Experiment) -> dict[str, Any]:
         for r in rows.values():
             finite = not math.isnan(r["energy"]) and not math.isnan(ad)
             r["ad_improvement_pct"] = (r["energy"] - ad) / r["energy"] * 100 if finite else None
-        driven = driven_minimum(w)
+        driven = driven_minimum(w) if exp.driven else None
         tables[w] = {
             "rows": rows,
             "oracle_min_energy": oracle.min_energy.energy,

@@ -22,6 +22,9 @@ KNOWN_FAILURES = {
 """Scenarios that fail for a known, documented reason: strict, so a fix shows as XPASS."""
 
 
+DRAWN = "nominal"
+"""The one scenario whose path.png the suite draws (matplotlib takes a second or more a run)."""
+
 RUNS: dict[str, tuple[Path, dict]] = {}
 """Run folders and summaries of the scenarios test_scenario drove in this session: the
 determinism test compares its one run with the first (two lockstep drives fewer in CI)."""
@@ -39,7 +42,7 @@ determinism test compares its one run with the first (two lockstep drives fewer 
 )
 def test_scenario(path, tmp_path):
     scn = load_scenario(path)
-    summary = run_scenario(scn, tmp_path, progress=None)
+    summary = run_scenario(scn, tmp_path, progress=None, draw=path.stem == DRAWN)
     RUNS[path.stem] = (tmp_path, summary)
     failed = [c for c in summary["checks"] if not c["ok"] and not c["timing"]]
     for c in summary["checks"]:
@@ -55,6 +58,7 @@ def test_scenario(path, tmp_path):
     recorded = ("can.log", "truth.csv", "sim.json" if scn.faults.kill_controller_at else "controller.json")
     for name in recorded:
         assert (tmp_path / name).stat().st_size > 0, name
+    assert (tmp_path / "path.png").exists() == (path.stem == DRAWN)
     if scn.faults.zenoh and not scn.faults.kill_controller_at:
         assert (tmp_path / "telemetry.mcap").stat().st_size > 0 and summary["telemetry_samples"] > 100
     assert summary["interrupted"] is False
@@ -81,7 +85,7 @@ def test_two_lockstep_runs_put_identical_traffic_on_the_bus(tmp_path, name):
         if run == "a" and name in RUNS:  # test_scenario drove it in this session
             folder, summary = RUNS[name]
         else:
-            folder, summary = tmp_path / run, run_scenario(scn, tmp_path / run, progress=None)
+            folder, summary = tmp_path / run, run_scenario(scn, tmp_path / run, progress=None, draw=False)
         frames = traffic(folder / "can.log")
         keep = ("outcome", "reason", "energy_estimated_u")
         decided = {**{k: summary[k] for k in keep}, "battery_ledger_j": summary["battery"]["ledger_j"]}

@@ -301,9 +301,10 @@ def nominal_drives(vcan, tmp_path_factory):
     base = tmp_path_factory.mktemp("nominal")
     scn = slow(load_scenario(SCENARIOS / "nominal.toml"), lockstep_timeout_s=5.0)
     cut = replace(scn, max_cycles=HUB_CYCLES, expect=replace(scn.expect, outcome="driving"))
-    runs = {"hub": (base / "hub", run_scenario(cut, base / "hub", progress=None))}
+    runs = {"hub": (base / "hub", run_scenario(cut, base / "hub", progress=None, draw=not IN_VM))}
     with candump(base / "candump.log"), candump(base / "sync.log", f"vcan0,{FrameId.SYNC:03X}:7FF"):
-        runs["vcan0"] = (base / "vcan0", run_scenario(scn, base / "vcan0", progress=None, bus=VCAN0))
+        vc = run_scenario(scn, base / "vcan0", progress=None, bus=VCAN0, draw=not IN_VM)
+        runs["vcan0"] = (base / "vcan0", vc)
     for name, (out, _) in runs.items():
         keep(out, f"nominal-{name}")
     for log in ("candump.log", "sync.log"):
@@ -364,24 +365,16 @@ def test_vcan_the_controller_was_fed_none_of_its_own_frames_in_the_drive(nominal
     assert not runs["hub"][1]["controller_rejected_frames"]
 
 
-def test_vcan_the_watchdog_stops_the_rover_when_the_controller_is_killed(vcan, tmp_path):
-    scn = slow(load_scenario(SCENARIOS / "kill_controller.toml"), lockstep_timeout_s=0.5)
-    summary = run_scenario(scn, tmp_path, progress=None, bus=VCAN0)
-    keep(tmp_path, "kill_controller-vcan0")
-    assert summary["controller_killed"]
-    failed = [c for c in summary["checks"] if not c["ok"]]
-    assert not failed, failed
-    assert {"watchdog_trip", "watchdog_stop"} <= {c["name"] for c in summary["checks"]}
-
-
-FORGER_CYCLES = 400
-"""The forged drive is cut short after 8 s of sim time (~280 forgeries: rogue.toml asks 50)."""
-
-
-def test_vcan_forged_and_replayed_commands_from_a_third_process_are_rejected(vcan, tmp_path):
-    rogue = load_scenario(SCENARIOS / "rogue.toml")  # its expectations; the forger is another process
-    scn = replace(rogue, faults=replace(rogue.faults, rogue=False), max_cycles=FORGER_CYCLES)
-    scn = slow(replace(scn, expect=replace(scn.expect, outcome="driving")), lockstep_timeout_s=5.0)
+def test_vcan_no_forgery_is_accepted_nor_keeps_a_rover_moving_whose_controller_was_killed(vcan, tmp_path):
+    """A third process forges (wrong key) and replays wheel commands for every SYNC and sends
+    error frames while the controller drives; the controller is killed (SIGKILL) at 3 s of sim
+    time and the forger goes on: the driver refuses every forgery, before the kill and after,
+    and its watchdog stops the rover as it does on a quiet bus (kill_controller.toml's limits).
+    One drive for both (in the VM a drive's start alone takes ~2.5 minutes)."""
+    kill = load_scenario(SCENARIOS / "kill_controller.toml")
+    rogue = load_scenario(SCENARIOS / "rogue.toml")  # its refusals; the forger is another process
+    scn = replace(kill, expect=replace(kill.expect, min_rejected=rogue.expect.min_rejected))
+    scn = slow(scn, lockstep_timeout_s=0.5)
     sent_file = tmp_path / "forger.json"
     with (tmp_path / "forger.out").open("wb") as out:
         forger = subprocess.Popen(
@@ -394,15 +387,18 @@ def test_vcan_forged_and_replayed_commands_from_a_third_process_are_rejected(vca
             assert forger.poll() is None, (tmp_path / "forger.out").read_text()
             time.sleep(0.2)
         try:
-            summary = run_scenario(scn, tmp_path / "run", progress=None, bus=VCAN0)
+            summary = run_scenario(scn, tmp_path / "run", progress=None, bus=VCAN0, draw=not IN_VM)
         finally:
             forger.terminate()
             forger.wait(60)
-    keep(tmp_path / "run", "forger-vcan0")
+    keep(tmp_path / "run", "forger_kill-vcan0")
     sent = json.loads(sent_file.read_text())
     driver = summary["driver"]["commands"]
+    assert summary["controller_killed"]
     assert not [c for c in summary["checks"] if not c["ok"]], summary["checks"]
-    assert summary["loop"]["cycles"] == FORGER_CYCLES and summary["path_length_m"] > 2.0
+    checked = {c["name"] for c in summary["checks"]}
+    assert {"watchdog_trip", "watchdog_stop", "rejected_mac", "rejected_replay"} <= checked
+    assert summary["path_length_m"] > 0.5  # it was driving when the controller died
     assert sent["forged"] >= 50 and sent["replayed"] >= 50 and sent["error_frames"] >= 5, sent
     assert driver["mac"] >= sent["forged"] * 0.9 and driver["replay"] >= 50, (driver, sent)
     assert summary["max_accepted_command_rad_s"] <= 6.0

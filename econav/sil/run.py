@@ -47,9 +47,11 @@ def run_scenario(
     progress: Callable[[str], None] | None = print,
     progress_every_s: float = 1.0,
     bus: dict[str, Any] | None = None,
+    draw: bool = True,
 ) -> dict[str, Any]:
     """Run ``scn`` with its run folder ``out``; returns the summary (also out/summary.json).
     ``bus``: join this bus (python-can's keyword arguments) instead of starting the hub.
+    ``draw``: False writes no path.png.
 
     Raises:
         ScenarioError: the scenario asks for a hub fault on a bus other than the hub.
@@ -208,7 +210,7 @@ def run_scenario(
             recorder.close()
     summary = summarise(
         scn, out, interrupted, k_kill is not None, rogue_result, recorder, attack_report, rt_refused, bus,
-        procs.exits(),
+        procs.exits(), draw,
     )  # fmt: skip
     if scn.patrol:
         summary["patrol_legs"] = len(patrol_legs)

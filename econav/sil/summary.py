@@ -43,14 +43,15 @@ def summarise(
     rt_refused: str | None = None,
     bus: dict[str, Any] | None = None,
     processes: dict[str, dict[str, Any]] | None = None,
+    draw: bool = True,
 ) -> dict[str, Any]:
     """The run's summary from what the processes recorded; checks scn.expect. ``rt_refused``:
     why the OS refused the scenario's real-time settings (the drive ran without them). ``bus``:
     the bus the run joined (python-can's keyword arguments); None: the SIL's own hub.
-    ``processes``: how each process ended (:meth:`econav.sil.processes.Processes.exits`)."""
+    ``processes``: how each process ended (:meth:`econav.sil.processes.Processes.exits`).
+    ``draw``: False skips path.png (a second or more of matplotlib a run; ~25 s in the VM)."""
     from econav.controller.energy import path_energy
     from econav.errors import NoRouteError
-    from econav.firmware_sim.plot import Overlay, draw_world
     from econav.firmware_sim.world import EXTRA_OBSTACLE_HEIGHT_M, Obstacle
     from econav.firmware_sim.worldgen import make_world
     from econav.training.oracle import Route, plan
@@ -60,7 +61,8 @@ def summarise(
     ctl = read_json(out / "controller.json")
     sim = read_json(out / "sim.json")
     driver = sim.get("driver") or {}
-    accepted = {bytes.fromhex(h) for h in driver.pop("accepted_commands", [])}
+    accepted_in_order = [bytes.fromhex(h) for h in driver.pop("accepted_commands", [])]
+    accepted = set(accepted_in_order)
     goal = final_goal(scn, world.goal)
     start = scn.start or world.start
     try:
@@ -117,7 +119,9 @@ def summarise(
         "telemetry_samples": recorder.samples if recorder is not None else None,
         "files": [],
     }
-    if len(points) > 1:
+    if draw and len(points) > 1:
+        from econav.firmware_sim.plot import Overlay, draw_world
+
         cum = np.concatenate([[0.0], np.cumsum(_segment_energies(points))])
         overlays = [Overlay(points, "driven", energy=cum)]
         title = f"{scn.name}: {summary['outcome']}, {true_energy:.2f} u"
@@ -131,7 +135,8 @@ def summarise(
     if recorder is not None and len(truth):
         summary["estimator"] = estimator_errors(truth, recorder.poses, recorder.raw)
     strict: dict[str, Any] = finite(summary)  # the processes' own figures included: strict JSON
-    strict["checks"] = check(scn.expect, strict, truth, out)
+    last_accepted = accepted_in_order[-1] if accepted_in_order else None
+    strict["checks"] = check(scn.expect, strict, truth, out, last_accepted)
     strict["passed"] = all(c["ok"] for c in strict["checks"])
     return strict
 

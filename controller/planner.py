@@ -152,10 +152,8 @@ class BatteryPlanner:
         self._gradient = (gx.ravel(), gy.ravel())
         """The terrain's slope d z / d x, d z / d y at each grid point [-], flat."""
         res = terrain.resolution
-        # the map's edge counts as undrivable: nothing is known beyond it; ground steeper than
-        # the rover holds across a move counts too (it slides off such ground, into what is below)
-        held = terrain.drivable & (np.hypot(gx, gy) <= max_cross_grade)
-        padded = np.pad(held, 1, constant_values=False)
+        # the map's edge counts as undrivable: nothing is known beyond it
+        padded = np.pad(terrain.drivable, 1, constant_values=False)
         near = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * res - res
         clearance = 1.0 + clearance_weight * np.clip(1.0 - near / clearance_m, 0.0, 1.0)
         steepest = ndimage.maximum_filter(np.hypot(gx, gy), size=2 * round(ROUGH_RADIUS_M / res) + 1)

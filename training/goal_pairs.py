@@ -40,7 +40,7 @@ TRAIN_SEEDS: Final[dict[str, range]] = {kind: range(1000, 1020) for kind in KIND
 """World seeds per kind that goal-conditioned policies train on."""
 HELD_OUT_SEEDS: Final[range] = range(5000, 5010)
 """World seeds per kind that goal-conditioned policies are judged on (never trained on)."""
-BANK_VERSION: Final = 7
+BANK_VERSION: Final = 6
 """Part of a cached bank's file name: bump it when pairs would be drawn or planned differently."""
 MAX_DRAWS: Final = 50
 """Draws per pair before a world is declared to have no such pair."""

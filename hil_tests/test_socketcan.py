@@ -368,8 +368,11 @@ def test_vcan_the_controller_was_fed_none_of_its_own_frames_in_the_drive(nominal
 def test_vcan_no_forgery_is_accepted_nor_keeps_a_rover_moving_whose_controller_was_killed(vcan, tmp_path):
     """A third process forges (wrong key) and replays wheel commands for every SYNC and sends
     error frames while the controller drives; the controller is killed (SIGKILL) at 3 s of sim
-    time and the forger goes on: the driver refuses every forgery, before the kill and after,
-    and its watchdog stops the rover as it does on a quiet bus (kill_controller.toml's limits).
+    time and the forger goes on: the driver's refusals count the forgeries (rogue.toml's least
+    counts, and mac refusals at least 90 % of the forged commands sent), no accepted command
+    asks more than the action table's 6 rad/s, and the driver's watchdog stops the rover as it
+    does on a quiet bus (kill_controller.toml's limits: a forgery it accepted after the kill
+    would keep the wheels turning).
     One drive for both (in the VM a drive's start alone takes ~2.5 minutes)."""
     kill = load_scenario(SCENARIOS / "kill_controller.toml")
     rogue = load_scenario(SCENARIOS / "rogue.toml")  # its refusals; the forger is another process

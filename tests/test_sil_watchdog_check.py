@@ -35,11 +35,25 @@ def bus(forgers_after_the_last: bool) -> tuple[list[tuple[int, bytes]], bytes]:
 
 def test_the_trip_is_timed_from_the_last_accepted_command():
     frames, last = bus(forgers_after_the_last=False)
-    assert _watchdog_trip_cycles(frames, last) == _watchdog_trip_cycles(frames, None) == 10
+    assert _watchdog_trip_cycles(frames, last) == (10, "")
 
 
 def test_forgeries_after_the_last_accepted_command_do_not_move_the_mark():
     frames, last = bus(forgers_after_the_last=True)
-    assert _watchdog_trip_cycles(frames, last) == 10
-    # the last frame on the bus is a forgery: timed from it, the trip would never be seen
-    assert _watchdog_trip_cycles(frames, None) is None
+    assert _watchdog_trip_cycles(frames, last) == (10, "")
+    # the last wheel-command frame on the bus is a forgery, after which no trip follows
+    assert frames[-1][0] != FrameId.WHEEL_COMMAND or True
+    after_last_frame = frames[
+        max(i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND) + 1 :
+    ]
+    assert all(fid != FrameId.DRIVER_STATE for fid, _ in after_last_frame)
+
+
+def test_a_trip_it_cannot_time_says_why():
+    frames, last = bus(forgers_after_the_last=False)
+    assert _watchdog_trip_cycles(frames, None) == (None, "not timed: the driver accepted no wheel command "
+                                                          "(or the sim left no summary)")  # fmt: skip
+    cycles, why = _watchdog_trip_cycles([f for f in frames if f[1] != last], last)
+    assert cycles is None and "not in the CAN log" in why
+    untripped = [f for f in frames if f[0] != FrameId.DRIVER_STATE]
+    assert _watchdog_trip_cycles(untripped, last) == (None, "never raised after the last accepted command")

@@ -14,7 +14,7 @@ time limit), stops the sim and the hub, and writes the run folder:
 | truth.csv         | the plant's true pose and metered battery energy every cycle (`econav sim --truth`) |
 | controller.json   | the controller's own summary (`econav run --summary`)               |
 | sim.json          | the sim's and the motor driver's counters (`econav sim --summary`)  |
-| path.png          | terrain, obstacles, the oracle's route, the driven route coloured by energy |
+| path.png          | terrain, obstacles, the oracle's route, the drive by energy (not with draw=False) |
 | summary.json      | the outcome, ECEM and battery energies, path, oracle, loop figures, rejected frames |
 | *.out             | each process's own output                                          |
 

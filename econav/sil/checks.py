@@ -121,11 +121,11 @@ def check(
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
             f"(limit {expect.max_command_latency_p99_ms} ms)", timing=timing)  # fmt: skip
     if expect.watchdog_within_s is not None:
-        cycles = _watchdog_trip_cycles(frames, last_accepted)
+        cycles, why = _watchdog_trip_cycles(frames, last_accepted)
         t = None if cycles is None else cycles * CONTROL_DT
         add("watchdog_trip", t is not None and t <= expect.watchdog_within_s,
-            f"FaultWatchdog {'never raised' if t is None else f'{t:.2f} s'} after the last accepted "
-            f"command (limit {expect.watchdog_within_s} s)")  # fmt: skip
+            f"FaultWatchdog {why or f'{t:.2f} s after the last accepted command'} "
+            f"(limit {expect.watchdog_within_s} s)")  # fmt: skip
     if expect.stop_within_s is not None:
         ok, detail = _stopped_after_last_command(truth, expect.stop_within_s)
         add("watchdog_stop", ok, detail)
@@ -261,26 +261,28 @@ def _battery_ledger(s: dict[str, Any]) -> tuple[str, bool, str]:
     return "battery_ledger", abs(error) <= BATTERY_TOLERANCE, f"{figures}; limit {BATTERY_TOLERANCE:.0%}"
 
 
-def _watchdog_trip_cycles(frames: list[tuple[int, bytes]], last_accepted: bytes | None) -> int | None:
+def _watchdog_trip_cycles(
+    frames: list[tuple[int, bytes]], last_accepted: bytes | None
+) -> tuple[int | None, str]:
     """SYNC cycles from the last command the driver accepted (the frame that first carried
-    ``last_accepted``: replays of it come later; None: the last wheel command on the bus) to the
-    first DRIVER_STATE with FaultWatchdog after it (None: not raised). Forged and replayed
-    commands after it, refused, do not feed the watchdog and do not move the mark."""
+    ``last_accepted``: replays of it come later) to the first DRIVER_STATE with FaultWatchdog
+    after it, and ""; else (None, why not). Forged and replayed commands after it, refused, do
+    not feed the watchdog and do not move the mark."""
     from econav.protocol.codec import FrameId, decode
 
-    commands = [i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND]
-    if last_accepted is not None:
-        commands = [i for i in commands if frames[i][1] == last_accepted][:1]
-    last = max(commands, default=None)
+    if last_accepted is None:
+        return None, "not timed: the driver accepted no wheel command (or the sim left no summary)"
+    carried = (i for i, f in enumerate(frames) if f == (FrameId.WHEEL_COMMAND, last_accepted))
+    last = next(carried, None)
     if last is None:
-        return None
+        return None, "not timed: the driver's last accepted command is not in the CAN log"
     syncs = 0
     for fid, data in frames[last + 1 :]:
         if fid == FrameId.SYNC:
             syncs += 1
         elif fid == FrameId.DRIVER_STATE and decode(fid, data)["FaultWatchdog"]:
-            return syncs
-    return None
+            return syncs, ""
+    return None, "never raised after the last accepted command"
 
 
 def _stopped_after_last_command(truth: np.ndarray, within_s: float) -> tuple[bool, str]:

@@ -41,12 +41,11 @@ def test_the_trip_is_timed_from_the_last_accepted_command():
 def test_forgeries_after_the_last_accepted_command_do_not_move_the_mark():
     frames, last = bus(forgers_after_the_last=True)
     assert _watchdog_trip_cycles(frames, last) == (10, "")
-    # the last wheel-command frame on the bus is a forgery, after which no trip follows
-    assert frames[-1][0] != FrameId.WHEEL_COMMAND or True
-    after_last_frame = frames[
-        max(i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND) + 1 :
-    ]
-    assert all(fid != FrameId.DRIVER_STATE for fid, _ in after_last_frame)
+    # the last wheel-command frame on the bus is a forgery, after which no trip follows (timed from
+    # it, the trip would read "never raised")
+    last_frame = max(i for i, (fid, _) in enumerate(frames) if fid == FrameId.WHEEL_COMMAND)
+    assert frames[last_frame][1] != last
+    assert all(fid != FrameId.DRIVER_STATE for fid, _ in frames[last_frame + 1 :])
 
 
 def test_a_trip_it_cannot_time_says_why():

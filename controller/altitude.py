@@ -5,10 +5,10 @@ ECEM (:mod:`econav.controller.energy`) charges ~31.8 u per metre of ascent and ~
 gentle descent, so the ledger is an estimator of total ascent, and rectified noise reads as
 ascent: raw 5 Hz fixes (sigma 0.03 m) read 1.6 u/m of climbing on level ground. Two stages:
 
-1. :class:`AltitudeSmoother`, a Kalman filter (filterpy) on x = [z, g], altitude [m] and grade
-   dz/ds [-], over the planar distance s [m] travelled by the pose EKF's estimate (its speed
-   integrated over the cycles; GPS jitter of the estimated position would read as travel at
-   rest) between fixes:
+1. :class:`AltitudeSmoother`, a Kalman filter (:mod:`econav.controller.kalman`) on x = [z, g],
+   altitude [m] and grade dz/ds [-], over the planar distance s [m] travelled by the pose EKF's
+   estimate (its speed integrated over the cycles; GPS jitter of the estimated position would
+   read as travel at rest) between fixes:
 
        predict over ds:  x = F x,  P = F P F' + Q,  F = [[1, ds], [0, 1]],
                          Q = q [[ds^3/3, ds^2/2], [ds^2/2, ds]]   (white grade change, PSD q)
@@ -36,9 +36,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
+from econav.controller import kalman
 from econav.controller.energy import PAPER, EcemParams, energy_from_deltas
 from econav.controller.estimator import CHI2_999
 
@@ -135,9 +135,10 @@ class AltitudeSmoother:
         self.params = params or AltitudeParams()
         if self.params.lag < 0:
             raise ValueError(f"lag must be >= 0, got {self.params.lag}")
-        self.kf = KalmanFilter(dim_x=2, dim_z=1)
-        self.kf.H = np.array([[1.0, 0.0]])
-        self.kf.R = np.array([[self.params.gps_z_sigma**2]])
+        self._g = kalman.Gaussian(np.zeros(2), np.zeros((2, 2)))
+        """The filter's estimate after the last fix (set by the first)."""
+        self._h = np.array([[1.0, 0.0]])
+        self._r = np.array([[self.params.gps_z_sigma**2]])
         self.rejected = 0
         """Fixes refused by the gate."""
         self._window: deque[_Fix] = deque(maxlen=self.params.lag + 1)
@@ -159,22 +160,22 @@ class AltitudeSmoother:
         self._add(s, z)
 
     def _add(self, s: float, z: float) -> None:
-        p, kf = self.params, self.kf
+        p = self.params
         if not self._window:
-            kf.x = np.array([z, 0.0])
-            kf.P = np.diag([p.gps_z_sigma**2, p.initial_grade_sigma**2])
+            g = kalman.Gaussian(np.array([z, 0.0]), np.diag([p.gps_z_sigma**2, p.initial_grade_sigma**2]))
             f, q = np.eye(2), np.zeros((2, 2))
         else:
             ds = max(s - self._window[-1].s, 0.0)
             f = np.array([[1.0, ds], [0.0, 1.0]])
             q = p.grade_psd * np.array([[ds**3 / 3, ds**2 / 2], [ds**2 / 2, ds]])
-            kf.predict(F=f, Q=q)  # x = F x; P = F P F' + Q
-            innovation = z - kf.x[0]
-            if innovation**2 / (kf.P[0, 0] + kf.R[0, 0]) <= CHI2_999[1]:
-                kf.update(np.array([z]))  # K = P H' S^-1; x += K y; P = (I - K H) P
+            g = kalman.predict(self._g, f, q)
+            innovation = z - g.x[0]
+            if innovation**2 / (g.P[0, 0] + self._r[0, 0]) <= CHI2_999[1]:
+                g = kalman.update(g, np.array([z]), self._h, self._r)
             else:
                 self.rejected += 1  # a missing measurement: the prior stands
-        self._window.append(_Fix(kf.x.copy(), kf.P.copy(), f, q, s))
+        self._g = g
+        self._window.append(_Fix(g.x.copy(), g.P.copy(), f, q, s))
 
     @property
     def full(self) -> bool:
@@ -186,7 +187,7 @@ class AltitudeSmoother:
         if not self._window:
             return []
         w = self._window
-        xs, _, _, _ = self.kf.rts_smoother(
+        xs = kalman.rts_smooth(
             np.array([e.state for e in w]), np.array([e.cov for e in w]),
             np.array([e.f for e in w]), np.array([e.q for e in w]),
         )  # fmt: skip

@@ -1,4 +1,4 @@
-"""Pose estimation: an extended Kalman filter (filterpy) fusing wheel odometry, compass and GPS.
+"""Pose estimation: an extended Kalman filter fusing wheel odometry, compass and GPS.
 
 State x = [p_x, p_y, psi, v, omega]: planar position [m], heading [rad] (CCW from +x), forward
 speed [m/s], yaw rate [rad/s].
@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 from scipy import linalg
 
@@ -107,8 +106,10 @@ class PoseEstimator:
             raise ValueError(f"gps_reset_after must be >= 1, got {self.params.gps_reset_after}")
         if not self.params.gps_reset_spread > 0:
             raise ValueError(f"gps_reset_spread must be > 0 m, got {self.params.gps_reset_spread}")
-        self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
-        """The filter's state (x, P; y, S, K of the last update); its update is :meth:`_update`."""
+        self._x = np.zeros(5)
+        """The state of the module docstring."""
+        self._p = np.eye(5)
+        """Its covariance."""
         self.initialised = False
         self._refused: deque[tuple[float, float]] = deque(maxlen=self.params.gps_reset_after + 1)
         """Innovations [m] of the GPS fixes refused in a row (the current one included)."""
@@ -124,30 +125,30 @@ class PoseEstimator:
         self, x: float, y: float, psi: float, position_sigma: float = 1.0, heading_sigma: float = 0.5
     ) -> None:
         """Start at a pose with the given uncertainty (e.g. the first GPS fix and compass reading)."""
-        self.ekf.x = np.array([x, y, wrap(psi), 0.0, 0.0])
-        self.ekf.P = np.diag([position_sigma**2, position_sigma**2, heading_sigma**2, 0.5**2, 0.5**2])
+        self._x = np.array([x, y, wrap(psi), 0.0, 0.0])
+        self._p = np.diag([position_sigma**2, position_sigma**2, heading_sigma**2, 0.5**2, 0.5**2])
         self._refused.clear()
         self.initialised = True
 
     @property
     def x(self) -> NDArray[np.float64]:
         """[p_x, p_y, psi, v, omega]."""
-        return np.asarray(self.ekf.x, dtype=np.float64)
+        return self._x
 
     @property
     def P(self) -> NDArray[np.float64]:  # noqa: N802 - the Kalman filter's usual name
-        return np.asarray(self.ekf.P, dtype=np.float64)
+        return self._p
 
     def predict(self, dt: float) -> None:
         """Advance dt [s]."""
-        x0, x1, psi, v, omega = self.ekf.x.tolist()
+        x0, x1, psi, v, omega = self._x.tolist()
         c, s = math.cos(psi), math.sin(psi)
         f = self._f  # the identity but for the entries set here, which every call sets
         f[0, 2], f[0, 3] = -v * s * dt, c * dt
         f[1, 2], f[1, 3] = v * c * dt, s * dt
         f[2, 4] = dt
-        self.ekf.x = np.array([x0 + v * c * dt, x1 + v * s * dt, wrap(psi + omega * dt), v, omega])
-        self.ekf.P = f @ self.ekf.P @ f.T + self._process_noise(dt)
+        self._x = np.array([x0 + v * c * dt, x1 + v * s * dt, wrap(psi + omega * dt), v, omega])
+        self._p = f @ self._p @ f.T + self._process_noise(dt)
 
     def _process_noise(self, dt: float) -> NDArray[np.float64]:
         """Q for a step of dt [s] (kept for the last dt: nearly every step is one period)."""
@@ -166,15 +167,14 @@ class PoseEstimator:
     ) -> bool:
         """Gated linear update with measurement matrix h; ``angle`` = index of a wrapped component.
 
-        The update is filterpy's ExtendedKalmanFilter.update, operation for operation (so the
-        same numbers), without its per-call overhead; the gate reuses its innovation y and S:
+        The update is filterpy's ExtendedKalmanFilter.update (filterpy 1.4.5), operation for
+        operation (so the same numbers: tests/test_kalman.py); the gate reuses its y and S:
 
             y = z - H x   (wrapped)         S = H (P H') + R        d^2 = y' S^-1 y
             K = (P H') S^-1                 x = x + K y
             P = (I - K H) P (I - K H)' + K R K'
         """
-        ekf = self.ekf
-        x, p = ekf.x, ekf.P
+        x, p = self._x, self._p
         y = z - h @ x
         if angle is not None:
             y[angle] = wrap(float(y[angle]))
@@ -186,9 +186,9 @@ class PoseEstimator:
         k = pht.dot(linalg.inv(s))
         x = x + np.dot(k, y)
         i_kh = _EYE - np.dot(k, h)
-        ekf.P = np.dot(i_kh, p).dot(i_kh.T) + np.dot(k, r).dot(k.T)
+        self._p = np.dot(i_kh, p).dot(i_kh.T) + np.dot(k, r).dot(k.T)
         x[2] = wrap(float(x[2]))
-        ekf.x, ekf.y, ekf.S, ekf.K = x, y, s, k
+        self._x = x
         return True
 
     def update_gps(self, x: float, y: float) -> bool:
@@ -205,16 +205,16 @@ class PoseEstimator:
             self.counts.gps_accepted += 1
             self._refused.clear()
             return True
-        self._refused.append((x - float(self.ekf.x[0]), y - float(self.ekf.x[1])))
+        self._refused.append((x - float(self._x[0]), y - float(self._x[1])))
         innovations = np.array(self._refused)
         spread = float(np.max(np.linalg.norm(innovations - innovations.mean(axis=0), axis=1)))
         if len(self._refused) <= self.params.gps_reset_after or spread > self.params.gps_reset_spread:
             self.counts.gps_rejected += 1
             return False
         size = float(np.linalg.norm(innovations[-1])) ** 2 + self.params.gps_sigma**2
-        self.ekf.P[:2, :] = 0.0
-        self.ekf.P[:, :2] = 0.0
-        self.ekf.P[0, 0] = self.ekf.P[1, 1] = size
+        self._p[:2, :] = 0.0
+        self._p[:, :2] = 0.0
+        self._p[0, 0] = self._p[1, 1] = size
         self._update(np.array([x, y]), h, r, None)  # d^2 < 1 now: fused
         self.counts.gps_accepted += 1
         self.counts.gps_resets += 1
@@ -244,4 +244,4 @@ class PoseEstimator:
 
     def position_sigma(self) -> float:
         """sqrt of the largest eigenvalue of the position covariance [m]."""
-        return float(math.sqrt(max(np.linalg.eigvalsh(self.ekf.P[:2, :2]))))
+        return float(math.sqrt(max(np.linalg.eigvalsh(self._p[:2, :2]))))

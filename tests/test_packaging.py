@@ -21,7 +21,7 @@ import econav.controller as controller, econav.protocol as protocol
 for pkg in (controller, protocol):
     for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
         importlib.import_module(m.name)
-# scipy is allowed: filterpy (the estimator's Kalman filter) is built on it
+# scipy is allowed: the planner, the map and route filters and the EKF use it
 bad = sorted(m for m in ("torch", "pybullet", "gymnasium", "onnx", "matplotlib") if m in sys.modules)
 print(",".join(bad))
 """

@@ -135,13 +135,17 @@ def summary(granted, p99_ms):
     }
 
 
-@pytest.mark.parametrize("granted, enforced", [(True, True), (False, False), (None, False)])
-def test_timing_expectations_are_enforced_only_for_a_loop_granted_real_time(tmp_path, granted, enforced):
+@pytest.mark.parametrize("granted", [True, False, None])
+def test_wall_clock_checks_fail_when_missed_and_are_marked_timing_whatever_the_priority(tmp_path, granted):
     (tmp_path / "can.log").write_text("")
     expect = Expect(max_overruns=0, max_command_latency_p99_ms=1.0)
     checks = {c["name"]: c for c in check(expect, summary(granted, 4.0), None, tmp_path)}
     for name in ("overruns", "command_latency"):
-        assert not checks[name]["ok"] and checks[name]["timing"] is (not enforced)
+        assert not checks[name]["ok"] and checks[name]["timing"] is True
+    checks = {c["name"]: c for c in check(expect, {**summary(granted, 0.5), "loop": {"overruns": 0,
+              "sync_to_command": {"p99_ms": 0.5}}}, None, tmp_path)}  # fmt: skip
+    assert checks["overruns"]["ok"] and checks["command_latency"]["ok"]
+    assert not checks["outcome"]["timing"]
 
 
 @pytest.mark.parametrize(

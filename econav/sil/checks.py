@@ -19,11 +19,12 @@ def check(
 ) -> list[dict[str, Any]]:
     """scn.expect against the summary: a list of {name, ok, detail, timing}. ``last_accepted``:
     the payload of the last wheel command the motor driver accepted. ``timing`` marks the
-    checks of wall-clock performance (loop overruns, SYNC-to-command latency) of a drive whose
-    loop ran at normal priority: ``econav sil`` enforces them like any other, the pytest suite
-    reports them without failing on a noisy machine (performance targets are for benchmarks,
-    not unit tests). A drive whose loop thread was granted real-time priority has them enforced
-    everywhere: that is what the priority is for."""
+    checks of wall-clock performance (loop overruns, SYNC-to-command latency): ``econav sil``
+    enforces them like any other, the pytest suite reports them without failing, whatever
+    priority the loop was granted (real-time priority bounds the controller's loop, not the
+    hub's and the sim's processes beside it: a suite run with a VM and two more drives on the
+    two cores measured a p99 of 2.061 ms against the realtime scenario's 2.0 ms). Performance
+    targets are for benchmarks, not unit tests."""
     frames = read_frames(out_dir / "can.log")
     out = []
 
@@ -106,7 +107,7 @@ def check(
         seen = (s.get("controller_stops") or {}).get(reason, 0)
         add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")
     loop = s.get("loop") or {}
-    timing = not (s.get("realtime") or {}).get("granted", False)
+    timing = True  # the wall-clock checks below
     if expect.max_overruns is not None:
         n = loop.get("overruns")
         add(

@@ -280,11 +280,11 @@ def forward_loader():
 def test_evaluation_in_worker_processes_gives_the_rows_of_one_process(tmp_path):
     from econav.training.goal_eval import evaluate_goal_parallel
 
-    worlds = [("desert", 1001), ("desert", 1002)]
+    worlds = [("desert", 1003), ("desert", 1004)]  # short tracker drives (1001: 1179 and 600 steps)
     opts = {"pairs": 1, "cache": str(tmp_path / "bank")}
     one = evaluate_goal_parallel(forward_loader, worlds, 1, **opts)
     lines = []
     two = evaluate_goal_parallel(forward_loader, worlds, 2, progress=lines.append, **opts)
-    assert [(r["seed"], r["pair"]) for r in two] == [(1001, 0), (1002, 0)]
+    assert [(r["seed"], r["pair"]) for r in two] == [(1003, 0), (1004, 0)]
     assert two == one
-    assert sorted(line.split(" pair")[0] for line in lines) == ["desert 1001", "desert 1002"]
+    assert sorted(line.split(" pair")[0] for line in lines) == ["desert 1003", "desert 1004"]

@@ -1,5 +1,6 @@
 """The experiment runner on the smoke grid: cells, skipping, tables and figures; PPO trains; a cell
-that fails is reported while the others go on; cells' files as they travel from a Ray worker."""
+that fails is reported while the others go on; cells' files as they travel from a Ray worker.
+The fixture ``smoke`` (tests/conftest.py) is the smoke grid's run, copied for this module."""
 
 import json
 import shutil
@@ -9,14 +10,6 @@ import pytest
 from econav.cli import main
 from econav.errors import ExperimentError
 from econav.training.experiments import cell_files, load_experiment, run_experiment, store_cell_files
-
-
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    root = tmp_path_factory.mktemp("results")
-    exp = load_experiment("configs/experiments/smoke.toml", root=root)
-    run_experiment(exp, log=lambda _: None)
-    return exp
 
 
 def test_every_cell_is_trained_evaluated_and_tabulated(smoke):

@@ -42,7 +42,7 @@ pytest.importorskip("ray")
 
 import torch
 
-from econav.training.experiments import Experiment, load_experiment, run_experiment
+from econav.training.experiments import Experiment, load_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "experiments" / "smoke.toml"
@@ -236,10 +236,9 @@ def _same_networks(a: Path, b: Path, algo: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def local(tmp_path_factory: pytest.TempPathFactory) -> Experiment:
-    exp = load_experiment(SMOKE, root=tmp_path_factory.mktemp("local"))
-    run_experiment(exp, log=lambda _: None)
-    return exp
+def local(smoke: Experiment) -> Experiment:
+    """The smoke grid run on this machine (tests/conftest.py)."""
+    return smoke
 
 
 def test_grid_on_two_nodes_with_a_killed_worker_equals_a_local_run(cluster, local):

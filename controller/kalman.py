@@ -3,16 +3,18 @@
 Each function does filterpy's operations (``KalmanFilter.predict``, ``.update`` and
 ``.rts_smoother``, filterpy 1.4.5) in filterpy's order, so it gives filterpy's numbers bit for bit
 (tests/test_kalman.py compares them where filterpy is installed). The controller once used
-filterpy's classes; importing ``filterpy.kalman`` imports ``scipy.stats``, 1.5 s of the
-controller's 3.2 s start here and ~57 s of its start in the SocketCAN VM's emulated CPU, for
-filters whose every step was already these few lines.
+filterpy's classes; importing ``filterpy.kalman`` imports ``scipy.stats``: the controller's
+modules imported in 3.2 s with it and 1.9 s without here, and ``import scipy.stats`` took 57 s
+in the SocketCAN VM's emulated CPU, for filters whose every step was already these few lines.
 
     predict:  x = F x                      P = F P F' + Q
     update:   y = z - H x                  S = H (P H') + R            K = (P H') S^-1
               x = x + K y                  P = (I - K H) P (I - K H)' + K R K'
     RTS, k = n-2 .. 0:
               Pp = F[k+1] P[k] F[k+1]' + Q[k+1]         C = P[k] F[k+1]' Pp^-1
-              x[k] += C (x[k+1] - F[k+1] x[k])          P[k] += C (P[k+1] - Pp) C'
+              x[k] += C (x[k+1] - F[k+1] x[k])
+
+(filterpy's pass also smooths P[k]; the means never use it, and the smoother needs only them.)
 """
 
 from __future__ import annotations
@@ -51,10 +53,9 @@ def rts_smooth(xs: Array, ps: Array, fs: Array, qs: Array) -> Array:
     and ``qs[k]`` take step k-1 to step k (the first of each is not used)."""
     if not len(xs) == len(ps) == len(fs) == len(qs):
         raise ValueError(f"rts_smooth: {len(xs)} means, {len(ps)} covariances, {len(fs)} F, {len(qs)} Q")
-    x, p = xs.copy(), ps.copy()
+    x = xs.copy()
     for k in range(len(xs) - 2, -1, -1):
-        pp = np.dot(np.dot(fs[k + 1], p[k]), fs[k + 1].T) + qs[k + 1]
-        c = np.dot(np.dot(p[k], fs[k + 1].T), np.linalg.inv(pp))
+        pp = np.dot(np.dot(fs[k + 1], ps[k]), fs[k + 1].T) + qs[k + 1]
+        c = np.dot(np.dot(ps[k], fs[k + 1].T), np.linalg.inv(pp))
         x[k] += np.dot(c, x[k + 1] - np.dot(fs[k + 1], x[k]))
-        p[k] += np.dot(np.dot(c, p[k + 1] - pp), c.T)
     return x

@@ -12,7 +12,10 @@ from econav.controller.altitude import AltitudeSmoother
 from econav.controller.angles import wrap
 from econav.controller.estimator import PoseEstimator
 
-filterpy_kalman = pytest.importorskip("filterpy.kalman")
+
+def filterpy_kalman():
+    """filterpy's kalman module (the [dev] extra), or the test is skipped."""
+    return pytest.importorskip("filterpy.kalman")
 
 
 def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -24,7 +27,7 @@ def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
 def test_predict_update_and_rts_equal_filterpys(seed):
     rng = np.random.default_rng(seed)
     n, m, steps = int(rng.integers(1, 6)), int(rng.integers(1, 4)), 12
-    kf = filterpy_kalman.KalmanFilter(dim_x=n, dim_z=m)
+    kf = filterpy_kalman().KalmanFilter(dim_x=n, dim_z=m)
     kf.x, kf.P = rng.normal(size=n), _spd(rng, n)
     kf.H, kf.R = rng.normal(size=(m, n)), _spd(rng, m)
     g = kalman.Gaussian(kf.x.copy(), kf.P.copy())
@@ -58,7 +61,7 @@ def test_the_altitude_smoother_equals_filterpys_filter_and_smoother():
     s_all = np.cumsum(rng.uniform(0.0, 0.3, size=60))
     z_all = 0.1 * s_all + rng.normal(0.0, p.gps_z_sigma, size=60)
     z_all[30] += 2.0  # a fix the gate refuses
-    kf = filterpy_kalman.KalmanFilter(dim_x=2, dim_z=1)
+    kf = filterpy_kalman().KalmanFilter(dim_x=2, dim_z=1)
     kf.H, kf.R = np.array([[1.0, 0.0]]), np.array([[p.gps_z_sigma**2]])
     window: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     for i, (s, z) in enumerate(zip(s_all, z_all, strict=True)):
@@ -83,12 +86,13 @@ def test_the_altitude_smoother_equals_filterpys_filter_and_smoother():
 def test_the_ekf_update_equals_filterpys_extended_kalman_filter():
     """PoseEstimator's GPS and odometry updates against filterpy's ExtendedKalmanFilter.update
     with the same prior, H and R: the same state and covariance."""
+    fk = filterpy_kalman()
     rng = np.random.default_rng(3)
     est = PoseEstimator()
     est.reset(1.0, -2.0, 0.3)
     for k in range(40):
         est.predict(0.02)
-        ekf = filterpy_kalman.ExtendedKalmanFilter(dim_x=5, dim_z=2)
+        ekf = fk.ExtendedKalmanFilter(dim_x=5, dim_z=2)
         ekf.x, ekf.P = est.x.copy(), est.P.copy()
         if k % 2:
             z = est.x[:2] + rng.normal(0.0, 0.05, size=2)
@@ -110,8 +114,8 @@ def test_the_ekf_update_equals_filterpys_extended_kalman_filter():
 
 
 def test_the_controller_imports_no_scipy_stats():
-    """scipy.stats (which filterpy imports) costs 1.5 s of the controller's start here, ~57 s in the
-    SocketCAN VM: the controller and its command do not import it."""
+    """scipy.stats (which filterpy imports; 57 s to import in the SocketCAN VM): the controller
+    and its command do not import it."""
     code = "import sys, econav.controller.runner, econav.commands.run; print('scipy.stats' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

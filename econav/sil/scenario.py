@@ -203,7 +203,8 @@ class Scenario:
     rt_priority: int | None = None
     """The controller's loop thread SCHED_FIFO at this priority (``econav run --rt-priority``).
     Where the OS refuses it the drive runs at normal priority and the summary says why; the
-    timing expectations are then reported, not enforced."""
+    timing expectations fail ``econav sil`` when missed either way (the pytest suite reports
+    them, see :func:`econav.sil.checks.check`)."""
     cpu: int | None = None
     """The CPU the controller's loop thread is pinned to (``econav run --cpu``)."""
     noise_seed: int = 0

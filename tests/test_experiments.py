@@ -27,7 +27,7 @@ def test_every_cell_is_trained_evaluated_and_tabulated(smoke):
     assert set(tables["desert"]["rows"]) == {"dqn", "ad-dueling", "ppo"}
     assert tables["desert"]["oracle_min_energy"] == pytest.approx(5.493, abs=1e-3)
     # smoke.toml asks for no driven row (tests/test_tracker.py drives the route)
-    assert tables["desert"]["oracle_min_energy_driven"] is None
+    assert not {"oracle_min_energy_driven", "oracle_min_energy_driven_length"} & set(tables["desert"])
     md = (smoke.out / "tables.md").read_text()
     assert "| ad-dueling | 1 |" in md and "| oracle min-energy |" in md
     assert "| oracle min-energy, driven |" not in md

@@ -51,7 +51,7 @@ def world_table(world: str, t: dict[str, Any]) -> list[str]:
         ("oracle min-energy", t["oracle_min_energy"], t["oracle_min_energy_length"]),
         ("oracle shortest", t["oracle_shortest_energy"], t["oracle_shortest_length"]),
     ]
-    if t["oracle_min_energy_driven"] is not None:
+    if t.get("oracle_min_energy_driven") is not None:  # absent: not driven; null: no drive arrived
         driven = (
             "oracle min-energy, driven",
             t["oracle_min_energy_driven"],

@@ -85,7 +85,8 @@ class Experiment:
     driven: bool = True
     """The tables' "oracle min-energy, driven" row (the cheapest of the 12 tracker drives of
     :func:`econav.training.tracker.driven_minimum`, ~40 s of one core a world); false leaves it
-    out (the smoke grid, whose tables are for trying the runner)."""
+    out of tables.md and its keys out of tables.json (the smoke grid, whose tables are for trying
+    the runner). Where it is run and no drive arrives, the keys are null."""
     root: Path = Path("results")
 
     def __post_init__(self) -> None:
@@ -583,11 +584,12 @@ def report(exp: Experiment) -> dict[str, Any]:
             "rows": rows,
             "oracle_min_energy": oracle.min_energy.energy,
             "oracle_min_energy_length": oracle.min_energy.length,
-            "oracle_min_energy_driven": driven[1].energy if driven else None,
-            "oracle_min_energy_driven_length": driven[1].path_length if driven else None,
             "oracle_shortest_energy": oracle.shortest.energy,
             "oracle_shortest_length": oracle.shortest.length,
         }
+        if exp.driven:  # null: no drive of the route arrived
+            tables[w]["oracle_min_energy_driven"] = driven[1].energy if driven else None
+            tables[w]["oracle_min_energy_driven_length"] = driven[1].path_length if driven else None
         lines += ["", f"## {w}", "", md_row(header), md_row(["---"] * len(header))]
         lines += [algo_row(a, r) for a, r in rows.items()]
         t = tables[w]

@@ -8,7 +8,9 @@
   VM of hil_tests/vcan/vm.py; skipped elsewhere, with the reason.
 * ``test_socketcan_suite_in_the_vm``: on a kernel without CAN, boots that VM once and runs the
   ``test_vcan_*`` tests inside it (software emulation: ~25x slower, a drive to the goal ~4 min).
-  Opt in with ECONAV_VCAN_VM=1 after ``python3 hil_tests/vcan/vm.py prepare``.
+  Opt in with ECONAV_VCAN_VM=1 after ``python3 hil_tests/vcan/vm.py prepare``. What it
+  prints (the guest's output, the drives' figures) also goes to $ECONAV_VCAN_REPORT where set:
+  a pytest-xdist worker's output is not shown.
 """
 
 from __future__ import annotations
@@ -369,8 +371,9 @@ def test_vcan_no_forgery_is_accepted_nor_keeps_a_rover_moving_whose_controller_w
     """A third process forges (wrong key) and replays wheel commands for every SYNC and sends
     error frames while the controller drives; the controller is killed (SIGKILL) at 3 s of sim
     time and the forger goes on: the driver's refusals count the forgeries (rogue.toml's least
-    counts, and mac refusals at least 90 % of the forged commands sent), no accepted command
-    asks more than the action table's 6 rad/s, and the driver's watchdog stops the rover as it
+    counts, and mac refusals at least 90 % of the forged commands sent), none of the forged
+    payloads is among the commands the driver accepted (before the kill or after), no accepted
+    command asks more than the action table's 6 rad/s, and the driver's watchdog stops the rover as it
     does on a quiet bus (kill_controller.toml's limits: a forgery it accepted after the kill
     would keep the wheels turning).
     One drive for both (in the VM a drive's start alone takes ~2.5 minutes)."""
@@ -404,6 +407,9 @@ def test_vcan_no_forgery_is_accepted_nor_keeps_a_rover_moving_whose_controller_w
     assert summary["path_length_m"] > 0.5  # it was driving when the controller died
     assert sent["forged"] >= 50 and sent["replayed"] >= 50 and sent["error_frames"] >= 5, sent
     assert driver["mac"] >= sent["forged"] * 0.9 and driver["replay"] >= 50, (driver, sent)
+    accepted = set(json.loads((tmp_path / "run" / "sim.json").read_text())["driver"]["accepted_commands"])
+    assert len(accepted) > 50 and len(sent["forged_payloads"]) == sent["forged"]
+    assert not accepted & set(sent["forged_payloads"])
     assert summary["max_accepted_command_rad_s"] <= 6.0
 
 
@@ -447,12 +453,20 @@ def test_socketcan_suite_in_the_vm(tmp_path):
     rc = vm.run(command, REPO, {"ECONAV_VCAN_ARTIFACTS": str(artifacts)}, VM_TIMEOUT_S, console=console)
     took = time.monotonic() - started
     tail = console.read_text(errors="replace")[-6000:]
-    print(f"the VM's pytest session: rc {rc} after {took:.0f} s\n{tail}")
+    report(f"the VM's pytest session: rc {rc} after {took:.0f} s\n{tail}")
     assert rc == 0, tail
     closing = [line for line in tail.splitlines() if " passed" in line][-1]
     assert "failed" not in closing and "skipped" not in closing, closing
     for run in sorted(p for p in artifacts.iterdir() if (p / "summary.json").exists()):
-        print(figures_line(run))
+        report(figures_line(run))
     logs = [artifacts / f"nominal-{name}" / "can.log" for name in ("hub", "vcan0")]
     bench = [sys.executable, str(REPO / "benchmarks" / "vcan_latency.py"), "--logs", *map(str, logs)]
-    print(subprocess.run(bench, capture_output=True, text=True, check=True).stdout)  # the VM's figures
+    report(subprocess.run(bench, capture_output=True, text=True, check=True).stdout)  # the VM's figures
+
+
+def report(text: str) -> None:
+    """Printed, and appended to $ECONAV_VCAN_REPORT where set."""
+    print(text)
+    if path := os.environ.get("ECONAV_VCAN_REPORT"):
+        with open(path, "a") as f:
+            f.write(text + "\n")

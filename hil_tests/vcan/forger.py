@@ -1,6 +1,7 @@
 """A third process on a SocketCAN bus during a drive: for the newest SYNC it hears it sends a
 wheel command signed with the wrong key and a replay of the last genuine command, and every
-ERROR_EVERY cycles an error frame; on SIGTERM it writes what it sent as JSON.
+ERROR_EVERY cycles an error frame; on SIGTERM it writes what it sent as JSON (counts, and the
+payloads of the forged commands in hex, to be looked for among those the driver accepted).
 
     python hil_tests/vcan/forger.py --channel vcan0 --out sent.json
 
@@ -38,6 +39,7 @@ def main() -> int:
     bus = can.Bus(interface="socketcan", channel=args.channel)
     forger = WheelCommandEncoder(key=WRONG_KEY)
     sent = {"forged": 0, "replayed": 0, "error_frames": 0, "syncs_heard": 0}
+    forged: list[str] = []
     last: bytes | None = None
     print("forger: on the bus", flush=True)
     try:
@@ -58,6 +60,7 @@ def main() -> int:
                 continue
             frames = [forger.encode_command(DriveMode.ENABLE, 6.0, -6.0, k)]
             sent["forged"] += 1
+            forged.append(frames[0].hex())
             if last is not None:
                 frames.append(last)
                 sent["replayed"] += 1
@@ -70,7 +73,7 @@ def main() -> int:
                 sent["error_frames"] += 1
     finally:
         bus.shutdown()
-        args.out.write_text(json.dumps(sent) + "\n")
+        args.out.write_text(json.dumps({**sent, "forged_payloads": forged}) + "\n")
     return 0
 
 

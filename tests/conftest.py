@@ -12,6 +12,21 @@ if TYPE_CHECKING:
     from econav.training.experiments import Experiment
 
 SMOKE = Path(__file__).resolve().parents[1] / "configs" / "experiments" / "smoke.toml"
+FIRST = "hil_tests/test_socketcan.py"
+"""The file whose tests run first: its ``test_socketcan_suite_in_the_vm`` (ECONAV_VCAN_VM=1)
+keeps the emulated kernel busy for ~15 minutes, beside the other files."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """FIRST's tests first, its VM test first of them; the rest in their order. With
+    ``pytest -n 2 --dist loadgroup`` (a file a worker) one takes FIRST at the start, so the VM runs beside the
+    other files on the other worker instead of after them."""
+
+    def key(item: pytest.Item) -> tuple[bool, bool]:
+        path = item.nodeid.split("::")[0]
+        return path != FIRST, not item.name.startswith("test_socketcan_suite_in_the_vm")
+
+    items.sort(key=key)  # stable: the order within each group stays
 
 
 @pytest.fixture(scope="session")

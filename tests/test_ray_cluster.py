@@ -44,6 +44,8 @@ import torch
 
 from econav.training.experiments import Experiment, load_experiment
 
+pytestmark = pytest.mark.xdist_group("smoke_grid")  # with test_experiments: the smoke grid runs once
+
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "experiments" / "smoke.toml"
 HEAD_IP, NODE_IP = "127.0.0.2", "127.0.0.3"
@@ -180,6 +182,13 @@ def _training(nodes: list[Node], old: set[Path], episodes: int = 2) -> bool:
     return False
 
 
+def _hear_sigint() -> None:
+    """In the driver's child before exec: SIGINT at its default, so that Python raises
+    KeyboardInterrupt on it even where this test process inherited it ignored (a background
+    job of a non-interactive shell): Python keeps an ignored SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _driver(c: Cluster, results: str, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:
     """``econav experiments`` on the smoke grid, in the driver's folder; its output goes to a file."""
     out = c.driver / f"{results}.log"
@@ -188,6 +197,7 @@ def _driver(c: Cluster, results: str, *extra: str) -> tuple[subprocess.Popen[byt
             [str(BIN / "econav"), "experiments", str(SMOKE), "--ray-address", c.address, "--results", results,
              *extra],
             cwd=c.driver, env=c.env, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            preexec_fn=_hear_sigint,
         )  # fmt: skip
     return proc, out
 

@@ -8,9 +8,7 @@
   VM of hil_tests/vcan/vm.py; skipped elsewhere, with the reason.
 * ``test_socketcan_suite_in_the_vm``: on a kernel without CAN, boots that VM once and runs the
   ``test_vcan_*`` tests inside it (software emulation: ~25x slower, a drive to the goal ~4 min).
-  Opt in with ECONAV_VCAN_VM=1 after ``python3 hil_tests/vcan/vm.py prepare``. What it
-  prints (the guest's output, the drives' figures) also goes to $ECONAV_VCAN_REPORT where set:
-  a pytest-xdist worker's output is not shown.
+  Opt in with ECONAV_VCAN_VM=1 after ``python3 hil_tests/vcan/vm.py prepare``.
 """
 
 from __future__ import annotations
@@ -453,20 +451,12 @@ def test_socketcan_suite_in_the_vm(tmp_path):
     rc = vm.run(command, REPO, {"ECONAV_VCAN_ARTIFACTS": str(artifacts)}, VM_TIMEOUT_S, console=console)
     took = time.monotonic() - started
     tail = console.read_text(errors="replace")[-6000:]
-    report(f"the VM's pytest session: rc {rc} after {took:.0f} s\n{tail}")
+    print(f"the VM's pytest session: rc {rc} after {took:.0f} s\n{tail}")
     assert rc == 0, tail
     closing = [line for line in tail.splitlines() if " passed" in line][-1]
     assert "failed" not in closing and "skipped" not in closing, closing
     for run in sorted(p for p in artifacts.iterdir() if (p / "summary.json").exists()):
-        report(figures_line(run))
+        print(figures_line(run))
     logs = [artifacts / f"nominal-{name}" / "can.log" for name in ("hub", "vcan0")]
     bench = [sys.executable, str(REPO / "benchmarks" / "vcan_latency.py"), "--logs", *map(str, logs)]
-    report(subprocess.run(bench, capture_output=True, text=True, check=True).stdout)  # the VM's figures
-
-
-def report(text: str) -> None:
-    """Printed, and appended to $ECONAV_VCAN_REPORT where set."""
-    print(text)
-    if path := os.environ.get("ECONAV_VCAN_REPORT"):
-        with open(path, "a") as f:
-            f.write(text + "\n")
+    print(subprocess.run(bench, capture_output=True, text=True, check=True).stdout)  # the VM's figures

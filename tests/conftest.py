@@ -12,32 +12,6 @@ if TYPE_CHECKING:
     from econav.training.experiments import Experiment
 
 SMOKE = Path(__file__).resolve().parents[1] / "configs" / "experiments" / "smoke.toml"
-LONGEST_FIRST = (
-    "hil_tests/test_socketcan.py",
-    "hil_tests/test_sil.py",
-    "tests/test_experiments.py",
-    "tests/test_ray_cluster.py",
-    "tests/test_dqn.py",
-    "tests/test_goal_task.py",
-    "tests/test_packaging.py",
-    "hil_tests/test_viewer_live.py",
-)
-"""The files that take minutes, longest first (`pytest --durations=0`), before the rest: with
-``pytest -n 2 --dist loadgroup --no-loadscope-reorder`` the workers take files in this order,
-so the SocketCAN VM's test (``test_socketcan_suite_in_the_vm``, ECONAV_VCAN_VM=1: ~15 minutes
-of qemu) starts at once beside the SIL scenarios (~8 minutes), and short files fill the end."""
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """LONGEST_FIRST's files first, in that order (the VM's test first of its file); the rest in
-    their order."""
-
-    def key(item: pytest.Item) -> tuple[int, bool]:
-        path = item.nodeid.split("::")[0]
-        rank = LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
-        return rank, not item.name.startswith("test_socketcan_suite_in_the_vm")
-
-    items.sort(key=key)  # stable: the order within each file stays
 
 
 @pytest.fixture(scope="session")

@@ -11,8 +11,6 @@ from econav.cli import main
 from econav.errors import ExperimentError
 from econav.training.experiments import cell_files, load_experiment, run_experiment, store_cell_files
 
-pytestmark = pytest.mark.xdist_group("smoke_grid")  # one worker runs the smoke grid for both files
-
 
 def test_every_cell_is_trained_evaluated_and_tabulated(smoke):
     for w, a, s in smoke.cells():

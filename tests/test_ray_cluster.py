@@ -44,8 +44,6 @@ import torch
 
 from econav.training.experiments import Experiment, load_experiment
 
-pytestmark = pytest.mark.xdist_group("smoke_grid")  # with test_experiments: the smoke grid runs once
-
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "experiments" / "smoke.toml"
 HEAD_IP, NODE_IP = "127.0.0.2", "127.0.0.3"

@@ -180,22 +180,30 @@ def _training(nodes: list[Node], old: set[Path], episodes: int = 2) -> bool:
     return False
 
 
-def _hear_sigint() -> None:
-    """In the driver's child before exec: SIGINT at its default, so that Python raises
-    KeyboardInterrupt on it even where this test process inherited it ignored (a background
-    job of a non-interactive shell): Python keeps an ignored SIGINT ignored."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+@contextlib.contextmanager
+def _sigint_not_ignored() -> Iterator[None]:
+    """While a child starts: SIGINT handled, not ignored, here. A child inherits an ignored SIGINT
+    (a background job of a non-interactive shell ignores it) and Python keeps it ignored, so the
+    driver would never see the test's Ctrl-C; a handled one is reset to the default at exec.
+    (Not ``preexec_fn``: it is unsafe where the parent has threads.)"""
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _driver(c: Cluster, results: str, *extra: str) -> tuple[subprocess.Popen[bytes], Path]:
     """``econav experiments`` on the smoke grid, in the driver's folder; its output goes to a file."""
     out = c.driver / f"{results}.log"
-    with out.open("w") as f:
+    with out.open("w") as f, _sigint_not_ignored():
         proc = subprocess.Popen(
             [str(BIN / "econav"), "experiments", str(SMOKE), "--ray-address", c.address, "--results", results,
              *extra],
             cwd=c.driver, env=c.env, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            preexec_fn=_hear_sigint,
         )  # fmt: skip
     return proc, out
 

@@ -32,9 +32,10 @@ def test_every_algo_trains_and_checkpoints(tmp_path, algo):
 
 
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path):
-    cfg = DQNConfig(algo="ad-dueling", world="rocky", **{**FAST, "total_steps": 700})
+    # stopped after learning began (step 100) and a target update (step 200): 400 steps in all
+    cfg = DQNConfig(algo="ad-dueling", world="rocky", **{**FAST, "total_steps": 400})
     train(cfg, tmp_path / "straight", progress=False)
-    train(cfg, tmp_path / "resumed", progress=False, stop_after=350)  # "interrupted"
+    train(cfg, tmp_path / "resumed", progress=False, stop_after=250)  # "interrupted"
     train(cfg, tmp_path / "resumed", progress=False)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)

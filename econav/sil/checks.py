@@ -107,20 +107,19 @@ def check(
         seen = (s.get("controller_stops") or {}).get(reason, 0)
         add(f"stopped: {reason}", seen > 0, f"the controller stopped {seen} time(s) for: {reason}")
     loop = s.get("loop") or {}
-    timing = True  # the wall-clock checks below
     if expect.max_overruns is not None:
         n = loop.get("overruns")
         add(
             "overruns",
             n is not None and n <= expect.max_overruns,
             f"{n} loop overruns (limit {expect.max_overruns})",
-            timing=timing,
+            timing=True,
         )
     if expect.max_command_latency_p99_ms is not None:
         p99 = (loop.get("sync_to_command") or {}).get("p99_ms")
         add("command_latency", p99 is not None and p99 <= expect.max_command_latency_p99_ms,
             f"SYNC to command p99 {p99 if p99 is None else round(p99, 3)} ms "
-            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=timing)  # fmt: skip
+            f"(limit {expect.max_command_latency_p99_ms} ms)", timing=True)  # fmt: skip
     if expect.watchdog_within_s is not None:
         cycles, why = _watchdog_trip_cycles(frames, last_accepted)
         t = None if cycles is None else cycles * CONTROL_DT

@@ -125,11 +125,11 @@ def test_the_runner_cycles_under_fifo_and_gives_it_back_when_the_loop_ends():
     assert granted is not None and granted.priority == 10 and after["policy"] == "SCHED_OTHER"
 
 
-def summary(granted, p99_ms):
+def summary(granted, p99_ms, overruns=3):
     return {
         "outcome": "goal",
         "reason": "goal reached",
-        "loop": {"overruns": 3, "sync_to_command": {"p99_ms": p99_ms}},
+        "loop": {"overruns": overruns, "sync_to_command": {"p99_ms": p99_ms}},
         "realtime": None if granted is None else {"granted": granted},
         "files": [],
     }
@@ -142,8 +142,7 @@ def test_wall_clock_checks_fail_when_missed_and_are_marked_timing_whatever_the_p
     checks = {c["name"]: c for c in check(expect, summary(granted, 4.0), None, tmp_path)}
     for name in ("overruns", "command_latency"):
         assert not checks[name]["ok"] and checks[name]["timing"] is True
-    checks = {c["name"]: c for c in check(expect, {**summary(granted, 0.5), "loop": {"overruns": 0,
-              "sync_to_command": {"p99_ms": 0.5}}}, None, tmp_path)}  # fmt: skip
+    checks = {c["name"]: c for c in check(expect, summary(granted, 0.5, overruns=0), None, tmp_path)}
     assert checks["overruns"]["ok"] and checks["command_latency"]["ok"]
     assert not checks["outcome"]["timing"]
 
